@@ -1,0 +1,6 @@
+# One diagnostic manoeuvre after the offline DMD-SOM encoding map.
+std_msgs/Header header
+uint32 manoeuvre_id
+string map_id                   # content hash of the EncodingMap that produced it
+uint32[] sample_indices         # x_hat, indices into the manoeuvre's sample grid
+float64[] values                # y_hat(x_hat)

@@ -1,0 +1,11 @@
+# The diagnosis of one manoeuvre.
+std_msgs/Header header
+uint32 manoeuvre_id
+string[] names                  # friction, backlash, short_circuit_a, short_circuit_b, short_circuit_c, eccentricity, eccentricity_phase
+float64[] k                     # identified fault vector, same order as names
+float64 discrepancy             # delta* at k
+string method                   # EGO | MFEI | NM-MFEI
+uint32[] evaluations            # model evaluations per fidelity, low to high
+float64 model_cost_s            # wall time spent inside model evaluations
+float64 elapsed_s               # wall time of the whole diagnosis
+bool converged
