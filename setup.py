@@ -1,4 +1,4 @@
-"""ament_python package ``mfdi``: installs ``mfdi_core`` (algorithms, no ROS) and ``mfdi_ros`` (nodes).
+"""ament_python package ``mfdi``: installs ``mfdi_core`` (algorithms) and ``mfdi_ros`` (nodes).
 
 Pinned versions of every dependency live in ``requirements.txt`` (installed by ``make setup``);
 the names below are what a ROS-native or pip install needs, unpinned.

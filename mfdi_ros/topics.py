@@ -4,8 +4,13 @@ All names are remappable; nodes take them from here so one table is the single h
 """
 from __future__ import annotations
 
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_services_default)
+from rclpy.qos import (
+                       DurabilityPolicy,
+                       HistoryPolicy,
+                       QoSProfile,
+                       ReliabilityPolicy,
+                       qos_profile_services_default,
+)
 
 STATOR_CURRENTS = "/ema/stator_currents"
 COMPRESSED = "/mfdi/compressed"
