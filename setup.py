@@ -32,6 +32,10 @@ setup(
     entry_points={
         "console_scripts": [
             "mfdi = mfdi_core.cli:main",
+            "bag_replay = mfdi_ros.bag_replay:main",
+        ],
+        "mfdi.commands": [
+            "bag = mfdi_ros.bag_commands",
         ],
     },
 )

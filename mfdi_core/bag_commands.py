@@ -1,0 +1,375 @@
+"""Bag commands that need no ROS: ``mfdi diagnose --bag``, and the ``bag info`` / ``bag from-csv``
+sub-commands.
+
+The ``mfdi bag`` command group has one home, :mod:`mfdi_ros.bag_commands` (it also holds
+``record`` and ``replay``, which need rclpy at run time); it takes the argument definitions and
+``run_*`` functions of ``info`` and ``from-csv`` from here. This module registers only
+``diagnose`` (listed in ``mfdi_core.cli.CORE_COMMANDS``).
+
+``mfdi diagnose --bag DIR`` works offline: it reads every manoeuvre of the bag's
+``/ema/stator_currents`` topic, reassembles it with :class:`mfdi_core.stream.ManoeuvreAssembler`,
+compresses it with the default encoding map and runs the :class:`mfdi_core.fdi.Diagnoser` with
+in-process models. Bad manoeuvres are listed with their reasons; the good ones still get results.
+Exit code: 0 all manoeuvres diagnosed, 1 some rejected (results printed for the rest), 2 error
+or nothing diagnosable.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from mfdi_core import bagio
+from mfdi_core.stream import CompletedManoeuvre, ManoeuvreAssembler
+
+DIAGNOSE_METHODS = ("nm-mfei", "mfei", "ego")
+
+
+# --------------------------------------------------------------------------------------------
+# manoeuvres of a bag
+
+
+@dataclass
+class BadManoeuvre:
+    """A manoeuvre of a bag that cannot be diagnosed, and why."""
+
+    manoeuvre_id: int
+    manoeuvre: str
+    reason: str
+
+
+@dataclass
+class BagManoeuvres:
+    """Every manoeuvre found on ``/ema/stator_currents``: complete ones and bad ones."""
+
+    complete: list[CompletedManoeuvre] = field(default_factory=list)
+    bad: list[BadManoeuvre] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)   # messages not attributable to one
+    n_chunks: int = 0
+
+
+def bag_manoeuvres(path: str | Path, topic: str = bagio.STATOR_CURRENTS_TOPIC) -> BagManoeuvres:
+    """Reassemble the manoeuvres of a bag (raises :class:`bagio.BagError` for an unusable bag)."""
+    read = bagio.read_stator_chunks(path, topic)
+    out = BagManoeuvres(problems=list(read.problems), n_chunks=len(read.chunks))
+    asm = ManoeuvreAssembler(timeout_s=1e12, max_pending=1 << 20)
+    rejected: dict[int, list[str]] = {}
+    keys: dict[int, str] = {}
+    for chunk in read.chunks:
+        mid = int(chunk.manoeuvre_id)
+        keys.setdefault(mid, str(chunk.manoeuvre))
+        try:
+            done = asm.add(chunk, now=0.0)
+        except ValueError as exc:
+            rejected.setdefault(mid, []).append(f"chunk at sample {chunk.first_sample} "
+                                                f"rejected: {exc}")
+            continue
+        for item in done:
+            if isinstance(item, CompletedManoeuvre):
+                out.complete.append(item)
+            else:
+                out.bad.append(BadManoeuvre(item.manoeuvre_id, item.manoeuvre, item.reason))
+    for item in asm.expire(now=1e13):  # end of bag: whatever is still pending is incomplete
+        total = item.total_samples
+        have = (f"{item.received_samples} of {total} samples" if total
+                else f"{item.received_samples} samples, total unknown")
+        reasons = rejected.pop(item.manoeuvre_id, [])
+        reason = "; ".join([f"incomplete at end of bag ({have})", *reasons[:3]])
+        out.bad.append(BadManoeuvre(item.manoeuvre_id, item.manoeuvre, reason))
+    complete_ids = {m.manoeuvre_id for m in out.complete}
+    bad_ids = {b.manoeuvre_id for b in out.bad}
+    for mid, reasons in rejected.items():
+        if mid in complete_ids:  # e.g. a corrupt re-send of a chunk already held
+            out.problems.append(f"manoeuvre {mid}: " + "; ".join(reasons[:3]))
+        elif mid not in bad_ids:  # every chunk of it was rejected
+            out.bad.append(BadManoeuvre(mid, keys.get(mid, ""), "; ".join(reasons[:3])))
+    out.complete.sort(key=lambda m: m.manoeuvre_id)
+    out.bad.sort(key=lambda b: b.manoeuvre_id)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# bag info
+
+
+def _qos_text(q: Any) -> str:
+    history = q.history.name.lower()
+    depth = f" {q.depth}" if q.history.name == "KEEP_LAST" else ""
+    return f"{q.reliability.name.lower()}/{q.durability.name.lower()}/{history}{depth}"
+
+
+def bag_info(path: str | Path) -> dict[str, Any]:
+    """Summary of a bag: files, duration, topics (type, count, QoS) and manoeuvres found."""
+    with bagio.BagReader(path) as bag:
+        topics = bag.topics()
+        info: dict[str, Any] = {
+            "path": str(bag.path),
+            "files": [{"path": str(f), "bytes": f.stat().st_size} for f in bag.storage_files],
+            "message_count": bag.message_count,
+            "start_ns": bag.start_ns,
+            "end_ns": bag.end_ns,
+            "duration_s": (bag.end_ns - bag.start_ns) / 1e9 if bag.message_count else 0.0,
+            "ros_distro": bag.reader.ros_distro,
+            "custom_data": dict(getattr(bag.reader.storage.metadata, "custom", None) or {}),
+            "topics": [{"name": t.name, "type": t.msgtype, "count": t.count,
+                        "offered_qos": [_qos_text(q) for q in t.offered_qos],
+                        "type_hash": t.type_hash, "decodable": t.decodable} for t in topics],
+        }
+    stator = [t for t in topics if t.name == bagio.STATOR_CURRENTS_TOPIC]
+    if not stator:
+        info["manoeuvres"] = None
+        info["manoeuvres_note"] = f"no {bagio.STATOR_CURRENTS_TOPIC} topic"
+        return info
+    try:
+        found = bag_manoeuvres(path)
+    except bagio.BagError as exc:
+        info["manoeuvres"] = None
+        info["manoeuvres_note"] = str(exc)
+        return info
+    mans = [{"manoeuvre_id": m.manoeuvre_id, "manoeuvre": m.manoeuvre,
+             "samples": m.n_samples, "sample_rate_hz": m.sample_rate_hz,
+             "duration_s": m.n_samples / m.sample_rate_hz, "chunks": m.n_chunks,
+             "stamp_ns": m.stamp_ns, "status": "complete"} for m in found.complete]
+    mans += [{"manoeuvre_id": b.manoeuvre_id, "manoeuvre": b.manoeuvre, "status": "bad",
+              "reason": b.reason} for b in found.bad]
+    info["manoeuvres"] = sorted(mans, key=lambda m: m["manoeuvre_id"])
+    info["problems"] = found.problems
+    return info
+
+
+def print_info(info: dict[str, Any], out: TextIO = sys.stdout) -> None:
+    """Human-readable form of :func:`bag_info`."""
+    size = sum(f["bytes"] for f in info["files"])
+    w = out.write
+    w(f"bag:        {info['path']}\n")
+    w(f"files:      {', '.join(Path(f['path']).name for f in info['files'])} "
+      f"({size / 1e6:.3f} MB)\n")
+    w(f"duration:   {info['duration_s']:.6f} s\n")
+    w(f"start:      {info['start_ns']} ns\n")
+    w(f"messages:   {info['message_count']}\n")
+    w("topics:\n")
+    width = max([len(t["name"]) for t in info["topics"]] + [5])
+    for t in info["topics"]:
+        qos = ", ".join(t["offered_qos"]) or "no QoS recorded"
+        flag = "" if t["decodable"] else "  [unknown type: cannot decode]"
+        w(f"  {t['name']:<{width}}  {t['type']}  {t['count']} msgs  QoS {qos}{flag}\n")
+    mans = info.get("manoeuvres")
+    if mans is None:
+        w(f"manoeuvres: none ({info.get('manoeuvres_note', '')})\n")
+        return
+    w(f"manoeuvres: {len(mans)} on {bagio.STATOR_CURRENTS_TOPIC}\n")
+    for m in mans:
+        if m["status"] == "complete":
+            w(f"  id {m['manoeuvre_id']}: {m['manoeuvre'] or '(no key)'}, {m['samples']} samples "
+              f"@ {m['sample_rate_hz']:g} Hz ({m['duration_s']:.3f} s), {m['chunks']} chunks, "
+              "complete\n")
+        else:
+            w(f"  id {m['manoeuvre_id']}: {m['manoeuvre'] or '(no key)'}, BAD: {m['reason']}\n")
+    for p in info.get("problems", []):
+        w(f"  problem: {p}\n")
+
+
+def add_info_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``mfdi bag info``."""
+    p.add_argument("bag", metavar="DIR", help="bag directory (or a bare .mcap file)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def run_info(args: argparse.Namespace) -> int:
+    """``mfdi bag info``."""
+    info = bag_info(args.bag)
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        print_info(info)
+    return 0
+
+
+# --------------------------------------------------------------------------------------------
+# bag from-csv
+
+
+def add_from_csv_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``mfdi bag from-csv``."""
+    p.add_argument("csv", metavar="FILE", help="bench acquisition CSV (format: docs/bags.md)")
+    p.add_argument("--sample-rate", type=float, required=True, metavar="HZ",
+                   help="output sample rate, Hz (the encoding map's; the CSV may be sampled at "
+                        "an integer multiple of it, rows are then box-averaged)")
+    p.add_argument("--columns", action="append", metavar="ROLE=NAME[,...]",
+                   help="map roles (time, phase_a, phase_b, phase_c, torque_sign, "
+                        "equivalent_current, position_command, position, manoeuvre_id) to CSV "
+                        "header names; default: the role names")
+    p.add_argument("--manoeuvre", default=None, metavar="KEY",
+                   help="manoeuvre key the bench ran (default: the default manoeuvre, "
+                        "e.g. default@1)")
+    p.add_argument("--chunk-size", type=int, default=50, help="samples per message (50)")
+    p.add_argument("--time-offset-ns", type=int, default=0,
+                   help="added to the time column to give message stamps (default 0)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output bag directory (new)")
+
+
+def default_manoeuvre_key() -> str:
+    """Key of the default diagnostic manoeuvre (from the EMA model), e.g. ``default@1``."""
+    try:
+        from mfdi_core.ema import manoeuvre as man  # type: ignore[attr-defined]
+
+        for name in ("default_manoeuvre", "get_manoeuvre"):
+            fn = getattr(man, name, None)
+            if fn is not None:
+                return str(getattr(fn() if name == "default_manoeuvre" else fn("default"),
+                                   "key"))
+    except (ImportError, AttributeError, KeyError, TypeError, ValueError):
+        pass
+    return "default@1"
+
+
+def run_from_csv(args: argparse.Namespace) -> int:
+    """``mfdi bag from-csv``."""
+    from mfdi_core import csvimport
+
+    columns = csvimport.parse_columns(args.columns)
+    key = args.manoeuvre or default_manoeuvre_key()
+    chunks = csvimport.csv_to_chunks(args.csv, args.sample_rate, columns=columns,
+                                     manoeuvre=key, chunk_size=args.chunk_size,
+                                     time_offset_ns=args.time_offset_ns)
+    bagio.write_chunks(args.out, chunks,
+                       custom_data={"mfdi.source": f"csv:{Path(args.csv).name}",
+                                    "mfdi.manoeuvre": key})
+    n_man = len({c.manoeuvre_id for c in chunks})
+    samples = sum(len(c) for c in chunks)
+    print(f"wrote {args.out}: {len(chunks)} StatorCurrents messages, {n_man} manoeuvre(s), "
+          f"{samples} samples @ {args.sample_rate:g} Hz, manoeuvre {key}")
+    return 0
+
+
+# --------------------------------------------------------------------------------------------
+# diagnose --bag
+
+
+@dataclass
+class BagDiagnosis:
+    """Results of :func:`diagnose_bag`: one per good manoeuvre, plus the rejected ones."""
+
+    bag: str
+    results: list[dict[str, Any]] = field(default_factory=list)
+    rejected: list[BadManoeuvre] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        return {"bag": self.bag, "results": self.results,
+                "rejected": [{"manoeuvre_id": b.manoeuvre_id, "manoeuvre": b.manoeuvre,
+                              "reason": b.reason} for b in self.rejected],
+                "problems": self.problems}
+
+
+def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: int | None = None,
+                 seed: int = 0, encoding_map: Any = None, diagnoser_factory: Callable | None = None,
+                 progress: Callable[[str], None] | None = None) -> BagDiagnosis:
+    """Diagnose every manoeuvre of a bag offline (no ROS), one result per good manoeuvre."""
+    found = bag_manoeuvres(path)
+    out = BagDiagnosis(bag=str(path), rejected=list(found.bad), problems=list(found.problems))
+    if not found.complete:
+        return out
+    if encoding_map is None:
+        from mfdi_core.compression import load_default_map
+
+        encoding_map = load_default_map()
+    if diagnoser_factory is None:
+        from mfdi_core.fdi import Diagnoser, in_process_models
+
+        models = in_process_models(encoding_map)
+        kwargs: dict[str, Any] = {"method": method, "seed": seed}
+        if budget is not None:
+            kwargs["budget"] = budget
+        diagnoser = Diagnoser(encoding_map, models, **kwargs)
+    else:
+        diagnoser = diagnoser_factory(encoding_map)
+    for man in found.complete:
+        try:
+            values = encoding_map.transform(np.asarray(man.equivalent_current),
+                                            manoeuvre=man.manoeuvre,
+                                            sample_rate_hz=man.sample_rate_hz)
+        except ValueError as exc:
+            out.rejected.append(BadManoeuvre(man.manoeuvre_id, man.manoeuvre,
+                                             f"encoding map refused it: {exc}"))
+            continue
+        if progress is not None:
+            progress(f"diagnosing manoeuvre {man.manoeuvre_id} ({man.manoeuvre}, "
+                     f"{man.n_samples} samples)")
+        result = diagnoser.diagnose(values)
+        entry = {"manoeuvre_id": man.manoeuvre_id, "manoeuvre": man.manoeuvre,
+                 "stamp_ns": man.stamp_ns, "samples": man.n_samples,
+                 "map_id": getattr(encoding_map, "map_id", "")}
+        entry.update(result.to_dict())
+        out.results.append(entry)
+    out.rejected.sort(key=lambda b: b.manoeuvre_id)
+    return out
+
+
+def _print_diagnosis(diag: BagDiagnosis, out: TextIO = sys.stdout) -> None:
+    w = out.write
+    w(f"bag {diag.bag}: {len(diag.results)} manoeuvre(s) diagnosed, {len(diag.rejected)} "
+      "rejected\n")
+    for r in diag.results:
+        k = r.get("k", [])
+        names = r.get("names", [])
+        w(f"manoeuvre {r['manoeuvre_id']} ({r['manoeuvre']}): method {r.get('method')}, "
+          f"discrepancy {float(r.get('discrepancy', float('nan'))):.4g}, evaluations "
+          f"{r.get('evaluations')}, elapsed {float(r.get('elapsed_s', 0.0)):.2f} s\n")
+        for name, value in zip(names, k):
+            w(f"    {name:<20} {float(value):.3f}\n")
+    for b in diag.rejected:
+        w(f"manoeuvre {b.manoeuvre_id} ({b.manoeuvre or 'no key'}): REJECTED: {b.reason}\n")
+    for p in diag.problems:
+        w(f"problem: {p}\n")
+
+
+def run_diagnose(args: argparse.Namespace) -> int:
+    """``mfdi diagnose --bag DIR``."""
+    progress = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
+    diag = diagnose_bag(args.bag, method=args.method, budget=args.budget, seed=args.seed,
+                        progress=progress)
+    if args.json:
+        print(json.dumps(diag.to_dict(), indent=2, default=_json_default))
+    else:
+        _print_diagnosis(diag)
+    if not diag.results:
+        reasons = "; ".join(f"manoeuvre {b.manoeuvre_id}: {b.reason}" for b in diag.rejected)
+        print(f"mfdi diagnose: error: {args.bag}: no manoeuvre could be diagnosed"
+              + (f" ({reasons})" if reasons else " (no manoeuvres on "
+                 f"{bagio.STATOR_CURRENTS_TOPIC})"), file=sys.stderr)
+        return 2
+    return 1 if diag.rejected else 0
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"not JSON serializable: {type(obj).__name__}")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``diagnose`` to the ``mfdi`` command line."""
+    p = subparsers.add_parser(
+        "diagnose", help="diagnose the manoeuvres of a bag offline (no ROS nodes)",
+        description="Read each manoeuvre on /ema/stator_currents of a rosbag2 MCAP bag, "
+        "compress it with the default encoding map and identify its fault vector with the "
+        "multifidelity Diagnoser and in-process models. Exit 0: all diagnosed; 1: some "
+        "manoeuvres rejected (listed with reasons); 2: error.")
+    p.add_argument("--bag", required=True, metavar="DIR", help="bag directory (or .mcap file)")
+    p.add_argument("--method", choices=DIAGNOSE_METHODS, default="nm-mfei",
+                   help="acquisition strategy (default nm-mfei)")
+    p.add_argument("--budget", type=int, default=None,
+                   help="evaluation budget (default: the Diagnoser's)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    p.add_argument("--json", action="store_true", help="print results as JSON")
+    p.set_defaults(func=run_diagnose)

@@ -1,0 +1,281 @@
+"""``bag_replay`` node: publish the messages of a rosbag2 MCAP bag into the live graph.
+
+The raw CDR bytes of each message are published as recorded (no decode/encode), with the
+original spacing of the receive times scaled by ``1/rate``, on publishers whose QoS follows the
+bag's recorded offered QoS (reliability and durability; history/depth, which DDS discovery does
+not report, from ``mfdi_ros.topics`` for the mfdi topics, else keep-last 100). Optionally
+``/clock`` is published (at every message and at 40 Hz in between) for ``use_sim_time``
+consumers. Before playing, the player waits (up to ``wait_for_subscribers_s``) until every
+publisher has a subscriber; at the end it waits until reliable messages are acknowledged.
+
+Run it as ``mfdi bag replay DIR [--rate R] [--loop] [--clock]``, as the console script
+``bag_replay DIR ...``, or ``python -m mfdi_ros.bag_replay DIR ...``; ``--ros-args`` are passed
+to rclpy (remaps, domain, node name). Keep it in its own process: it is a timing loop (see
+``spec/ros2_platform.md`` §4.4).
+
+A bag whose stored definition of a type differs from the installed one (type hash) is refused:
+its raw bytes would not decode on the live graph.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import rclpy
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from mfdi_core import bagio
+from mfdi_ros import topics as T
+
+NODE_NAME = "mfdi_bag_replay"
+CLOCK_PERIOD_S = 0.025  # 40 Hz, like ``ros2 bag play --clock``
+DEFAULT_DEPTH = 100
+
+_KNOWN_QOS: dict[str, QoSProfile] = {
+    T.STATOR_CURRENTS: T.STATOR_CURRENTS_QOS,
+    T.COMPRESSED: T.COMPRESSED_QOS,
+    T.FAULT_ESTIMATE: T.FAULT_ESTIMATE_QOS,
+    T.DIAGNOSTICS: T.DIAGNOSTICS_QOS,
+}
+
+
+def message_class(msgtype: str) -> type:
+    """The Python class of ``pkg/msg/Name`` (stand-in for rosidl_runtime_py's get_message)."""
+    parts = msgtype.split("/")
+    if len(parts) == 2:
+        parts = [parts[0], "msg", parts[1]]
+    if len(parts) != 3:
+        raise bagio.BagError(f"malformed message type name {msgtype!r}")
+    pkg, sub, name = parts
+    try:
+        return getattr(importlib.import_module(f"{pkg}.{sub}"), name)
+    except (ImportError, AttributeError):
+        raise bagio.BagError(f"unknown message type {msgtype!r}: package {pkg} is not "
+                             "installed (no Python module)") from None
+
+
+def replay_qos(topic: str, offered: Sequence[Any]) -> QoSProfile:
+    """Publisher QoS for ``topic`` from the recorded offered profiles (rosbags ``Qos``)."""
+    known = _KNOWN_QOS.get(topic)
+    depth = known.depth if known is not None else DEFAULT_DEPTH
+    if not offered:
+        return known if known is not None else QoSProfile(depth=depth)
+    reliable = all(q.reliability.name == "RELIABLE" for q in offered)
+    latched = all(q.durability.name == "TRANSIENT_LOCAL" for q in offered)
+    recorded_depth = max(int(q.depth) for q in offered)
+    keep_all = all(q.history.name == "KEEP_ALL" for q in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_ALL if keep_all else HistoryPolicy.KEEP_LAST,
+        depth=max(depth, recorded_depth),
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
+                    else DurabilityPolicy.VOLATILE))
+
+
+@dataclass
+class ReplayStats:
+    """What one run of the player did."""
+
+    published: int = 0
+    loops: int = 0
+    wall_s: float = 0.0
+    bag_span_s: float = 0.0
+    max_lag_s: float = 0.0
+
+
+class BagReplayNode(Node):
+    """Publish a bag's messages with their recorded timing scaled by ``rate``."""
+
+    def __init__(self, bag: str, *, rate: float = 1.0, loop: bool = False,
+                 clock: bool = False, topics: Sequence[str] | None = None,
+                 wait_for_subscribers_s: float = 5.0, **kwargs: Any) -> None:
+        super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
+        if not rate > 0:
+            raise ValueError(f"--rate must be > 0, got {rate}")
+        self.rate = float(rate)
+        self.loop = bool(loop)
+        self.clock = bool(clock)
+        self.wait_s = float(wait_for_subscribers_s)
+        self.stats = ReplayStats()
+        self._bag = bagio.BagReader(bag)
+        self._bag.open()
+        try:
+            self._setup(topics)
+        except BaseException:
+            self._bag.close()
+            raise
+
+    def _setup(self, topics: Sequence[str] | None) -> None:
+        infos = {t.name: t for t in self._bag.topics()}
+        if topics:
+            missing = [t for t in topics if t not in infos]
+            if missing:
+                raise bagio.BagError(f"{self._bag.path}: topic(s) not in the bag: "
+                                     f"{', '.join(missing)} (bag has: {', '.join(infos)})")
+            infos = {name: infos[name] for name in topics}
+        if not infos:
+            raise bagio.BagError(f"{self._bag.path}: the bag has no topics to replay")
+        installed = bagio.typestore()
+        self._pubs: dict[str, Any] = {}
+        for name, info in infos.items():
+            reason = self._bag.undecodable_reason(info.msgtype)
+            if reason is not None:
+                raise bagio.BagError(f"{self._bag.path}: topic {name} ({info.msgtype}): {reason}")
+            cls = message_class(info.msgtype)
+            self._check_hash(installed, info)
+            self._pubs[name] = self.create_publisher(cls, name,
+                                                     replay_qos(name, info.offered_qos))
+        self._topics = list(infos)
+        self._clock_pub = None
+        if self.clock:
+            from rosgraph_msgs.msg import Clock
+
+            self._clock_cls = Clock
+            self._clock_pub = self.create_publisher(Clock, "/clock", QoSProfile(depth=10))
+        self.get_logger().info(
+            f"replaying {self._bag.path}: {self._bag.message_count} messages on "
+            f"{', '.join(self._topics)} at rate {self.rate:g}"
+            + (" (loop)" if self.loop else "") + (" with /clock" if self.clock else ""))
+
+    def _check_hash(self, installed: Any, info: bagio.TopicInfo) -> None:
+        try:
+            bagio.resolve_type(installed, info.msgtype)
+            want = installed.hash_rihs01(info.msgtype)
+        except Exception:  # noqa: BLE001 - no installed definition to compare with
+            return
+        try:
+            have = info.type_hash or self._bag.ts.hash_rihs01(info.msgtype)
+        except Exception:  # noqa: BLE001
+            return
+        if have and have != want:
+            raise bagio.BagError(
+                f"{self._bag.path}: topic {info.name}: the bag's {info.msgtype} definition "
+                f"differs from the installed one (type hash {have[:20]}… vs {want[:20]}…); "
+                "its raw messages would not decode on the live graph")
+
+    # -- playing -----------------------------------------------------------------------------
+    def wait_for_subscribers(self) -> bool:
+        """Wait until each publisher has a subscriber (or the timeout); True if all have."""
+        deadline = time.monotonic() + self.wait_s
+        while self.context.ok():
+            if all(p.get_subscription_count() > 0 for p in self._pubs.values()):
+                return True
+            if time.monotonic() >= deadline:
+                lonely = [t for t, p in self._pubs.items() if p.get_subscription_count() == 0]
+                self.get_logger().warning(f"no subscriber for {', '.join(lonely)} after "
+                                          f"{self.wait_s:g} s; playing anyway")
+                return False
+            time.sleep(0.02)
+        return False
+
+    def _publish_clock(self, t_ns: int) -> None:
+        if self._clock_pub is None:
+            return
+        msg = self._clock_cls()
+        msg.clock.sec, msg.clock.nanosec = divmod(int(t_ns), 1_000_000_000)
+        self._clock_pub.publish(msg)
+
+    def play(self) -> ReplayStats:
+        """Play the bag (repeatedly with ``loop``) until done or the context shuts down."""
+        self.wait_for_subscribers()
+        wall_start = time.monotonic()
+        while self.context.ok():
+            self._play_once()
+            self.stats.loops += 1
+            if not self.loop:
+                break
+        self.stats.wall_s = time.monotonic() - wall_start
+        self._wait_acked()
+        return self.stats
+
+    def _play_once(self) -> None:
+        wall0: float | None = None
+        t0 = 0
+        for conn, t_ns, raw in self._bag.raw_messages(self._topics):
+            if not self.context.ok():
+                return
+            if wall0 is None:
+                wall0, t0 = time.monotonic(), t_ns
+            target = wall0 + (t_ns - t0) / 1e9 / self.rate
+            while True:
+                now = time.monotonic()
+                if now >= target or not self.context.ok():
+                    break
+                self._publish_clock(t0 + int((now - wall0) * self.rate * 1e9))
+                time.sleep(min(target - now, CLOCK_PERIOD_S))
+            self.stats.max_lag_s = max(self.stats.max_lag_s, time.monotonic() - target)
+            self._publish_clock(t_ns)
+            self._pubs[conn.topic].publish(bytes(raw))
+            self.stats.published += 1
+            self.stats.bag_span_s = (t_ns - t0) / 1e9
+
+    def _wait_acked(self, timeout_s: float = 5.0) -> None:
+        for pub in self._pubs.values():
+            if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
+                try:
+                    pub.wait_for_all_acked(Duration(seconds=timeout_s))
+                except Exception:  # noqa: BLE001 - best effort at shutdown
+                    pass
+
+    def close(self) -> None:
+        """Release the bag."""
+        self._bag.close()
+
+
+def build_arg_parser(prog: str = "bag_replay") -> argparse.ArgumentParser:
+    """Command-line arguments of the player (shared with ``mfdi bag replay``)."""
+    p = argparse.ArgumentParser(prog=prog, description="Replay a rosbag2 MCAP bag into the "
+                                "live ROS graph (raw messages, original timing / rate).")
+    from mfdi_ros.bag_commands import add_replay_arguments
+
+    add_replay_arguments(p)
+    return p
+
+
+def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
+    """Play ``args.bag``; return the exit code (0 done or interrupted, 2 bad input)."""
+    if not args.rate > 0:
+        print(f"mfdi bag replay: error: --rate must be > 0, got {args.rate}", file=sys.stderr)
+        return 2
+    rclpy.init(args=list(ros_args) if ros_args is not None else None)
+    node: BagReplayNode | None = None
+    code = 0
+    try:
+        node = BagReplayNode(args.bag, rate=args.rate, loop=args.loop, clock=args.clock,
+                             topics=args.topics, wait_for_subscribers_s=args.wait_for_subscribers)
+        stats = node.play()
+        print(f"replayed {stats.published} messages ({stats.loops} pass(es)) in "
+              f"{stats.wall_s:.3f} s wall, bag span {stats.bag_span_s:.3f} s, max lag "
+              f"{stats.max_lag_s * 1e3:.1f} ms", flush=True)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except bagio.BagError as exc:
+        print(f"mfdi bag replay: error: {exc}", file=sys.stderr, flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console script ``bag_replay``: ``bag_replay DIR [options] [--ros-args ...]``."""
+    from rclpy.utilities import remove_ros_args
+
+    argv = list(sys.argv if argv is None else ["bag_replay", *argv])
+    args = build_arg_parser().parse_args(remove_ros_args(argv)[1:])
+    return run(args, ros_args=argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
