@@ -33,9 +33,15 @@ setup(
         "console_scripts": [
             "mfdi = mfdi_core.cli:main",
             "bag_replay = mfdi_ros.bag_replay:main",
+            "ema_simulator = mfdi_ros.ema_simulator:main",
+            "compression = mfdi_ros.compression:main",
+            "model_server = mfdi_ros.model_server:main",
+            "diagnosis = mfdi_ros.diagnosis:main",
+            "fault_monitor = mfdi_ros.fault_monitor:main",
         ],
         "mfdi.commands": [
             "bag = mfdi_ros.bag_commands",
+            "launch = mfdi_ros.launch_commands",
         ],
     },
 )

@@ -98,7 +98,8 @@ def chunk_signal(sim_result_or_arrays: Any, chunk_size: int = 50, *, manoeuvre_i
 
     ``sim_result_or_arrays`` is an ``mfdi_core.ema`` ``SimulationResult`` or any object or
     mapping with ``current`` (or ``equivalent_current``), ``phase_currents`` (n, 3) (or
-    ``phase_a``/``phase_b``/``phase_c``), ``position_command``, ``position``, and optionally
+    ``phase_a``/``phase_b``/``phase_c``; absent or ``None`` gives zeros, as for an LF
+    simulation, which has no phase currents), ``position_command``, ``position``, optionally
     ``t`` and ``manoeuvre``. The sample rate is ``sample_rate_hz`` if given, else derived from
     ``t``. Chunk stamps are ``start_ns`` plus the time of their first sample.
     """
@@ -119,9 +120,13 @@ def chunk_signal(sim_result_or_arrays: Any, chunk_size: int = 50, *, manoeuvre_i
             raise ValueError(f"phase_currents must be ({n}, 3), got {phases.shape}")
     else:
         cols = [_get(src, f"phase_{p}") for p in "abc"]
-        if any(c is None for c in cols):
-            raise ValueError("no phase currents ('phase_currents' or 'phase_a/b/c')")
-        phases = np.column_stack([np.asarray(c, dtype=np.float64).ravel() for c in cols])
+        if all(c is None for c in cols):
+            # e.g. an LF simulation, which has no phase currents: send zeros
+            phases = np.zeros((n, 3))
+        elif any(c is None for c in cols):
+            raise ValueError("phase currents incomplete (need phase_a, phase_b and phase_c)")
+        else:
+            phases = np.column_stack([np.asarray(c, dtype=np.float64).ravel() for c in cols])
     pos_cmd = np.asarray(_get(src, "position_command"), dtype=np.float64).ravel()
     pos = np.asarray(_get(src, "position"), dtype=np.float64).ravel()
     for name, arr in (("phase_currents", phases), ("position_command", pos_cmd),

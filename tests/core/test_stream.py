@@ -201,3 +201,12 @@ def test_unknown_total_uses_resolver_or_next_manoeuvre():
 def test_timeout_must_be_positive():
     with pytest.raises(ValueError):
         ManoeuvreAssembler(timeout_s=0)
+
+
+def test_lf_result_without_phase_currents_gets_zero_phases():
+    sig = _signal(100)
+    sig.phase_currents = None
+    chunks = chunk_signal(sig, 40)
+    assert len(chunks) == 3 and not chunks[0].phase_a.any()
+    out, _ = _assemble(chunks)
+    assert out[0].phase_currents.shape == (100, 3)

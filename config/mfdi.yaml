@@ -1,0 +1,61 @@
+# Parameters of the mfdi onboard nodes (ROS 2 params file: --params-file config/mfdi.yaml).
+# Node names are those of config/graph.yaml; every value is validated by the node at start-up
+# and at run time (an invalid value is rejected with the reason).
+/**:
+  ros__parameters:
+    diagnostic_updater.period: 1.0       # s between /diagnostics publications
+    map_path: ""                          # encoding map file; "" = the packaged default map
+
+mfdi_ema_simulator:
+  ros__parameters:
+    fault: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # injected k (friction, backlash, sc A/B/C, ecc, ecc phase)
+    manoeuvre: default                    # diagnostic manoeuvre (name or key, e.g. default@1)
+    fidelity: hf                          # the model that plays the actuator
+    period_s: 0.0                         # 0 = run only on ~/run_manoeuvre (std_srvs/Trigger)
+    start_delay_s: 2.0
+    max_manoeuvres: 0                     # 0 = no limit
+    rate_factor: 1.0                      # 1 = real time, 10 = ten times faster, 0 = unpaced
+    noise_std: 0.0                        # A, sensor noise on the currents
+    seed: -1                              # -1 = fresh noise every manoeuvre
+    chunk_size: 50                        # samples per StatorCurrents message
+    wait_for_subscriber_s: 5.0
+
+mfdi_compression:
+  ros__parameters:
+    chunk_timeout_s: 2.0                  # drop a manoeuvre with missing chunks after this
+    max_pending: 8
+    warn_hold_s: 10.0
+
+mfdi_model_lf:
+  ros__parameters:
+    fidelity: lf
+    max_batch: 512
+
+mfdi_model_hf:
+  ros__parameters:
+    fidelity: hf
+    max_batch: 512
+
+mfdi_diagnosis:
+  ros__parameters:
+    method: nm-mfei                       # nm-mfei | mfei | ego
+    budget: 30.0                          # Diagnoser budget (cost units, see mfdi_core.fdi)
+    seed: 0
+    services.lf: /mfdi/model/lf/evaluate
+    services.hf: /mfdi/model/hf/evaluate
+    timeouts.base_s: 2.0                  # model call timeout = base + n_vectors * per_vector
+    timeouts.lf_per_vector_s: 5.0
+    timeouts.hf_per_vector_s: 30.0
+    timeouts.discovery_s: 1.0             # wait this long for an undiscovered model service
+    # /diagnostics level per fault mode: WARN when k >= warn, ERROR when k >= error (> 1 = never;
+    # the eccentricity phase is not a severity)
+    thresholds.warn: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 2.0]
+    thresholds.error: [0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 2.0]
+    status_prefix: mfdi
+    warn_hold_s: 10.0
+
+mfdi_fault_monitor:
+  ros__parameters:
+    status_prefix: mfdi
+    log_file: ""
+    print: true

@@ -1,0 +1,94 @@
+"""``fault_monitor`` node: the example flight-control-side consumer (the pattern to copy).
+
+It subscribes to ``/mfdi/fault_estimate`` with the publisher's QoS (reliable, transient-local:
+a monitor that starts late still receives the latest estimate) and to ``/diagnostics``, and for
+each estimate prints one line and logs it: the fault vector, δ*, the method, the evaluations,
+and the worst diagnostic level among the statuses whose name starts with ``status_prefix``.
+With ``log_file`` set, each estimate is also appended to that file as one JSON line.
+"""
+from __future__ import annotations
+
+import json
+import time
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+
+from mfdi_ros import diagnostics as diag
+from mfdi_ros.node_common import Params, run_node
+from mfdi_ros.topics import DIAGNOSTICS, DIAGNOSTICS_QOS, FAULT_ESTIMATE, FAULT_ESTIMATE_QOS
+
+NODE_NAME = "mfdi_fault_monitor"
+
+
+class FaultMonitorNode(Node):
+    """Print and log every ``FaultEstimate`` and the worst ``/diagnostics`` level."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
+        from mfdi_msgs.msg import FaultEstimate
+
+        p = self.params = Params(self)
+        p.declare("status_prefix", "mfdi", "consider /diagnostics statuses whose name starts "
+                  "with this ('' = all)")
+        p.declare("log_file", "", "append each estimate as a JSON line to this file ('' = no)")
+        p.declare("print", True, "print each estimate on stdout")
+        self.estimates: list[Any] = []
+        self.levels: dict[str, bytes] = {}
+        self.messages: dict[str, str] = {}
+        self.create_subscription(FaultEstimate, FAULT_ESTIMATE, self._on_estimate,
+                                 FAULT_ESTIMATE_QOS)
+        self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics,
+                                 DIAGNOSTICS_QOS)
+        self._worst_reported: bytes | None = None
+
+    def worst(self) -> tuple[bytes, str]:
+        """The worst level among the watched statuses and the name of one status at it."""
+        prefix = self.params.value("status_prefix")
+        items = [(lvl, name) for name, lvl in self.levels.items() if name.startswith(prefix)]
+        if not items:
+            return diag.OK, ""
+        return max(items)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            level = st.level if isinstance(st.level, bytes) else bytes([st.level])
+            self.levels[st.name] = level
+            self.messages[st.name] = st.message
+        level, name = self.worst()
+        if level != self._worst_reported and self.estimates:
+            self._worst_reported = level
+            self.get_logger().info(f"worst diagnostic level now {diag.level_name(level)}"
+                                   + (f" ({name}: {self.messages.get(name, '')})" if name else ""))
+
+    def _on_estimate(self, msg: Any) -> None:
+        self.estimates.append(msg)
+        level, name = self.worst()
+        ks = ", ".join(f"{n}={v:.3f}" for n, v in zip(msg.names, msg.k, strict=False))
+        line = (f"manoeuvre {msg.manoeuvre_id}: {ks} | delta*={msg.discrepancy:.4g} "
+                f"{msg.method} evaluations={list(msg.evaluations)} "
+                f"{'converged' if msg.converged else 'not converged'} "
+                f"elapsed {msg.elapsed_s:.1f} s | worst diagnostic level "
+                f"{diag.level_name(level)}" + (f" ({name})" if name else ""))
+        self.get_logger().info(line)
+        if self.params.value("print"):
+            print(f"FAULT ESTIMATE {line}", flush=True)
+        path = self.params.value("log_file")
+        if path:
+            record = {"received_unix_s": time.time(), "manoeuvre_id": msg.manoeuvre_id,
+                      "names": list(msg.names), "k": list(msg.k),
+                      "discrepancy": msg.discrepancy, "method": msg.method,
+                      "evaluations": list(msg.evaluations), "model_cost_s": msg.model_cost_s,
+                      "elapsed_s": msg.elapsed_s, "converged": msg.converged,
+                      "worst_level": diag.level_name(level)}
+            with open(path, "a", encoding="utf-8") as f:
+                f.write(json.dumps(record) + "\n")
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(FaultMonitorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,132 @@
+"""``model_server`` node: serves one EMA model fidelity as ``mfdi_msgs/srv/EvaluateModel``.
+
+Parameter ``fidelity`` (``lf`` | ``hf``) picks the model and the default service name
+(``/mfdi/model/<fidelity>/evaluate``). A request carries ``n`` fault vectors flattened row-major
+(``n × 7``) and the ``map_id`` whose informative samples x̂ the response must hold; the response
+holds ``n × len(x̂)`` values. Bad requests (length not a multiple of 7, values outside [0, 1] or
+non-finite, an unknown ``map_id``, too many vectors) get ``success: false`` and a message; the
+node keeps serving. Any number of instances may run, here or on other hosts.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+
+from mfdi_ros import diagnostics as diag
+from mfdi_ros.compression import load_map
+from mfdi_ros.node_common import Params, run_node
+from mfdi_ros.topics import MODEL_SERVICE, SERVICE_QOS
+
+NODE_NAME = "mfdi_model_server"
+FIDELITIES = ("lf", "hf")
+
+
+def make_model(encoding_map: Any, fidelity: str) -> Any:
+    """The in-process model callable ``K (n, 7) -> (n, len(x̂))`` of one fidelity."""
+    from mfdi_core.fdi import in_process_models
+
+    models = in_process_models(encoding_map)
+    return models[FIDELITIES.index(fidelity)]
+
+
+def evaluate_request(model: Any, map_id: str, k: Any, request_map_id: str,
+                     max_batch: int) -> tuple[np.ndarray, str]:
+    """Check and evaluate one request; return ``(values, "")`` or ``(empty, reason)``."""
+    from mfdi_core.ema import validate_fault_batch
+
+    flat = np.asarray(k, dtype=np.float64)
+    if flat.size == 0 or flat.size % 7:
+        return np.empty(0), (f"k must hold n x 7 values (row-major), got {flat.size} values")
+    if request_map_id and request_map_id != map_id:
+        return np.empty(0), (f"map_id '{request_map_id}' is not served here (this server "
+                             f"samples at the x_hat of map '{map_id}')")
+    n = flat.size // 7
+    if n > max_batch:
+        return np.empty(0), f"{n} fault vectors exceed max_batch={max_batch}"
+    try:
+        K = validate_fault_batch(flat.reshape(n, 7))
+    except ValueError as exc:
+        return np.empty(0), f"invalid fault vector: {exc}"
+    Y = np.asarray(model(K), dtype=np.float64)
+    if Y.ndim != 2 or Y.shape[0] != n:
+        return np.empty(0), f"model returned shape {Y.shape} for {n} fault vectors"
+    if not np.all(np.isfinite(Y)):
+        return np.empty(0), "model returned non-finite values"
+    return Y.ravel(), ""
+
+
+class ModelServerNode(Node):
+    """One fidelity of the EMA model behind an ``EvaluateModel`` service."""
+
+    def __init__(self, encoding_map: Any = None, model: Any = None, **kwargs: Any) -> None:
+        super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
+        from mfdi_msgs.srv import EvaluateModel
+
+        p = self.params = Params(self)
+        self.fidelity = p.declare("fidelity", "lf", "model fidelity served: lf or hf",
+                                  choices=FIDELITIES, read_only=True)
+        p.declare("service_name", "", "service name ('' = /mfdi/model/<fidelity>/evaluate)",
+                  read_only=True)
+        p.declare("map_path", "", "encoding map file ('' = the packaged default map)",
+                  read_only=True)
+        p.declare("max_batch", 512, "most fault vectors in one request",
+                  int_range=(1, 100_000))
+        self.map = encoding_map if encoding_map is not None else load_map(p.value("map_path"))
+        self.model = model if model is not None else make_model(self.map, self.fidelity)
+        self.service_name = p.value("service_name") or MODEL_SERVICE[self.fidelity]
+        self.requests = self.failures = self.vectors = 0
+        self.busy_s = 0.0
+        self.last_error = ""
+        self.last_elapsed_s = 0.0
+        self._srv = self.create_service(EvaluateModel, self.service_name, self._on_request,
+                                        qos_profile=SERVICE_QOS)
+        self.updater = diag.Updater(self, hardware_id="mfdi")
+        self.updater.add(f"model_{self.fidelity}", self._diag)
+        self.get_logger().info(f"serving {self.fidelity.upper()} model on {self.service_name} "
+                               f"(map {self.map.map_id})")
+
+    def _on_request(self, req: Any, resp: Any) -> Any:
+        t0 = time.perf_counter()
+        self.requests += 1
+        try:
+            values, reason = evaluate_request(self.model, self.map.map_id, req.k, req.map_id,
+                                              int(self.params.value("max_batch")))
+        except Exception as exc:  # a model crash is a failed request, not a dead server
+            values, reason = np.empty(0), f"model evaluation failed: {type(exc).__name__}: {exc}"
+        resp.elapsed_s = time.perf_counter() - t0
+        self.busy_s += resp.elapsed_s
+        self.last_elapsed_s = resp.elapsed_s
+        if reason:
+            self.failures += 1
+            self.last_error = reason
+            resp.success, resp.message = False, reason
+            self.get_logger().warning(f"request refused: {reason}")
+        else:
+            self.vectors += len(req.k) // 7
+            resp.success, resp.message = True, ""
+            resp.values = values
+        return resp
+
+    def _diag(self, st: diag.Status) -> None:
+        st.summary(diag.OK, f"serving {self.service_name}")
+        if self.last_error:
+            st.summary(diag.OK, f"serving {self.service_name}; last refused request: "
+                       f"{self.last_error}")
+        st.add("fidelity", self.fidelity)
+        st.add("map_id", self.map.map_id)
+        st.add("requests", self.requests)
+        st.add("refused", self.failures)
+        st.add("fault_vectors", self.vectors)
+        st.add("busy_s", f"{self.busy_s:.3f}")
+        st.add("last_elapsed_s", f"{self.last_elapsed_s:.4f}")
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(ModelServerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,155 @@
+"""Shared plumbing of the mfdi nodes: validated parameters, message conversion, ``main()``.
+
+* :class:`Params` declares parameters with a ``ParameterDescriptor`` (description, ranges,
+  read-only) and a validator; invalid values are refused at set time (and at start-up, from a
+  YAML file) with ``SetParametersResult(successful=False, reason=...)``.
+* :func:`chunk_to_msg` / :func:`msg_to_chunk` translate between ``mfdi_msgs/StatorCurrents``
+  and :class:`mfdi_core.stream.Chunk`.
+* :func:`run_node` is the ``main()`` of every node: exit code 0 on SIGINT and SIGTERM, 1 with a
+  one-line reason when the node cannot start (e.g. an invalid parameter).
+"""
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from mfdi_core.stream import Chunk
+
+Validator = Callable[[Any], None]
+
+
+class Params:
+    """Declare and validate a node's parameters; ``params.value(name)`` reads one."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self._validators: dict[str, Validator] = {}
+        self._on_change: dict[str, Callable[[Any], None]] = {}
+        node.add_on_set_parameters_callback(self._validate)
+        node.add_post_set_parameters_callback(self._changed)
+
+    def declare(self, name: str, default: Any, description: str, *, read_only: bool = False,
+                float_range: tuple[float, float] | None = None,
+                int_range: tuple[int, int] | None = None,
+                choices: Sequence[str] | None = None, validate: Validator | None = None,
+                on_change: Callable[[Any], None] | None = None) -> Any:
+        """Declare ``name`` and return its (validated) value."""
+        desc = ParameterDescriptor(description=description, read_only=read_only)
+        checks: list[Validator] = []
+        if float_range is not None:
+            desc.floating_point_range = [FloatingPointRange(
+                from_value=float(float_range[0]), to_value=float(float_range[1]))]
+            desc.additional_constraints = f"{float_range[0]} <= value <= {float_range[1]}"
+        if int_range is not None:
+            desc.integer_range = [IntegerRange(from_value=int(int_range[0]),
+                                               to_value=int(int_range[1]), step=1)]
+            desc.additional_constraints = f"{int_range[0]} <= value <= {int_range[1]}"
+        if choices is not None:
+            allowed = tuple(choices)
+            desc.additional_constraints = "one of: " + ", ".join(allowed)
+
+            def _choice(v: Any, allowed: tuple[str, ...] = allowed) -> None:
+                if v not in allowed:
+                    raise ValueError(f"'{v}' is not one of {', '.join(allowed)}")
+            checks.append(_choice)
+        if validate is not None:
+            checks.append(validate)
+
+        def _all(v: Any) -> None:
+            for check in checks:
+                check(v)
+        self._validators[name] = _all
+        if on_change is not None:
+            self._on_change[name] = on_change
+        return self.node.declare_parameter(name, default, desc).value
+
+    def value(self, name: str) -> Any:
+        return self.node.get_parameter(name).value
+
+    def _validate(self, params: list) -> SetParametersResult:
+        for p in params:
+            check = self._validators.get(p.name)
+            if check is None:
+                continue
+            try:
+                check(p.value)
+            except (ValueError, TypeError) as exc:
+                reason = f"invalid value for parameter '{p.name}': {exc}"
+                self.node.get_logger().warning(f"rejected: {reason}")
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _changed(self, params: list) -> None:
+        for p in params:
+            cb = self._on_change.get(p.name)
+            if cb is not None:
+                cb(p.value)
+
+
+def chunk_to_msg(chunk: Chunk, msg_type: type | None = None) -> Any:
+    """A :class:`Chunk` as an ``mfdi_msgs/StatorCurrents`` message."""
+    if msg_type is None:
+        from mfdi_msgs.msg import StatorCurrents as msg_type  # noqa: N813
+    msg = msg_type()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(chunk.stamp_ns), 10**9)
+    msg.manoeuvre_id = int(chunk.manoeuvre_id)
+    msg.first_sample = int(chunk.first_sample)
+    msg.sample_rate_hz = float(chunk.sample_rate_hz)
+    msg.manoeuvre = str(chunk.manoeuvre)
+    msg.total_samples = int(chunk.total_samples)
+    for name, arr in chunk.arrays().items():
+        setattr(msg, name, np.ascontiguousarray(arr, dtype=np.float32))
+    return msg
+
+
+def msg_to_chunk(msg: Any) -> Chunk:
+    """An ``mfdi_msgs/StatorCurrents`` message as a :class:`Chunk` (arrays as float64)."""
+    arrays = {name: np.asarray(getattr(msg, name), dtype=np.float64)
+              for name in ("phase_a", "phase_b", "phase_c", "equivalent_current",
+                           "position_command", "position")}
+    stamp = msg.header.stamp
+    return Chunk(manoeuvre_id=int(msg.manoeuvre_id), first_sample=int(msg.first_sample),
+                 sample_rate_hz=float(msg.sample_rate_hz), manoeuvre=str(msg.manoeuvre),
+                 total_samples=int(msg.total_samples),
+                 stamp_ns=int(stamp.sec) * 10**9 + int(stamp.nanosec), **arrays)
+
+
+def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
+             executor_factory: Callable[[], Any] = SingleThreadedExecutor) -> int:
+    """Create the node, spin it until SIGINT/SIGTERM, clean up; return the exit code."""
+    rclpy.init(args=args)
+    node = None
+    executor = None
+    code = 0
+    try:
+        node = factory()
+        executor = executor_factory()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # start-up failure: say why, exit non-zero
+        print(f"[FATAL] {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        code = 1
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
