@@ -1,0 +1,165 @@
+"""One entry point for both fidelities: :func:`simulate` and :func:`simulate_batch`."""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mfdi_core.ema import hf, kernels, lf
+from mfdi_core.ema.faults import (FaultedPhysics, physical_parameters, validate_fault_batch,
+                                  validate_fault_vector)
+from mfdi_core.ema.manoeuvre import Manoeuvre, command_samples, get_manoeuvre
+from mfdi_core.ema.params import EMAParameters, default_parameters, parameter_hash
+from mfdi_core.ema.signal import add_sensor_noise
+from mfdi_core.parallel import map_ordered
+
+#: Version of the model equations; bump whenever a change alters any simulated output.
+MODEL_VERSION = "ema-1"
+
+FIDELITIES = ("hf", "lf")
+
+
+@dataclass
+class SimulationResult:
+    """Outputs of one simulation, every signal box-averaged over the output sample interval.
+
+    ``t`` are the interval centres (``Manoeuvre.time_grid``); ``current`` is the monitored I
+    [A] (contract 2); ``phase_currents`` (n, 3) [A] for HF, ``None`` for LF; positions [rad];
+    ``motor_torque`` Tm [N·m]. ``diagnostics`` holds run-wide scalars (peak phase current,
+    energy terms, …; see ``kernels.DIAG_FIELDS``).
+    """
+
+    t: np.ndarray
+    current: np.ndarray
+    phase_currents: np.ndarray | None
+    position_command: np.ndarray
+    position: np.ndarray
+    motor_torque: np.ndarray
+    wall_time_s: float
+    fidelity: str
+    manoeuvre: str
+    k: np.ndarray
+    dt: float = 0.0
+    params_hash: str = ""
+    model_version: str = MODEL_VERSION
+    noise_std: float = 0.0
+    seed: int | None = None
+    diagnostics: dict[str, float] = field(default_factory=dict)
+
+    def to_npz(self, path: str | Path) -> None:
+        """Write every field to a ``.npz`` file (``numpy.load`` reads it back)."""
+        data: dict[str, Any] = {
+            "t": self.t, "current": self.current, "position_command": self.position_command,
+            "position": self.position, "motor_torque": self.motor_torque, "k": self.k,
+            "wall_time_s": self.wall_time_s, "fidelity": self.fidelity,
+            "manoeuvre": self.manoeuvre, "dt": self.dt, "params_hash": self.params_hash,
+            "model_version": self.model_version, "noise_std": self.noise_std,
+            "seed": -1 if self.seed is None else self.seed,
+            "diagnostics_names": np.array(list(self.diagnostics)),
+            "diagnostics_values": np.array(list(self.diagnostics.values()), dtype=np.float64),
+        }
+        if self.phase_currents is not None:
+            data["phase_currents"] = self.phase_currents
+        np.savez(path, **data)
+
+
+def _resolve_dt(dt: float | None, fidelity: str, params: EMAParameters, phys: FaultedPhysics,
+                man: Manoeuvre) -> tuple[float, int]:
+    """Validate the step; return (dt, steps per output sample)."""
+    if dt is None:
+        dt = params.dt_hf if fidelity == "hf" else params.dt_lf
+    try:
+        dt = float(dt)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"dt must be a number of seconds, got {dt!r}") from exc
+    limit = (hf.max_dt if fidelity == "hf" else lf.max_dt)(params, phys)
+    limit = min(limit, 0.5 * params.tau_d, man.sample_interval_s)
+    if not math.isfinite(dt) or dt <= 0.0:
+        raise ValueError(f"dt = {dt!r} s: the time step must be finite and in (0, {limit:.3g}] s "
+                         f"for fidelity {fidelity!r}")
+    if dt > limit:
+        raise ValueError(f"dt = {dt!r} s is unstable for fidelity {fidelity!r}: allowed range "
+                         f"(0, {limit:.3g}] s (stability limit for these parameters and k)")
+    ratio = man.sample_interval_s / dt
+    sps = int(round(ratio))
+    if abs(ratio - sps) > 1e-6 * ratio:
+        raise ValueError(f"dt = {dt!r} s must divide the output interval "
+                         f"{man.sample_interval_s!r} s of manoeuvre {man.key!r} into an integer "
+                         f"number of steps")
+    return man.sample_interval_s / sps, sps
+
+
+def _check_fidelity(fidelity: str) -> str:
+    if fidelity not in FIDELITIES:
+        raise ValueError(f"fidelity must be one of {FIDELITIES}, got {fidelity!r}")
+    return fidelity
+
+
+def simulate(k: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "default",
+             params: EMAParameters | None = None, dt: float | None = None,
+             noise_std: float = 0.0, seed: int | None = None) -> SimulationResult:
+    """Simulate the EMA with fault vector ``k`` on a diagnostic manoeuvre.
+
+    ``fidelity`` is ``"hf"`` (spec §3) or ``"lf"`` (spec §4); ``dt`` defaults to
+    ``params.dt_hf`` / ``params.dt_lf``. ``noise_std`` [A] adds seeded Gaussian noise to the
+    measured current(s) after box averaging (``seed`` makes it reproducible).
+    """
+    kk = validate_fault_vector(k)
+    fidelity = _check_fidelity(fidelity)
+    man = get_manoeuvre(manoeuvre)
+    params = default_parameters() if params is None else params
+    if not isinstance(params, EMAParameters):
+        raise ValueError(f"params must be an EMAParameters, got {type(params).__name__}")
+    try:
+        noise = float(noise_std)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"noise_std must be a number >= 0, got {noise_std!r}") from exc
+    if not math.isfinite(noise) or noise < 0.0:
+        raise ValueError(f"noise_std = {noise_std!r} is outside the allowed range [0, +inf) A")
+    phys = physical_parameters(kk, params)
+    step, sps = _resolve_dt(dt, fidelity, params, phys, man)
+    n_out = man.n_samples
+    cmd = command_samples(man, step, n_out * sps)
+    t0 = time.perf_counter()
+    raw = (hf.run if fidelity == "hf" else lf.run)(phys, params, cmd, step, sps, n_out)
+    wall = time.perf_counter() - t0
+    current, phase = raw["current"], raw["phase_currents"]
+    if noise > 0.0:
+        rng = np.random.default_rng(seed)
+        current = add_sensor_noise(current, noise, rng)
+        if phase is not None:
+            phase = add_sensor_noise(phase, noise, rng)
+    diag = {name: float(v) for name, v in zip(kernels.DIAG_FIELDS, raw["diag"])}
+    return SimulationResult(
+        t=man.time_grid(), current=current, phase_currents=phase,
+        position_command=raw["position_command"], position=raw["position"],
+        motor_torque=raw["motor_torque"], wall_time_s=wall, fidelity=fidelity,
+        manoeuvre=man.key, k=kk, dt=step, params_hash=parameter_hash(params),
+        noise_std=noise, seed=seed, diagnostics=diag)
+
+
+def _simulate_item(item: tuple) -> SimulationResult:
+    k, fidelity, manoeuvre, params, dt = item
+    return simulate(k, fidelity=fidelity, manoeuvre=manoeuvre, params=params, dt=dt)
+
+
+def simulate_batch(K: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "default",
+                   params: EMAParameters | None = None, dt: float | None = None,
+                   workers: int | None = None) -> list[SimulationResult]:
+    """Simulate every row of ``K`` (n, 7) on a process pool (``mfdi_core.parallel``).
+
+    Deterministic: result j equals ``simulate(K[j], ...)`` whatever ``workers`` is (every
+    input is validated here, before any process starts).
+    """
+    KK = validate_fault_batch(K)
+    fidelity = _check_fidelity(fidelity)
+    man = get_manoeuvre(manoeuvre)
+    params = default_parameters() if params is None else params
+    for row in KK:  # reject a bad step before starting workers
+        _resolve_dt(dt, fidelity, params, physical_parameters(row, params), man)
+    items = [(row, fidelity, man, params, dt) for row in KK]
+    return map_ordered(_simulate_item, items, workers=workers)
