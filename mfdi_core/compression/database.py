@@ -19,6 +19,7 @@ build resumes from the simulations already done (they are validated, never dropp
 """
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import zipfile
@@ -237,9 +238,10 @@ def build_database(manoeuvre: str = "default", n_samples: int = 100, seed: int =
     Parallel through :func:`map_ordered` in chunks of ``chunk_size`` fault vectors; results do
     not depend on ``workers``. With ``path``: a complete database already at ``path`` with the
     same settings is returned as is; otherwise progress is checkpointed after every round of
-    ``round_size`` simulations in ``<path>.partial.npz`` and reused on the next call, and the
-    final database is written to ``path``. A file at ``path`` built with other settings is an
-    error (never overwritten). ``progress(done, total)`` is called after each round.
+    finished chunk (or round of ``round_size`` simulations, if the executor has no per-result
+    callback) in ``<path>.partial.npz`` and reused on the next call, and the final database is
+    written to ``path``. A file at ``path`` built with other settings is an error (never
+    overwritten). ``progress(done, total)`` is called as simulations finish.
     """
     from mfdi_core.ema.manoeuvre import get_manoeuvre
 
@@ -277,34 +279,56 @@ def build_database(manoeuvre: str = "default", n_samples: int = 100, seed: int =
         Y[:, done] = arrays["Y"][:, done]
 
     todo = np.flatnonzero(~done)
-    if round_size is None:
-        round_size = n_samples if final is None else max(4 * chunk_size * n_workers, 16)
-    for start in range(0, len(todo), round_size):
-        cols = todo[start:start + round_size]
-        chunks = [cols[i:i + chunk_size] for i in range(0, len(cols), chunk_size)]
-        tasks = [(K[c], manoeuvre, fidelity) for c in chunks]
-        outs = map_ordered(_simulate_chunk, tasks, workers=n_workers)
-        bad: list[int] = []
-        for c, out in zip(chunks, outs, strict=True):
-            if out.shape != (len(c), len(x)):
-                raise ValueError(f"simulation of fault vectors {c.tolist()} returned signals of "
-                                 f"shape {out.shape[1:]}, expected ({len(x)},) on the "
-                                 f"{man.key} grid (mismatched lengths)")
-            Y[:, c] = out.T
-            ok = np.isfinite(out).all(axis=1)
-            done[c[ok]] = True
-            bad.extend(int(j) for j in c[~ok])
+    chunks = [todo[i:i + chunk_size] for i in range(0, len(todo), chunk_size)]
+    bad: list[int] = []
+    wrong: list[str] = []
+
+    def checkpoint() -> None:
         if partial is not None:
             _atomic_savez(partial, K=K, Y=np.where(done[None, :], Y, 0.0), done=done,
                           metadata=np.array(json.dumps({**meta, "format": DATABASE_FORMAT
                                                         + "-partial"}, sort_keys=True)))
-        if bad:
-            raise ValueError(f"simulation returned NaN/inf signals for design rows {bad[:10]} "
-                             f"(fault vectors {K[bad[:3]].round(3).tolist()}); the "
-                             f"{int(done.sum())} good simulations are kept"
-                             + (f" in {partial}" if partial is not None else ""))
-        if progress is not None:
-            progress(int(done.sum()), n_samples)
+
+    def handle(c: np.ndarray, out: np.ndarray) -> None:
+        if out.shape != (len(c), len(x)):
+            wrong.append(f"fault vectors {c.tolist()} gave signals of shape {out.shape[1:]}")
+            return
+        Y[:, c] = out.T
+        ok = np.isfinite(out).all(axis=1)
+        done[c[ok]] = True
+        bad.extend(int(j) for j in c[~ok])
+
+    tasks = [(K[c], manoeuvre, fidelity) for c in chunks]
+    if "on_result" in inspect.signature(map_ordered).parameters:
+        # one pool; every finished chunk is stored (and checkpointed) in this process at once
+        def on_result(i: int, out: np.ndarray) -> None:
+            handle(chunks[i], out)
+            checkpoint()
+            if progress is not None:
+                progress(int(done.sum()), n_samples)
+
+        try:
+            map_ordered(_simulate_chunk, tasks, workers=n_workers, on_result=on_result)
+        finally:
+            checkpoint()
+    else:  # pragma: no cover - executor without per-result callbacks: checkpoint per round
+        per_round = max(1, (round_size or 4 * chunk_size * n_workers) // chunk_size)
+        for r0 in range(0, len(tasks), per_round):
+            outs = map_ordered(_simulate_chunk, tasks[r0:r0 + per_round], workers=n_workers)
+            for c, out in zip(chunks[r0:r0 + per_round], outs, strict=True):
+                handle(c, out)
+            checkpoint()
+            if progress is not None:
+                progress(int(done.sum()), n_samples)
+    where = f"; the {int(done.sum())} good simulations are kept" + (
+        f" in {partial}" if partial is not None else "")
+    if wrong:
+        raise ValueError(f"simulation returned signals of the wrong length (expected "
+                         f"({len(x)},) on the {man.key} grid; mismatched lengths): "
+                         + "; ".join(wrong[:3]) + where)
+    if bad:
+        raise ValueError(f"simulation returned NaN/inf signals for design rows {sorted(bad)[:10]} "
+                         f"(fault vectors {K[sorted(bad)[:3]].round(3).tolist()})" + where)
     db = FaultDatabase(K=K, Y=Y, x=x, **meta)
     if final is not None:
         db.save(final)

@@ -42,7 +42,7 @@ import numpy as np
 import scipy.linalg
 
 #: Default cumulative-energy threshold for the rank n_w [A].
-DEFAULT_ENERGY = 0.999
+DEFAULT_ENERGY = 0.95
 
 BASES = ("dmd", "pod")
 DMD_KINDS = ("projected", "exact")
