@@ -49,26 +49,31 @@ FAULT_NAMES: tuple[str, ...] = (
 #: Length of the fault vector.
 N_FAULTS: int = 7
 
-#: Documented signature of each single fault (k_i = 0.5, others 0, default manoeuvre, HF):
-#: ``metric`` is the statistic of I whose change has the documented ``direction`` (+1 grows,
-#: −1 shrinks), ``min_rms_change_a`` the minimum RMS change of I versus nominal [A], measured
-#: and pinned by the tests (see the module docstring of ``tests/core/test_ema.py``).
 FAULT_SIGNATURES: dict[str, dict[str, object]] = {
-    "friction": {"metric": "mean_abs", "direction": +1, "min_rms_change_a": 0.30,
+    # measured (HF, dt 1 µs, commit of MODEL_VERSION ema-1): ΔI_rms 0.88 A, mean|I| 1.91→2.15 A
+    "friction": {"metric": "mean_abs", "direction": +1, "min_rms_change_a": 0.5,
                  "why": "more dry friction torque must be supplied by the motor: mean |I| grows"},
-    "backlash": {"metric": "rms_change", "direction": +1, "min_rms_change_a": 0.05,
+    # measured ΔI_rms 0.17 A (of the order of the HF–LF discrepancy, spec §7)
+    "backlash": {"metric": "rms_change", "direction": +1, "min_rms_change_a": 0.10,
                  "why": "free play delays the output at each reversal: I departs from nominal"},
-    "short_circuit_a": {"metric": "mean_abs", "direction": +1, "min_rms_change_a": 0.20,
+    # measured ΔI_rms 0.72 / 0.85 / 0.79 A, mean|I| 1.91→2.04 A
+    "short_circuit_a": {"metric": "mean_abs", "direction": +1, "min_rms_change_a": 0.4,
                         "why": "k_e of the shorted phase drops: more current per unit torque"},
-    "short_circuit_b": {"metric": "mean_abs", "direction": +1, "min_rms_change_a": 0.20,
+    "short_circuit_b": {"metric": "mean_abs", "direction": +1, "min_rms_change_a": 0.4,
                         "why": "k_e of the shorted phase drops: more current per unit torque"},
-    "short_circuit_c": {"metric": "mean_abs", "direction": +1, "min_rms_change_a": 0.20,
+    "short_circuit_c": {"metric": "mean_abs", "direction": +1, "min_rms_change_a": 0.4,
                         "why": "k_e of the shorted phase drops: more current per unit torque"},
-    "eccentricity": {"metric": "ripple", "direction": +1, "min_rms_change_a": 0.05,
-                     "why": "once-per-revolution modulation of k_j adds ripple to I"},
-    "eccentricity_phase": {"metric": "rms_change", "direction": +1, "min_rms_change_a": 0.02,
-                           "why": "shifts the once-per-revolution ripple (only when k6 > 0)"},
+    # measured ΔI_rms 0.18 A
+    "eccentricity": {"metric": "rms_change", "direction": +1, "min_rms_change_a": 0.10,
+                     "why": "once-per-revolution modulation of k_j changes I along the rotation"},
+    # measured ΔI_rms 0.29 A between k7 = 0 and 0.5 at k6 = 0.5; exactly 0 when k6 = 0
+    "eccentricity_phase": {"metric": "rms_change", "direction": +1, "min_rms_change_a": 0.15,
+                           "why": "moves the once-per-revolution modulation (only when k6 > 0)"},
 }
+"""Per-fault documented signature. ``metric``: ``mean_abs`` — mean |I| over the manoeuvre
+grows (direction +1); ``rms_change`` — I departs from the reference run by at least
+``min_rms_change_a`` RMS (reference: nominal, or k6 = 0.5, k7 = 0 for the phase). Each single
+fault is evaluated at 0.5 (k7 with k6 = 0.5) on the default manoeuvre, HF model."""
 
 
 def _as_float_array(k: object, what: str) -> np.ndarray:
