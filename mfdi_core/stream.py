@@ -138,7 +138,8 @@ def chunk_signal(sim_result_or_arrays: Any, chunk_size: int = 50, *, manoeuvre_i
         if t is None or len(t) < 2:
             raise ValueError("sample_rate_hz not given and no time vector 't' to derive it")
         t = np.asarray(t, dtype=np.float64)
-        sample_rate_hz = float(1.0 / np.median(np.diff(t)))
+        # rounded, so that float noise in t does not make equal rates compare unequal
+        sample_rate_hz = round(float(1.0 / np.median(np.diff(t))), 6)
     rate = float(sample_rate_hz)
     if not (math.isfinite(rate) and rate > 0):
         raise ValueError(f"sample_rate_hz must be finite and > 0, got {sample_rate_hz}")

@@ -17,7 +17,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 
 from mfdi_ros import diagnostics as diag
-from mfdi_ros.node_common import Params, msg_to_chunk, run_node
+from mfdi_ros.node_common import Params, as_array, msg_to_chunk, run_node
 from mfdi_ros.topics import COMPRESSED, COMPRESSED_QOS, STATOR_CURRENTS, STATOR_CURRENTS_QOS
 
 NODE_NAME = "mfdi_compression"
@@ -68,9 +68,9 @@ class CompressionNode(Node):
         self._pub = self.create_publisher(CompressedSignal, COMPRESSED, COMPRESSED_QOS)
         self._sub = self.create_subscription(StatorCurrents, STATOR_CURRENTS, self._on_chunk,
                                              STATOR_CURRENTS_QOS)
-        self._timers = MutuallyExclusiveCallbackGroup()
-        self.create_timer(0.1, self._expire, self._timers)
-        self.updater = diag.Updater(self, hardware_id="mfdi", callback_group=self._timers)
+        self._timer_group = MutuallyExclusiveCallbackGroup()
+        self.create_timer(0.1, self._expire, self._timer_group)
+        self.updater = diag.Updater(self, hardware_id="mfdi", callback_group=self._timer_group)
         self.updater.add("compression", self._diag)
         CompressedSignal()  # warm up
         self.get_logger().info(f"ready: map {self.map.map_id} ({self.map.manoeuvre} at "
@@ -119,8 +119,8 @@ class CompressionNode(Node):
             out.header.stamp.sec, out.header.stamp.nanosec = divmod(int(r.stamp_ns), 10**9)
             out.manoeuvre_id = int(r.manoeuvre_id)
             out.map_id = str(self.map.map_id)
-            out.sample_indices = np.asarray(self.map.sample_indices, dtype=np.uint32)
-            out.values = values
+            out.sample_indices = as_array("I", self.map.sample_indices)
+            out.values = as_array("d", values)
             self._pub.publish(out)
             self.published += 1
             self.last_published = {"manoeuvre_id": r.manoeuvre_id, "samples": r.n_samples,

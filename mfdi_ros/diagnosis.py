@@ -29,7 +29,7 @@ from rclpy.node import Node
 
 from mfdi_ros import diagnostics as diag
 from mfdi_ros.compression import load_map
-from mfdi_ros.node_common import Params, run_node
+from mfdi_ros.node_common import Params, as_array, run_node
 from mfdi_ros.topics import (
     COMPRESSED,
     COMPRESSED_QOS,
@@ -106,7 +106,7 @@ class ServiceModel:
             raise ModelUnavailableError(f"service {self.service_name} absent (no server "
                                         f"discovered within {self.discovery_s:g} s)")
         req = self._req_type()
-        req.k = K.ravel().tolist()
+        req.k = as_array("d", K.ravel())
         req.map_id = self.map_id
         done = threading.Event()
         future = self.client.call_async(req)

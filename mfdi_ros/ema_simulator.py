@@ -141,7 +141,7 @@ class EmaSimulatorNode(Node):
 
     # -- the work --------------------------------------------------------------------------
     def _run(self, mid: int) -> None:
-        from mfdi_core.ema import simulate
+        from mfdi_core.ema import get_manoeuvre, simulate
         from mfdi_core.stream import chunk_signal
 
         p = self.params
@@ -154,6 +154,7 @@ class EmaSimulatorNode(Node):
                            seed=None if seed < 0 else seed + self.count)
             sim_s = time.monotonic() - t0
             chunks = chunk_signal(sim, int(p.value("chunk_size")), manoeuvre_id=mid,
+                                  sample_rate_hz=get_manoeuvre(sim.manoeuvre).output_rate_hz,
                                   start_ns=self.get_clock().now().nanoseconds)
             self._wait_for_subscriber(float(p.value("wait_for_subscriber_s")))
             pub_s = self._publish_paced(chunks, float(p.value("rate_factor")))

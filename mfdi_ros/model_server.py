@@ -17,7 +17,7 @@ from rclpy.node import Node
 
 from mfdi_ros import diagnostics as diag
 from mfdi_ros.compression import load_map
-from mfdi_ros.node_common import Params, run_node
+from mfdi_ros.node_common import Params, as_array, run_node
 from mfdi_ros.topics import MODEL_SERVICE, SERVICE_QOS
 
 NODE_NAME = "mfdi_model_server"
@@ -107,7 +107,7 @@ class ModelServerNode(Node):
         else:
             self.vectors += len(req.k) // 7
             resp.success, resp.message = True, ""
-            resp.values = values
+            resp.values = as_array("d", values)
         return resp
 
     def _diag(self, st: diag.Status) -> None:

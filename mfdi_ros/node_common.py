@@ -10,6 +10,7 @@
 """
 from __future__ import annotations
 
+import array
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -37,6 +38,7 @@ class Params:
         self.node = node
         self._validators: dict[str, Validator] = {}
         self._on_change: dict[str, Callable[[Any], None]] = {}
+        self._declaring: str | None = None
         node.add_on_set_parameters_callback(self._validate)
         node.add_post_set_parameters_callback(self._changed)
 
@@ -73,7 +75,11 @@ class Params:
         self._validators[name] = _all
         if on_change is not None:
             self._on_change[name] = on_change
-        return self.node.declare_parameter(name, default, desc).value
+        self._declaring = name  # on_change fires for later changes only
+        try:
+            return self.node.declare_parameter(name, default, desc).value
+        finally:
+            self._declaring = None
 
     def value(self, name: str) -> Any:
         return self.node.get_parameter(name).value
@@ -94,8 +100,20 @@ class Params:
     def _changed(self, params: list) -> None:
         for p in params:
             cb = self._on_change.get(p.name)
-            if cb is not None:
+            if cb is not None and p.name != self._declaring:
                 cb(p.value)
+
+
+_NP_TYPES = {"f": np.float32, "d": np.float64, "I": np.uint32}
+
+
+def as_array(typecode: str, values: Any) -> array.array:
+    """``values`` as an ``array.array`` (what rclpy stores in numeric array fields; it passes
+    ``ROS_PYTHON_CHECK_FIELDS`` where a numpy array does not): ``f`` float32, ``d`` float64,
+    ``I`` uint32."""
+    out = array.array(typecode)
+    out.frombytes(np.ascontiguousarray(values, dtype=_NP_TYPES[typecode]).tobytes())
+    return out
 
 
 def chunk_to_msg(chunk: Chunk, msg_type: type | None = None) -> Any:
@@ -110,7 +128,7 @@ def chunk_to_msg(chunk: Chunk, msg_type: type | None = None) -> Any:
     msg.manoeuvre = str(chunk.manoeuvre)
     msg.total_samples = int(chunk.total_samples)
     for name, arr in chunk.arrays().items():
-        setattr(msg, name, np.ascontiguousarray(arr, dtype=np.float32))
+        setattr(msg, name, as_array("f", arr))
     return msg
 
 
