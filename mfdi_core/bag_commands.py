@@ -58,7 +58,8 @@ def bag_manoeuvres(path: str | Path, topic: str = bagio.STATOR_CURRENTS_TOPIC) -
     """Reassemble the manoeuvres of a bag (raises :class:`bagio.BagError` for an unusable bag)."""
     read = bagio.read_stator_chunks(path, topic)
     out = BagManoeuvres(problems=list(read.problems), n_chunks=len(read.chunks))
-    asm = ManoeuvreAssembler(timeout_s=1e12, max_pending=1 << 20)
+    asm = ManoeuvreAssembler(timeout_s=1e12, max_pending=1 << 20,
+                             resolve_total=_catalogue_total)
     rejected: dict[int, list[str]] = {}
     keys: dict[int, str] = {}
     for chunk in read.chunks:
@@ -143,8 +144,9 @@ def bag_info(path: str | Path) -> dict[str, Any]:
     return info
 
 
-def print_info(info: dict[str, Any], out: TextIO = sys.stdout) -> None:
+def print_info(info: dict[str, Any], out: TextIO | None = None) -> None:
     """Human-readable form of :func:`bag_info`."""
+    out = sys.stdout if out is None else out
     size = sum(f["bytes"] for f in info["files"])
     w = out.write
     w(f"bag:        {info['path']}\n")
@@ -215,18 +217,20 @@ def add_from_csv_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def default_manoeuvre_key() -> str:
-    """Key of the default diagnostic manoeuvre (from the EMA model), e.g. ``default@1``."""
-    try:
-        from mfdi_core.ema import manoeuvre as man  # type: ignore[attr-defined]
+    """Key of the default diagnostic manoeuvre of the EMA model, e.g. ``default@1``."""
+    from mfdi_core.ema.manoeuvre import get_manoeuvre
 
-        for name in ("default_manoeuvre", "get_manoeuvre"):
-            fn = getattr(man, name, None)
-            if fn is not None:
-                return str(getattr(fn() if name == "default_manoeuvre" else fn("default"),
-                                   "key"))
-    except (ImportError, AttributeError, KeyError, TypeError, ValueError):
-        pass
-    return "default@1"
+    return get_manoeuvre("default").key
+
+
+def _catalogue_total(key: str, sample_rate_hz: float) -> int | None:
+    """Samples of manoeuvre ``key`` at ``sample_rate_hz`` (for chunks with total_samples 0)."""
+    from mfdi_core.ema.manoeuvre import get_manoeuvre
+
+    man = get_manoeuvre(key)
+    if abs(man.output_rate_hz - sample_rate_hz) > 1e-9 * sample_rate_hz:
+        return None
+    return man.n_samples
 
 
 def run_from_csv(args: argparse.Namespace) -> int:
@@ -313,7 +317,8 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: int | Non
     return out
 
 
-def _print_diagnosis(diag: BagDiagnosis, out: TextIO = sys.stdout) -> None:
+def _print_diagnosis(diag: BagDiagnosis, out: TextIO | None = None) -> None:
+    out = sys.stdout if out is None else out
     w = out.write
     w(f"bag {diag.bag}: {len(diag.results)} manoeuvre(s) diagnosed, {len(diag.rejected)} "
       "rejected\n")
@@ -323,7 +328,7 @@ def _print_diagnosis(diag: BagDiagnosis, out: TextIO = sys.stdout) -> None:
         w(f"manoeuvre {r['manoeuvre_id']} ({r['manoeuvre']}): method {r.get('method')}, "
           f"discrepancy {float(r.get('discrepancy', float('nan'))):.4g}, evaluations "
           f"{r.get('evaluations')}, elapsed {float(r.get('elapsed_s', 0.0)):.2f} s\n")
-        for name, value in zip(names, k):
+        for name, value in zip(names, k, strict=False):
             w(f"    {name:<20} {float(value):.3f}\n")
     for b in diag.rejected:
         w(f"manoeuvre {b.manoeuvre_id} ({b.manoeuvre or 'no key'}): REJECTED: {b.reason}\n")

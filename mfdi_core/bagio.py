@@ -31,8 +31,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rosbags.interfaces import (Connection, ConnectionExtRosbag2, MessageDefinitionFormat, Qos,
-                                QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime)
+from rosbags.interfaces import (
+    Connection,
+    ConnectionExtRosbag2,
+    MessageDefinitionFormat,
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
@@ -543,12 +552,12 @@ def read_stator_chunks(path: str | os.PathLike[str], topic: str = STATOR_CURRENT
         if info is None:
             have = ", ".join(sorted(infos)) or "none"
             raise BagError(f"{bag.path}: no {topic} topic in the bag (topics: {have})")
-        if info.msgtype != STATOR_CURRENTS_TYPE:
-            raise BagError(f"{bag.path}: topic {topic} has type {info.msgtype}, expected "
-                           f"{STATOR_CURRENTS_TYPE}")
         reason = bag.undecodable_reason(info.msgtype)
         if reason is not None:
             raise BagError(f"{bag.path}: topic {topic} ({info.msgtype}): {reason}")
+        if info.msgtype != STATOR_CURRENTS_TYPE:
+            raise BagError(f"{bag.path}: topic {topic} has type {info.msgtype}, expected "
+                           f"{STATOR_CURRENTS_TYPE}")
         for index, (conn, _t, data) in enumerate(bag.raw_messages([topic])):
             try:
                 out.chunks.append(chunk_from_message(bag.decode(conn, data)))

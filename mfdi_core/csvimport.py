@@ -175,7 +175,8 @@ def read_csv(path: str | os.PathLike[str], sample_rate_hz: float,
                            f"{mids[i]:g}")
         change = np.flatnonzero(np.diff(mids) != 0) + 1
         bounds = [0, *change.tolist(), len(t)]
-        groups = [(int(mids[a]), np.arange(a, b)) for a, b in zip(bounds[:-1], bounds[1:])]
+        groups = [(int(mids[a]), np.arange(a, b))
+                  for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
         seen: set[int] = set()
         for mid, idx in groups:
             if mid in seen:

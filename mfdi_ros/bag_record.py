@@ -26,24 +26,30 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
-                                QosTime)
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 
 from mfdi_core import bagio
-from mfdi_ros import topics as T
+from mfdi_ros import topics as topic_table
 from mfdi_ros.bag_replay import message_class
 
 NODE_NAME = "mfdi_bag_record"
 
 #: Topics recorded when none are named: the mfdi graph.
-DEFAULT_TOPICS: tuple[str, ...] = (T.STATOR_CURRENTS, T.COMPRESSED, T.FAULT_ESTIMATE,
-                                   T.DIAGNOSTICS)
+DEFAULT_TOPICS: tuple[str, ...] = (topic_table.STATOR_CURRENTS, topic_table.COMPRESSED,
+                                   topic_table.FAULT_ESTIMATE, topic_table.DIAGNOSTICS)
 #: Known types and subscription QoS of the mfdi topics (subscribed before publishers appear).
 KNOWN_TOPICS: dict[str, tuple[str, QoSProfile]] = {
-    T.STATOR_CURRENTS: ("mfdi_msgs/msg/StatorCurrents", T.STATOR_CURRENTS_QOS),
-    T.COMPRESSED: ("mfdi_msgs/msg/CompressedSignal", T.COMPRESSED_QOS),
-    T.FAULT_ESTIMATE: ("mfdi_msgs/msg/FaultEstimate", T.FAULT_ESTIMATE_QOS),
-    T.DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", T.DIAGNOSTICS_QOS),
+    topic_table.STATOR_CURRENTS: ("mfdi_msgs/msg/StatorCurrents", topic_table.STATOR_CURRENTS_QOS),
+    topic_table.COMPRESSED: ("mfdi_msgs/msg/CompressedSignal", topic_table.COMPRESSED_QOS),
+    topic_table.FAULT_ESTIMATE: ("mfdi_msgs/msg/FaultEstimate", topic_table.FAULT_ESTIMATE_QOS),
+    topic_table.DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", topic_table.DIAGNOSTICS_QOS),
 }
 #: Never recorded by ``--all``.
 EXCLUDED_FROM_ALL: frozenset[str] = frozenset({"/parameter_events", "/rosout"})

@@ -33,17 +33,17 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from mfdi_core import bagio
-from mfdi_ros import topics as T
+from mfdi_ros import topics as topic_table
 
 NODE_NAME = "mfdi_bag_replay"
 CLOCK_PERIOD_S = 0.025  # 40 Hz, like ``ros2 bag play --clock``
 DEFAULT_DEPTH = 100
 
 _KNOWN_QOS: dict[str, QoSProfile] = {
-    T.STATOR_CURRENTS: T.STATOR_CURRENTS_QOS,
-    T.COMPRESSED: T.COMPRESSED_QOS,
-    T.FAULT_ESTIMATE: T.FAULT_ESTIMATE_QOS,
-    T.DIAGNOSTICS: T.DIAGNOSTICS_QOS,
+    topic_table.STATOR_CURRENTS: topic_table.STATOR_CURRENTS_QOS,
+    topic_table.COMPRESSED: topic_table.COMPRESSED_QOS,
+    topic_table.FAULT_ESTIMATE: topic_table.FAULT_ESTIMATE_QOS,
+    topic_table.DIAGNOSTICS: topic_table.DIAGNOSTICS_QOS,
 }
 
 
@@ -217,7 +217,8 @@ class BagReplayNode(Node):
             self.stats.published += 1
             self.stats.bag_span_s = (t_ns - t0) / 1e9
 
-    def _wait_acked(self, timeout_s: float = 5.0) -> None:
+    def _wait_acked(self, timeout_s: float = 4.0) -> None:
+        """Wait until reliable messages are acknowledged (Fast DDS: up to one heartbeat, ~3 s)."""
         for pub in self._pubs.values():
             if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
                 try:
