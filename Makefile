@@ -54,6 +54,11 @@ test: setup
 lint: setup
 	$(BIN)/ruff check .
 
+# The README's main command: start the graph with an injected incipient fault, run one manoeuvre,
+# print injected vs identified k, save results/demo_summary.png (see mfdi_ros/demo.py).
+demo: setup
+	$(BIN)/python scripts/demo.py
+
 benchmarks: setup
 	@for b in benchmarks/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 

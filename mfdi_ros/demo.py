@@ -1,0 +1,305 @@
+"""The end-to-end demo behind ``make demo`` / ``mfdi demo``.
+
+Starts the onboard graph (``config/graph.yaml``, one process per node, on a reserved ROS
+domain limited to localhost) with an injected incipient fault, triggers one diagnostic
+manoeuvre on the simulator, waits for the ``FaultEstimate`` and the ``/diagnostics`` fault-mode
+statuses, prints injected vs identified fault vectors side by side with e(k_i), δ*, model
+evaluations and wall times, saves a summary PNG (and JSON), stops the graph and exits 0.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mfdi_ros import launcher as launch_mod
+from mfdi_ros.launch_commands import parse_fault
+
+SIM, DIAG, COMP = "mfdi_ema_simulator", "mfdi_diagnosis", "mfdi_compression"
+
+
+class _Probe:
+    """In-process observer of the graph (a second rclpy context on the demo's domain)."""
+
+    def __init__(self, did: int) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from mfdi_msgs.msg import CompressedSignal, FaultEstimate, StatorCurrents
+        from rclpy.executors import SingleThreadedExecutor
+        from std_srvs.srv import Trigger
+
+        from mfdi_core.stream import ManoeuvreAssembler
+        from mfdi_ros.node_common import msg_to_chunk
+        from mfdi_ros.topics import (
+            COMPRESSED,
+            COMPRESSED_QOS,
+            DIAGNOSTICS,
+            DIAGNOSTICS_QOS,
+            FAULT_ESTIMATE,
+            FAULT_ESTIMATE_QOS,
+            STATOR_CURRENTS,
+            STATOR_CURRENTS_QOS,
+        )
+
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=did)
+        self.node = rclpy.create_node("mfdi_demo_probe", context=self.ctx)
+        self.estimates: list[Any] = []
+        self.compressed: list[Any] = []
+        self.status: dict[str, Any] = {}
+        self.manoeuvres: list[Any] = []
+        self.times: dict[str, float] = {}
+        self._asm = ManoeuvreAssembler(timeout_s=5.0)
+        self._to_chunk = msg_to_chunk
+
+        def on_chunk(msg: Any) -> None:
+            self.times.setdefault("first_chunk", time.monotonic())
+            self.times["last_chunk"] = time.monotonic()
+            try:
+                self.manoeuvres += self._asm.add(self._to_chunk(msg))
+            except ValueError:
+                pass
+
+        def on_compressed(msg: Any) -> None:
+            self.times.setdefault("compressed", time.monotonic())
+            self.compressed.append(msg)
+
+        def on_estimate(msg: Any) -> None:
+            self.times.setdefault("estimate", time.monotonic())
+            self.estimates.append(msg)
+
+        def on_diag(msg: Any) -> None:
+            for st in msg.status:
+                self.status[st.name] = st
+
+        n = self.node
+        n.create_subscription(StatorCurrents, STATOR_CURRENTS, on_chunk, STATOR_CURRENTS_QOS)
+        n.create_subscription(CompressedSignal, COMPRESSED, on_compressed, COMPRESSED_QOS)
+        n.create_subscription(FaultEstimate, FAULT_ESTIMATE, on_estimate, FAULT_ESTIMATE_QOS)
+        n.create_subscription(DiagnosticArray, DIAGNOSTICS, on_diag, DIAGNOSTICS_QOS)
+        self.trigger = n.create_client(Trigger, f"/{SIM}/run_manoeuvre")
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(n)
+        self._spin = threading.Thread(target=self.ex.spin, daemon=True)
+        self._spin.start()
+
+    def level(self, name: str) -> bytes | None:
+        st = self.status.get(name)
+        return None if st is None else st.level
+
+    def close(self) -> None:
+        import rclpy
+
+        self.ex.shutdown()
+        self._spin.join(timeout=2)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def _wait(cond: Any, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+        time.sleep(0.05)
+
+
+def _table(names: list[str], k_true: np.ndarray, k_hat: np.ndarray,
+           levels: list[str]) -> list[str]:
+    rows = [f"  {'fault mode':<20}{'injected':>9}{'identified':>12}{'|error|':>9}"
+            f"{'e(k_i) %':>10}  /diagnostics"]
+    for name, t, h, lvl in zip(names, k_true, k_hat, levels, strict=True):
+        rel = f"{abs(h - t) / t * 100:8.1f}" if t > 0 else "     n/a"
+        rows.append(f"  {name:<20}{t:9.3f}{h:12.3f}{abs(h - t):9.3f}  {rel}  {lvl}")
+    return rows
+
+
+def _plot(path: Path, probe: _Probe, est: Any, k_true: np.ndarray, levels: list[str],
+          warn: list[float], title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 4.6))
+    m = probe.manoeuvres[-1] if probe.manoeuvres else None
+    if m is not None:
+        t = (np.arange(m.n_samples) + 0.5) / m.sample_rate_hz
+        ax1.plot(t, m.equivalent_current, lw=0.8, color="tab:blue",
+                 label="measured I (StatorCurrents)")
+        if probe.compressed:
+            c = probe.compressed[-1]
+            idx = np.asarray(c.sample_indices, dtype=int)
+            ax1.plot(t[idx], np.asarray(c.values), "o", ms=4, color="tab:red",
+                     label=f"informative samples x̂ ({idx.size})")
+        ax1.set_xlabel("t [s]")
+        ax1.set_ylabel("equivalent current I [A]")
+        ax1.legend(loc="best", fontsize=8)
+    ax1.set_title("diagnostic manoeuvre and its compression")
+    names = list(est.names)
+    x = np.arange(len(names))
+    ax2.bar(x - 0.2, k_true, 0.4, label="injected k", color="tab:gray")
+    colors = {"OK": "tab:green", "WARN": "tab:orange", "ERROR": "tab:red"}
+    ax2.bar(x + 0.2, np.asarray(est.k), 0.4, label="identified k",
+            color=[colors.get(lv, "tab:blue") for lv in levels])
+    for i, w in enumerate(warn):
+        if w <= 1:
+            ax2.plot([i - 0.45, i + 0.45], [w, w], "--", color="tab:orange", lw=0.8)
+    ax2.set_xticks(x, [n.replace("_", "\n") for n in names], fontsize=7)
+    ax2.set_ylim(0, 1)
+    ax2.set_ylabel("k")
+    ax2.legend(fontsize=8)
+    ax2.set_title("fault vector (bar colour = /diagnostics level; dashed = WARN)")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_demo(fault: list[float], method: str | None = None, budget: float | None = None,
+             noise: float | None = None, timeout_s: float = 170.0,
+             png: str = "results/demo_summary.png", json_path: str = "results/demo_summary.json",
+             graph_path: str | None = None, out: Any = sys.stdout) -> int:
+    """Run the demo; return the exit code (0 = estimate received and reported)."""
+    from domain_coordinator import domain_id
+
+    from mfdi_ros import diagnostics as diag
+
+    t_start = time.monotonic()
+    k_true = np.asarray(fault, dtype=float)
+    graph = launch_mod.load_graph(graph_path)
+    graph.set_parameter(SIM, "fault", [float(v) for v in k_true])
+    graph.set_parameter(SIM, "period_s", 0.0)
+    if noise is not None:
+        graph.set_parameter(SIM, "noise_std", float(noise))
+    if method is not None:
+        graph.set_parameter(DIAG, "method", method)
+    if budget is not None:
+        graph.set_parameter(DIAG, "budget", float(budget))
+
+    def say(text: str) -> None:
+        print(text, file=out, flush=True)
+
+    with domain_id() as did:
+        env = dict(os.environ, ROS_DOMAIN_ID=str(did), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                   PYTHONUNBUFFERED="1")
+        env.pop("ROS_LOCALHOST_ONLY", None)
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        say(f"mfdi demo: injected fault k = {k_true.round(3).tolist()}  (ROS domain {did}, "
+            "localhost only)")
+        la = launch_mod.Launcher(graph, env=env, output=out)
+        probe = None
+        code = 1
+        try:
+            la.start()
+            probe = _Probe(int(did))
+            hf, lf = f"{DIAG}: model_service_hf", f"{DIAG}: model_service_lf"
+            _wait(lambda: probe.level(hf) == diag.OK and probe.level(lf) == diag.OK
+                  and probe.trigger.service_is_ready() and la.alive() == list(la.procs),
+                  min(90.0, timeout_s), "the graph to come up (model services reachable)")
+            t_ready = time.monotonic()
+            say(f"[demo] graph up in {t_ready - t_start:.1f} s; triggering one manoeuvre")
+            from std_srvs.srv import Trigger
+
+            fut = probe.trigger.call_async(Trigger.Request())
+            _wait(fut.done, 30, "the simulator to accept the manoeuvre")
+            if not fut.result().success:
+                raise RuntimeError(f"simulator refused: {fut.result().message}")
+            mid = int(fut.result().message.split("=")[1])
+            t_trigger = time.monotonic()
+            remaining = timeout_s - (t_trigger - t_start)
+            _wait(lambda: any(e.manoeuvre_id == mid for e in probe.estimates)
+                  or la.alive() != list(la.procs), remaining, "the FaultEstimate")
+            if la.alive() != list(la.procs):
+                raise RuntimeError("a node of the graph died")
+            est = [e for e in probe.estimates if e.manoeuvre_id == mid][-1]
+            names = list(est.names)
+            _wait(lambda: all(probe.status.get(f"mfdi: {n}") is not None and
+                              probe.status[f"mfdi: {n}"].values and
+                              any(kv.key == "manoeuvre_id" and kv.value == str(mid)
+                                  for kv in probe.status[f"mfdi: {n}"].values)
+                              for n in names), 10, "the /diagnostics fault-mode statuses")
+            t_done = time.monotonic()
+            levels = [diag.level_name(probe.status[f"mfdi: {n}"].level) for n in names]
+            k_hat = np.asarray(est.k, dtype=float)
+            health = probe.status.get(f"{DIAG}: health")
+            tm = probe.times
+            lines = ["", "=" * 78, f"mfdi demo — manoeuvre {mid}, method {est.method}", "=" * 78]
+            lines += _table(names, k_true, k_hat, levels)
+            ev = list(est.evaluations)
+            ev_txt = ", ".join(f"{f}={v}" for f, v in zip(("LF", "HF"), ev, strict=False))
+            lines += [
+                "",
+                f"  delta* (discrepancy at k)  {est.discrepancy:.4g}",
+                f"  model evaluations          {ev_txt}  (converged: {est.converged})",
+                f"  time in model services     {est.model_cost_s:.2f} s",
+                f"  diagnosis wall time        {est.elapsed_s:.2f} s",
+                f"  simulate + stream (HF, real time)  "
+                f"{tm.get('last_chunk', t_trigger) - t_trigger:.2f} s",
+                f"  trigger -> FaultEstimate   {tm.get('estimate', t_done) - t_trigger:.2f} s",
+                f"  graph start-up             {t_ready - t_start:.2f} s",
+                f"  diagnosis health           {diag.level_name(health.level)}: "
+                f"{health.message}" if health is not None else "",
+            ]
+            summary = {
+                "manoeuvre_id": mid, "names": names, "injected": k_true.tolist(),
+                "identified": k_hat.tolist(), "abs_error": np.abs(k_hat - k_true).tolist(),
+                "e_percent": [abs(h - t) / t * 100 if t > 0 else None
+                              for t, h in zip(k_true, k_hat, strict=True)],
+                "levels": levels, "discrepancy": est.discrepancy, "method": est.method,
+                "evaluations": ev, "converged": est.converged,
+                "model_cost_s": est.model_cost_s, "elapsed_s": est.elapsed_s,
+                "trigger_to_estimate_s": tm.get("estimate", t_done) - t_trigger,
+                "graph_startup_s": t_ready - t_start,
+            }
+            warn = [float(v) for v in graph.node(DIAG).parameters.get(
+                "thresholds.warn", [0.1] * 6 + [2.0])]
+            title = (f"mfdi demo: injected {k_true.round(2).tolist()} | {est.method}, "
+                     f"δ*={est.discrepancy:.3g}, evaluations {ev_txt}, "
+                     f"diagnosis {est.elapsed_s:.1f} s")
+            _plot(Path(png), probe, est, k_true, levels, warn, title)
+            Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+            Path(json_path).write_text(json.dumps(summary, indent=2))
+            lines += [f"  summary figure             {png}", f"  summary JSON               "
+                      f"{json_path}", "=" * 78, ""]
+            say("\n".join(lines))
+            code = 0
+        except (TimeoutError, RuntimeError) as exc:
+            say(f"[demo] FAILED: {exc}")
+            code = 1
+        finally:
+            if probe is not None:
+                probe.close()
+            codes = la.stop()
+            say("[demo] graph stopped (exit codes: "
+                + ", ".join(f"{n}={c}" for n, c in codes.items())
+                + f"); total {time.monotonic() - t_start:.1f} s")
+    return code
+
+
+def main_from_args(args: argparse.Namespace) -> int:
+    return run_demo(parse_fault(args.fault), method=args.method, budget=args.budget,
+                    noise=args.noise, timeout_s=args.timeout, png=args.png,
+                    json_path=args.json)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from mfdi_ros.launch_commands import register
+
+    ap = argparse.ArgumentParser(prog="demo")
+    sub = ap.add_subparsers(dest="command")
+    register(sub)
+    return main_from_args(ap.parse_args(["demo", *(argv if argv is not None
+                                                   else sys.argv[1:])]))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
