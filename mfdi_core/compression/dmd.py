@@ -41,7 +41,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-#: Default cumulative-energy threshold for the rank n_w [A].
+#: Default cumulative-energy threshold for the rank n_w [A]: the paper gives no value; 0.95 keeps
+#: the coherent fault modes of the HF current and drops the switching-ripple tail (see encoder).
 DEFAULT_ENERGY = 0.95
 
 BASES = ("dmd", "pod")

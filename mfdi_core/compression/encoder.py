@@ -15,6 +15,12 @@ Selectors (``selector=``):
 
 Project choices [A] (spec ``compression.md``; recorded in the map and pinned by tests):
 
+* **Sizes**: ``n_points = 40`` samples (of 1200 for ``default@1``: compression 30×) and the
+  energy threshold ``0.95`` for ``n_w`` (:data:`~mfdi_core.compression.dmd.DEFAULT_ENERGY`). On
+  the HF database of the ``ema-1`` model the centred spectrum gives ``n_w = 4``; thresholds
+  ≥ 0.999 keep the incoherent tail (PWM ripple) and ``n_w`` approaches ``n_s``, which defeats
+  the paper's ``n_w ≪ n_s``.
+
 * **Scaling of x against the modes**: every column of ``T`` is standardised,
   ``x̃ = (x − mean x)/std x`` and ``ṽ_l = (v_l − mean v_l)/std v_l``, and ``x̃`` is weighted by
   ``α`` (default 1: time is one feature among ``n_w + 1``). Unscaled, the time coordinate swamps
@@ -195,7 +201,8 @@ class EncodingMap:
     @property
     def x_hat(self) -> np.ndarray:
         """Times (s since the start of the manoeuvre) of the retained samples."""
-        return self._arrays["x_hat"].copy() if self._definition is not None else self._fitted()
+        self._fitted()
+        return self._arrays["x_hat"].copy()
 
     @property
     def definition(self) -> dict[str, Any]:
