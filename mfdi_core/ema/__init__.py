@@ -9,12 +9,22 @@ Public API (other rooms code against these names):
 
 Spec: ``shared/spec/ema_models.md`` (§1 fault mapping and §2 parameters are a contract).
 """
-from mfdi_core.ema.faults import (FAULT_NAMES, N_FAULTS, physical_parameters,
-                                  validate_fault_batch, validate_fault_vector)
+from mfdi_core.ema.faults import (
+                                  FAULT_NAMES,
+                                  N_FAULTS,
+                                  physical_parameters,
+                                  validate_fault_batch,
+                                  validate_fault_vector,
+)
 from mfdi_core.ema.manoeuvre import Manoeuvre, get_manoeuvre, list_manoeuvres
 from mfdi_core.ema.params import EMAParameters, default_parameters, parameter_hash
-from mfdi_core.ema.simulation import (FIDELITIES, MODEL_VERSION, SimulationResult, simulate,
-                                      simulate_batch)
+from mfdi_core.ema.simulation import (
+                                  FIDELITIES,
+                                  MODEL_VERSION,
+                                  SimulationResult,
+                                  simulate,
+                                  simulate_batch,
+)
 
 __all__ = [
     "FAULT_NAMES", "N_FAULTS", "FIDELITIES", "MODEL_VERSION", "EMAParameters", "Manoeuvre",

@@ -136,7 +136,7 @@ class FaultedPhysics:
     """
 
     r: np.ndarray        #: phase resistance R_j [Ω] = R0 (1 − N_j)  [R]
-    l: np.ndarray        #: phase inductance L_j [H] = L0 (1 − N_j)²  [R]
+    ind: np.ndarray      #: phase inductance L_j [H] = L0 (1 − N_j)²  [R]
     ke: np.ndarray       #: flat-top coupling k_e,j [V·s/rad] = k_e0 (1 − N_j)  [R]
     zeta: float          #: eccentricity ζ = ζmax k6 [-]  [A]
     phi: float           #: eccentricity phase φ = 2π k7 [rad]  [A]
@@ -146,7 +146,7 @@ class FaultedPhysics:
 
     def as_vector(self) -> np.ndarray:
         """Flat float64 vector in the order the compiled kernels read (see kernels.py)."""
-        return np.concatenate([self.r, self.l, self.ke,
+        return np.concatenate([self.r, self.ind, self.ke,
                                [self.zeta, self.phi, self.fs, self.fd, self.backlash]])
 
 
@@ -162,7 +162,7 @@ def physical_parameters(k: object, params: EMAParameters) -> FaultedPhysics:
     friction_factor = 1.0 + params.friction_gain * kk[0]        # 1 + a_f k1
     return FaultedPhysics(
         r=params.r0 * turns,
-        l=params.l0 * turns * turns,
+        ind=params.l0 * turns * turns,
         ke=params.ke0 * turns,
         zeta=float(params.ecc_max * kk[5]),
         phi=float(2.0 * math.pi * kk[6]),

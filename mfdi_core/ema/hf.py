@@ -17,7 +17,7 @@ from mfdi_core.ema.params import EMAParameters
 
 def min_series_inductance(phys: FaultedPhysics) -> float:
     """Smallest inductance of two phases in series, min over pairs (L_p + L_q) [H]."""
-    lj = np.asarray(phys.l, dtype=np.float64)
+    lj = np.asarray(phys.ind, dtype=np.float64)
     return float(min(lj[0] + lj[1], lj[1] + lj[2], lj[0] + lj[2]))
 
 

@@ -10,8 +10,12 @@ from typing import Any
 import numpy as np
 
 from mfdi_core.ema import hf, kernels, lf
-from mfdi_core.ema.faults import (FaultedPhysics, physical_parameters, validate_fault_batch,
-                                  validate_fault_vector)
+from mfdi_core.ema.faults import (
+    FaultedPhysics,
+    physical_parameters,
+    validate_fault_batch,
+    validate_fault_vector,
+)
 from mfdi_core.ema.manoeuvre import Manoeuvre, command_samples, get_manoeuvre
 from mfdi_core.ema.params import EMAParameters, default_parameters, parameter_hash
 from mfdi_core.ema.signal import add_sensor_noise
@@ -133,7 +137,7 @@ def simulate(k: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "defa
         current = add_sensor_noise(current, noise, rng)
         if phase is not None:
             phase = add_sensor_noise(phase, noise, rng)
-    diag = {name: float(v) for name, v in zip(kernels.DIAG_FIELDS, raw["diag"])}
+    diag = {name: float(v) for name, v in zip(kernels.DIAG_FIELDS, raw["diag"], strict=True)}
     return SimulationResult(
         t=man.time_grid(), current=current, phase_currents=phase,
         position_command=raw["position_command"], position=raw["position"],
