@@ -56,10 +56,8 @@ def main(argv: list[str] | None = None) -> int:
         res = simulate_batch(K, fidelity="hf", workers=workers)
         wall = time.perf_counter() - t0
         assert len(res) == args.batch
-        steady = (args.batch - 2) / max(wall - small, 1e-9)
         batch[str(workers)] = {"wall_s": round(wall, 3),
                                "hf_sims_per_s": round(args.batch / wall, 2),
-                               "hf_sims_per_s_excluding_startup": round(steady, 2),
                                "startup_plus_2_runs_s": round(small, 3)}
     out = {
         "model_version": MODEL_VERSION,
