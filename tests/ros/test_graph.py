@@ -1,0 +1,214 @@
+"""Multi-process tests of the onboard graph, started with the project launcher.
+
+* end to end: simulator (k1 = 0.3) → compression → diagnosis (with two HF model servers) →
+  FaultEstimate within a bounded time, friction within 0.05, the others near nominal,
+  ``/diagnostics`` friction WARN/ERROR and the others OK; then a fault_monitor process started
+  after the estimate still receives it (transient-local).
+* a model_server killed mid-diagnosis and restarted: the diagnosis node keeps running and uses
+  it again, without a restart.
+"""
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from mfdi_msgs.msg import CompressedSignal, FaultEstimate
+from rclpy.executors import SingleThreadedExecutor
+from std_srvs.srv import Trigger
+
+from mfdi_ros import diagnostics as diag
+from mfdi_ros import launcher
+from mfdi_ros.node_common import as_array
+from mfdi_ros.testing import Collector, wait_until
+from mfdi_ros.topics import (
+    COMPRESSED,
+    COMPRESSED_QOS,
+    DIAGNOSTICS,
+    DIAGNOSTICS_QOS,
+    FAULT_ESTIMATE,
+    FAULT_ESTIMATE_QOS,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+K_TRUE = [0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+#: Time allowed from the trigger to the FaultEstimate (the bound the issue asks for).
+ESTIMATE_WITHIN_S = 150.0
+
+
+class Probe:
+    def __init__(self, ctx):
+        import rclpy
+
+        self.node = rclpy.create_node("graph_probe", context=ctx)
+        self.est, self.diag = Collector(), Collector()
+        self.node.create_subscription(FaultEstimate, FAULT_ESTIMATE, self.est,
+                                      FAULT_ESTIMATE_QOS)
+        self.node.create_subscription(DiagnosticArray, DIAGNOSTICS, self.diag, DIAGNOSTICS_QOS)
+        self.pub = self.node.create_publisher(CompressedSignal, COMPRESSED, COMPRESSED_QOS)
+        self.trigger = self.node.create_client(Trigger, "/mfdi_ema_simulator/run_manoeuvre")
+        self.ex = SingleThreadedExecutor(context=ctx)
+        self.ex.add_node(self.node)
+        self.thread = threading.Thread(target=self.ex.spin, daemon=True)
+        self.thread.start()
+
+    def status(self, name):
+        for arr in reversed(self.diag.msgs):
+            for st in arr.status:
+                if st.name == name:
+                    return st
+        return None
+
+    def level(self, name):
+        st = self.status(name)
+        return None if st is None else st.level
+
+    def value(self, name, key):
+        st = self.status(name)
+        return None if st is None else {kv.key: kv.value for kv in st.values}.get(key)
+
+    def close(self):
+        self.ex.shutdown()
+        self.thread.join(timeout=5)
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def probe(peer_context):
+    p = Probe(peer_context)
+    yield p
+    p.close()
+
+
+def _graph(**overrides) -> launcher.GraphSpec:
+    g = launcher.load_graph(REPO / "config" / "graph.yaml")
+    for (node, param), value in overrides.items():
+        g.set_parameter(node, param, value)
+    return g
+
+
+def test_end_to_end_friction_fault(ros_env, probe):
+    g = _graph(**{("mfdi_ema_simulator", "fault"): K_TRUE,
+                  ("mfdi_ema_simulator", "noise_std"): 0.0})
+    # a second HF model server: two instances of one fidelity serve the diagnosis
+    g.nodes.insert(2, launcher.NodeSpec("mfdi_model_hf_2", "model_server", {"fidelity": "hf"}))
+    mon = [n for n in g.nodes if n.executable == "fault_monitor"][0]
+    g.nodes.remove(mon)  # started late, below
+    lines: list[tuple[str, str]] = []
+    la = launcher.Launcher(g, env=ros_env, output=None)
+    la.on_line.append(lambda n, s: lines.append((n, s)))
+    la.start()
+    try:
+        assert wait_until(lambda: probe.trigger.service_is_ready()
+                          and probe.level("mfdi_diagnosis: model_service_hf") == diag.OK
+                          and probe.level("mfdi_diagnosis: model_service_lf") == diag.OK,
+                          90), "graph did not come up:\n" + "\n".join(map(str, lines[-30:]))
+        fut = probe.trigger.call_async(Trigger.Request())
+        assert wait_until(fut.done, 20) and fut.result().success
+        mid = int(fut.result().message.split("=")[1])
+        t0 = time.monotonic()
+        assert wait_until(lambda: any(e.manoeuvre_id == mid for e in probe.est.msgs),
+                          ESTIMATE_WITHIN_S), "no estimate:\n" + "\n".join(map(str, lines[-40:]))
+        latency = time.monotonic() - t0
+        e = [e for e in probe.est.msgs if e.manoeuvre_id == mid][0]
+        k = dict(zip(e.names, e.k, strict=True))
+        print(f"estimate after {latency:.1f} s: {np.round(e.k, 3).tolist()} "
+              f"evaluations={list(e.evaluations)} delta*={e.discrepancy:.3g}")
+        assert abs(k["friction"] - 0.3) <= 0.05
+        for name in ("backlash", "short_circuit_a", "short_circuit_b", "short_circuit_c",
+                     "eccentricity"):
+            assert k[name] < 0.1, f"{name} = {k[name]:.3f} not near nominal"
+        # /diagnostics: friction WARN or ERROR, the other fault modes OK (for this manoeuvre)
+        def fault_statuses_current():
+            return all(probe.value(f"mfdi: {n}", "manoeuvre_id") == str(mid) for n in e.names)
+        assert wait_until(fault_statuses_current, 10)
+        assert probe.status("mfdi: friction").level in (diag.WARN, diag.ERROR)
+        for name in e.names[1:]:
+            assert probe.status(f"mfdi: {name}").level == diag.OK, name
+        # no failed model calls with two HF servers on one service name
+        assert probe.value("mfdi_diagnosis: model_service_hf", "failures") == "0"
+        assert probe.value("mfdi_diagnosis: model_service_lf", "failures") == "0"
+        assert probe.value("mfdi_diagnosis: health", "failed") == "0"
+        assert e.evaluations[1] > 0
+        for srv in ("mfdi_model_hf", "mfdi_model_hf_2"):
+            assert wait_until(lambda s=srv: (probe.value(f"{s}: model_hf", "requests")
+                                             or "0") != "0", 5), srv
+        # a fault_monitor started after the estimate still gets it (transient-local)
+        la.graph.nodes.append(mon)
+        _start_late(la, mon)
+        assert wait_until(lambda: any(n == mon.name and f"FAULT ESTIMATE manoeuvre {mid}" in s
+                                      for n, s in lines), 30)
+        assert la.alive() == list(la.procs)
+    finally:
+        codes = la.stop()
+    assert all(c == 0 for c in codes.values()), codes
+
+
+def _start_late(la: launcher.Launcher, spec: launcher.NodeSpec) -> None:
+    import subprocess
+
+    popen = subprocess.Popen(launcher.node_command(spec, la.graph, la.python), env=la.env,
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                             bufsize=1, start_new_session=True)
+    proc = launcher._Proc(spec, popen)
+    proc.reader = threading.Thread(target=la._read, args=(proc,), daemon=True)
+    proc.reader.start()
+    la.procs[spec.name] = proc
+
+
+@pytest.fixture(scope="module")
+def reference():
+    from mfdi_core.compression import load_default_map
+    from mfdi_core.ema import simulate
+
+    emap = load_default_map()
+    sim = simulate(K_TRUE, fidelity="hf")
+    return emap, np.asarray(emap.transform(sim.current, manoeuvre=sim.manoeuvre,
+                                           sample_rate_hz=emap.sample_rate_hz))
+
+
+def test_model_server_killed_mid_diagnosis_and_restarted(ros_env, probe, reference):
+    emap, ref = reference
+    g = _graph(**{("mfdi_diagnosis", "budget"): 6.0,
+                  ("mfdi_diagnosis", "timeouts.hf_per_vector_s"): 1.0,
+                  ("mfdi_diagnosis", "timeouts.base_s"): 1.0})
+    g.nodes = [n for n in g.nodes if n.executable in ("model_server", "diagnosis")]
+    la = launcher.Launcher(g, env=ros_env, output=None)
+    la.start()
+
+    def send(mid):
+        msg = CompressedSignal(manoeuvre_id=mid, map_id=emap.map_id)
+        msg.sample_indices = as_array("I", emap.sample_indices)
+        msg.values = as_array("d", ref)
+        probe.pub.publish(msg)
+
+    def hf_calls():
+        return int(probe.value("mfdi_diagnosis: model_service_hf", "calls") or 0)
+    try:
+        assert wait_until(lambda: probe.pub.get_subscription_count() > 0 and
+                          probe.level("mfdi_diagnosis: model_service_hf") == diag.OK, 60)
+        send(101)
+        # kill the HF server while the diagnosis is using it
+        assert wait_until(lambda: hf_calls() >= 1, 60)
+        la.kill_node("mfdi_model_hf", signal.SIGKILL)
+        assert wait_until(lambda: any(e.manoeuvre_id == 101 for e in probe.est.msgs)
+                          or probe.value("mfdi_diagnosis: health", "failed") == "1", 120)
+        assert la.procs["mfdi_diagnosis"].popen.poll() is None  # still running
+        la.restart_node("mfdi_model_hf")
+        assert wait_until(lambda: probe.level("mfdi_diagnosis: model_service_hf") == diag.OK,
+                          30)
+        before = int(probe.value("mfdi_model_hf: model_hf", "requests") or 0)
+        send(102)
+        assert wait_until(lambda: any(e.manoeuvre_id == 102 for e in probe.est.msgs), 120)
+        e = [e for e in probe.est.msgs if e.manoeuvre_id == 102][0]
+        assert e.evaluations[1] > 0  # the restarted HF server was used
+        assert wait_until(lambda: int(probe.value("mfdi_model_hf: model_hf", "requests")
+                                      or 0) > before, 5)
+        assert la.procs["mfdi_diagnosis"].popen.poll() is None
+    finally:
+        codes = la.stop()
+    assert codes["mfdi_diagnosis"] == 0 and codes["mfdi_model_lf"] == 0
