@@ -14,11 +14,17 @@ process as each task finishes (any order), so long jobs can write results as the
 resume after an interruption. A worker that dies loses only its running task, which is
 retried: by Dask's own rescheduling (``retries``), and on the local pool by restarting the pool
 for the unfinished tasks (up to ``retries`` times).
+
+The local pool is started once per process and worker count and then reused (its start-up,
+importing numpy/numba and loading the compiled models, costs about a second); it is shut down
+at interpreter exit, or with :func:`shutdown_pool`.
 """
 from __future__ import annotations
 
+import atexit
 import multiprocessing as mp
 import os
+import threading
 from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -102,14 +108,46 @@ def map_ordered(fn: Callable[[T], R], items: Iterable[T], workers: int | None = 
     return results
 
 
+_POOLS: dict[int, ProcessPoolExecutor] = {}
+_POOLS_LOCK = threading.Lock()
+
+
+def _pool(n: int) -> ProcessPoolExecutor:
+    with _POOLS_LOCK:
+        pool = _POOLS.get(n)
+        if pool is None:
+            pool = ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("forkserver"))
+            _POOLS[n] = pool
+        return pool
+
+
+def shutdown_pool() -> None:
+    """Stop the reusable local worker pools (they restart on the next parallel call)."""
+    with _POOLS_LOCK:
+        pools = list(_POOLS.values())
+        _POOLS.clear()
+    for pool in pools:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _discard_pool(n: int) -> None:
+    with _POOLS_LOCK:
+        pool = _POOLS.pop(n, None)
+    if pool is not None:
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
+atexit.register(shutdown_pool)
+
+
 def _map_local(fn: Callable, items: list, n: int, finished: Callable, retries: int) -> None:
     pending = dict(enumerate(items))
     attempts = 0
     while pending:
         try:
-            with ProcessPoolExecutor(max_workers=min(n, len(pending)),
-                                     mp_context=mp.get_context("forkserver")) as pool:
-                futures = {pool.submit(fn, item): i for i, item in pending.items()}
+            pool = _pool(n)
+            futures = {pool.submit(fn, item): i for i, item in pending.items()}
+            try:
                 while futures:
                     done, _ = wait(futures, return_when=FIRST_COMPLETED)
                     broken = None
@@ -124,7 +162,12 @@ def _map_local(fn: Callable, items: list, n: int, finished: Callable, retries: i
                         finished(i, result)
                     if broken is not None:
                         raise broken
+            except BaseException:
+                for future in futures:
+                    future.cancel()
+                raise
         except BrokenProcessPool:
+            _discard_pool(n)
             attempts += 1
             if attempts > retries:
                 raise RuntimeError(f"worker processes died {attempts} times; "
