@@ -68,7 +68,7 @@ def fitted(db):
 # -- stage 1: DMD ------------------------------------------------------------------------------
 @pytest.mark.parametrize("exact", [False, True])
 def test_dmd_matches_pydmd(db, exact):
-    pydmd = pytest.importorskip("pydmd")
+    import pydmd  # test-only dependency, pinned in requirements.txt
     Y = db.Y - db.Y.mean(axis=1, keepdims=True)
     r = 8
     ours = dmd(Y, r, exact=exact)
@@ -130,7 +130,7 @@ def test_real_features_pairs_and_order(db):
 
 # -- stage 2: SOM ------------------------------------------------------------------------------
 def test_batch_som_quantisation_error_vs_minisom(db):
-    minisom = pytest.importorskip("minisom")
+    import minisom  # test-only dependency, pinned in requirements.txt
     mb = modal_basis(db.Y, energy=0.99)
     T = np.column_stack([_zscore(db.x[:, None]), _zscore(mb.features)])
     shape = grid_shape(24)

@@ -1,8 +1,6 @@
 """The shipped default encoding map is what ``mfdi build-map`` produces (with the HF model)."""
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
 
@@ -65,8 +63,6 @@ def test_build_map_is_deterministic_and_uses_the_shipped_settings(shipped, rebui
     assert ds["n_s"] == 12
 
 
-@pytest.mark.skipif(os.environ.get("MFDI_FULL_REBUILD") != "1",
-                    reason="full 100-simulation rebuild: set MFDI_FULL_REBUILD=1")
 def test_full_rebuild_reproduces_the_shipped_file(tmp_path):
     out = tmp_path / "map.json"
     assert main(["build-map", "--manoeuvre", "default", "--samples", "100", "--seed", "0",
