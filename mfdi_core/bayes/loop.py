@@ -65,6 +65,10 @@ from mfdi_core.sampling import latin_hypercube
 METHODS = ("ego", "mfei", "nm-mfei")
 
 
+class FatalObjectiveError(Exception):
+    """Raised by an objective when retrying is pointless (e.g. model/map mismatch); not caught."""
+
+
 @dataclass
 class EvalOutcome:
     """What an objective may return instead of a bare array: values plus per-row errors."""
@@ -117,13 +121,19 @@ class MFBO:
     n_init:
         Initial LHS size per level (low → high); default ``[2(d+1), d+1]`` style for MF,
         ``[d+1]`` for EGO (see :func:`default_n_init`).
+    noise_std, fit_noise:
+        Known observation-noise std per level (original units), or estimate it by MLE
+        (``fit_noise``; e.g. for chattering simulators whose output jumps at tiny input changes).
+    q:
+        Points per iteration (Kriging believer for q > 1).
     """
 
     def __init__(self, objectives: Sequence[Callable[[np.ndarray], Any]], bounds: np.ndarray,
                  method: str = "nm-mfei", budget: float = 50.0,
                  costs: Sequence[float] | None = None,
                  seed: int = 0, n_init: Sequence[int] | None = None,
-                 noise_std: float | Sequence[float] = 0.0, q: int = 1, target: float | None = None,
+                 noise_std: float | Sequence[float] = 0.0, fit_noise: bool = False, q: int = 1,
+                 target: float | None = None,
                  acq_tol: float = 0.0, patience: int = 3, max_iter: int | None = None,
                  max_wall_s: float | None = None, timeout_s: float | None = None,
                  n_random: int | None = None, n_polish: int = 2, n_nodes: int = 10,
@@ -168,6 +178,7 @@ class MFBO:
             raise ValueError(f"n_init must give {self.L} non-negative sizes, got {n_init}")
         ns = np.broadcast_to(np.asarray(noise_std, float), (len(objectives),))
         self.noise_std = ns[-1:].copy() if method == "ego" else ns.copy()
+        self.fit_noise = bool(fit_noise)
         self.q = int(q)
         self.target = target
         self.acq_tol = float(acq_tol)
@@ -240,6 +251,8 @@ class MFBO:
                     self._executor = None
                     dt = time.perf_counter() - t
                     return np.full(n, np.nan), [f"timeout after {self.timeout_s:g} s"] * n, dt
+        except FatalObjectiveError:
+            raise
         except Exception as exc:  # noqa: BLE001 - any model failure is a failed evaluation
             dt = time.perf_counter() - t
             return np.full(n, np.nan), [f"{type(exc).__name__}: {exc}"] * n, dt
@@ -303,7 +316,8 @@ class MFBO:
     # ------------------------------------------------------------------ model
     def _fit(self, iteration: int) -> AR1MFGP:
         y = self.y if self.y_transform is None else np.asarray(self.y_transform(self.y), float)
-        model = AR1MFGP(self.L, noise_std=self._noise_in_model_units(), seed=self.seed + iteration)
+        model = AR1MFGP(self.L, noise_std=self._noise_in_model_units(), fit_noise=self.fit_noise,
+                        seed=self.seed + iteration)
         full = self.theta is None or (self.restart_every > 0
                                       and iteration % self.restart_every == 0)
         nr = 3 if self.theta is None else (2 if full else 0)
@@ -335,7 +349,7 @@ class MFBO:
     def _select(self, model: AR1MFGP, iteration: int) -> tuple[np.ndarray, int, float, float]:
         """Return (u, level, acquisition value, top-level EI at u)."""
         costs = self.costs()
-        noise = self._noise_in_model_units()
+        noise = np.sqrt(model.noise_variances)
         a2 = self._alpha2_std(model)
         extra = local_points(self._anchors(model), 8, self.rng)
         if self.method == "ego":

@@ -1,0 +1,271 @@
+"""The Diagnoser facade: multifidelity Bayesian fault identification on compressed signals.
+
+Seed paper §III.B, eq. 7: k̃ = argmin_{k ∈ [0,1]^7} δ(k), δ(k) = ||ŷ(k*) − y_M(k)|| on the
+informative samples x̂ of an encoding map, solved with :class:`mfdi_core.bayes.loop.MFBO`
+(AR1 MF-GP + MFEI / NM-MFEI, or the single-fidelity EGO baseline).
+
+The only coupling to the models is a sequence of callables ordered low → high fidelity::
+
+    model(K: np.ndarray (n, 7)) -> np.ndarray (n, len(x̂))     # compressed signals
+
+so the same loop runs on in-process simulators (:func:`in_process_models`), ROS model services
+or a cluster. Bad model output is a *failed evaluation* (recorded in the history with its reason,
+the loop continues): NaN/inf values, an exception, a time-out (``timeout_s``), or the wrong
+number of values. One exception [A]: if the **first** call of a level already returns signals of
+the wrong length, the map and model do not belong together and :meth:`Diagnoser.diagnose`
+raises ``ValueError`` (nothing useful could come out of the run).
+
+Defaults [A] for the EMA problem: the simulator output chatters (hysteresis switching), so δ
+jumps by ~0.5 A for any change of k however small; the GP therefore estimates a nugget by MLE
+(``fit_noise=True``), which then acts as σ_ε in α2 and in the fantasies.
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mfdi_core.bayes.loop import (
+    METHODS,
+    MFBO,
+    EvalOutcome,
+    FatalObjectiveError,
+    OptimizationResult,
+)
+from mfdi_core.discrepancy import discrepancy
+
+#: Fault names used when the EMA package is not importable (order fixed by DESIGN.md contract 1).
+_DEFAULT_NAMES = ("friction", "backlash", "short_circuit_a", "short_circuit_b",
+                  "short_circuit_c", "eccentricity", "eccentricity_phase")
+N_FAULTS = 7
+ModelFn = Callable[[np.ndarray], np.ndarray]
+
+
+def fault_names() -> tuple[str, ...]:
+    """``mfdi_core.ema.FAULT_NAMES`` (falls back to the contract's order)."""
+    try:
+        from mfdi_core.ema import FAULT_NAMES
+
+        return tuple(FAULT_NAMES)
+    except ImportError:  # pragma: no cover - ema always present in the package
+        return _DEFAULT_NAMES
+
+
+@dataclass
+class DiagnosisResult:
+    """Outcome of one diagnosis (JSON-able through :meth:`to_dict`)."""
+
+    k: np.ndarray | None
+    discrepancy: float | None
+    method: str
+    history: list[dict[str, Any]]
+    evaluations: list[int]
+    failed_evaluations: list[int]
+    model_cost_s: float
+    elapsed_s: float
+    converged: bool
+    stop_reason: str
+    names: tuple[str, ...]
+    budget: float
+    spent: float
+    costs: list[float]
+    iterations: int
+    map_id: str | None = None
+    refined_k: np.ndarray | None = None
+    refined_discrepancy: float | None = None
+    refine_evaluations: int = 0
+    overhead: list[dict[str, float]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON dictionary (arrays → lists, non-finite floats → None)."""
+        d = asdict(self)
+        for key in ("k", "refined_k"):
+            v = getattr(self, key)
+            d[key] = None if v is None else [float(x) for x in v]
+        d["names"] = list(self.names)
+        d["costs"] = [None if not np.isfinite(c) else float(c) for c in self.costs]
+        return d
+
+
+class _Objective:
+    """Wraps a compressed-signal model into δ(K) with the failure rules of the module doc."""
+
+    def __init__(self, model: ModelFn, reference: np.ndarray, level: int) -> None:
+        self.model = model
+        self.reference = reference
+        self.level = level
+        self.calls = 0
+
+    def __call__(self, K: np.ndarray) -> EvalOutcome:
+        n = K.shape[0]
+        first = self.calls == 0
+        self.calls += 1
+        out = self.model(np.array(K, dtype=float))
+        try:
+            sig = np.asarray(out, dtype=float)
+        except (TypeError, ValueError):
+            return EvalOutcome(np.full(n, np.nan), ["model returned a non-numeric result"] * n)
+        m = self.reference.size
+        if sig.ndim == 1 and n == 1:
+            sig = sig[None, :]
+        if sig.ndim != 2 or sig.shape != (n, m):
+            msg = (f"model {self.level} returned signals of shape {sig.shape}, expected "
+                   f"({n}, {m}) (the encoding map has {m} informative samples)")
+            if first and sig.ndim == 2 and sig.shape[0] == n:
+                raise ModelMismatchError(msg)
+            return EvalOutcome(np.full(n, np.nan), [msg] * n)
+        d = discrepancy(self.reference, sig)
+        errs = [None if np.isfinite(v) else "model returned NaN/inf values" for v in d]
+        return EvalOutcome(d, errs)
+
+
+class ModelMismatchError(ValueError, FatalObjectiveError):
+    """A model's signals do not have the encoding map's length (raised, never recorded)."""
+
+
+class Diagnoser:
+    """Identify the fault vector k ∈ [0,1]^7 from a reference compressed signal.
+
+    Parameters
+    ----------
+    encoding_map:
+        The :class:`~mfdi_core.compression.EncodingMap` the reference and the models use
+        (only ``n_points``/``sample_indices`` and ``map_id`` are read here).
+    models:
+        Callables ordered low → high fidelity, ``model(K (n, 7)) -> (n, len(x̂))``.
+    method:
+        ``"nm-mfei"`` (default), ``"mfei"`` or ``"ego"`` (HF only: the last model).
+    budget:
+        HF-equivalent evaluations (λ_l measured as wall time per model call unless ``costs``).
+    seed:
+        Seeds the initial LHS designs and the acquisition search.
+    options:
+        Passed to :class:`~mfdi_core.bayes.loop.MFBO` (``n_init``, ``q``, ``target``,
+        ``acq_tol``, ``refine_evals``, ``timeout_s``, ``max_wall_s``, ``max_iter``, ...).
+    """
+
+    def __init__(self, encoding_map: Any, models: Sequence[ModelFn], method: str = "nm-mfei",
+                 budget: float = 60.0, seed: int = 0, costs: Sequence[float] | None = None,
+                 fit_noise: bool = True, **options: Any) -> None:
+        if method not in METHODS:
+            raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+        try:
+            b = float(budget)
+        except (TypeError, ValueError):
+            raise ValueError(f"budget must be a positive number, got {budget!r}") from None
+        if not (np.isfinite(b) and b > 0):
+            raise ValueError(f"budget must be a positive number, got {budget!r}")
+        models = list(models)
+        if not models or not all(callable(m) for m in models):
+            raise ValueError("models must be a non-empty sequence of callables (low -> high)")
+        if method != "ego" and len(models) < 2:
+            raise ValueError(f"method {method!r} needs >= 2 models (low -> high fidelity)")
+        n = _map_length(encoding_map)
+        self.encoding_map = encoding_map
+        self.n_values = n
+        self.models = models
+        self.method = method
+        self.budget = b
+        self.seed = int(seed)
+        self.costs = costs
+        self.fit_noise = bool(fit_noise)
+        self.options = options
+        self.names = fault_names()
+
+    def diagnose(self, reference_values: np.ndarray) -> DiagnosisResult:
+        """Run the inversion for one reference compressed signal ``ŷ(k*)`` of length len(x̂)."""
+        ref = np.asarray(reference_values, dtype=float).ravel()
+        if ref.size != self.n_values:
+            raise ValueError(f"reference has {ref.size} values, but the encoding map has "
+                             f"{self.n_values} informative samples")
+        if not np.all(np.isfinite(ref)):
+            raise ValueError("reference values contain NaN/inf")
+        objectives = [_Objective(m, ref, i) for i, m in enumerate(self.models)]
+        opt = MFBO(objectives, np.tile([[0.0, 1.0]], (N_FAULTS, 1)), method=self.method,
+                   budget=self.budget, costs=self.costs, seed=self.seed,
+                   fit_noise=self.fit_noise, **self.options)
+        t0 = time.perf_counter()
+        try:
+            res = opt.run()
+        except ModelMismatchError as exc:
+            raise ValueError(f"encoding map / model mismatch: {exc}") from None
+        return _to_diagnosis(res, self.names, getattr(self.encoding_map, "map_id", None),
+                             time.perf_counter() - t0)
+
+
+def _map_length(encoding_map: Any) -> int:
+    for attr in ("n_points", "sample_indices"):
+        try:
+            v = getattr(encoding_map, attr)
+        except (AttributeError, ValueError):
+            continue
+        n = int(v) if attr == "n_points" else int(len(v))
+        if n > 0:
+            return n
+    raise ValueError("encoding_map must be a fitted EncodingMap (needs n_points or "
+                     "sample_indices)")
+
+
+def _to_diagnosis(res: OptimizationResult, names: tuple[str, ...], map_id: str | None,
+                  elapsed: float) -> DiagnosisResult:
+    hist = []
+    for h in res.history:
+        h = dict(h)
+        h["k"] = h.pop("x")
+        h["delta"] = h.pop("value")
+        h["best_delta"] = h.pop("best_value")
+        hist.append(h)
+    return DiagnosisResult(
+        k=res.x, discrepancy=res.value, method=res.method, history=hist,
+        evaluations=res.evaluations, failed_evaluations=res.failed_evaluations,
+        model_cost_s=res.model_cost_s, elapsed_s=elapsed, converged=res.converged,
+        stop_reason=res.stop_reason, names=names, budget=res.budget, spent=res.spent,
+        costs=res.costs, iterations=res.iterations, map_id=map_id, refined_k=res.refined_x,
+        refined_discrepancy=res.refined_value, refine_evaluations=res.refine_evaluations,
+        overhead=res.overhead)
+
+
+class InProcessModel:
+    """Picklable compressed-signal model: ``simulate`` each row, then ``encoding_map.transform``."""
+
+    def __init__(self, encoding_map: Any, fidelity: str, params: Any = None,
+                 manoeuvre: str | None = None) -> None:
+        self.encoding_map = encoding_map
+        self.fidelity = fidelity
+        self.params = params
+        self.manoeuvre = manoeuvre
+
+    def __call__(self, K: np.ndarray) -> np.ndarray:
+        from mfdi_core.ema import simulate
+
+        K = np.atleast_2d(np.asarray(K, float))
+        out = np.empty((K.shape[0], self.encoding_map.n_points))
+        for i, k in enumerate(K):
+            r = simulate(np.clip(k, 0.0, 1.0), fidelity=self.fidelity, manoeuvre=self.manoeuvre,
+                         params=self.params)
+            out[i] = self.encoding_map.transform(r.current, manoeuvre=r.manoeuvre)
+        return out
+
+
+def in_process_models(encoding_map: Any, params: Any = None, manoeuvre: str | None = None
+                      ) -> list[InProcessModel]:
+    """``[lf, hf]`` compressed-signal models on :func:`mfdi_core.ema.simulate`.
+
+    ``manoeuvre`` defaults to the map's; a different one raises ``ValueError`` (the map refuses
+    signals of another manoeuvre, DESIGN.md contract 3).
+    """
+    from mfdi_core.ema import get_manoeuvre
+
+    key = encoding_map.manoeuvre
+    if manoeuvre is None:
+        man = key.split("@")[0]
+    else:
+        man = manoeuvre
+        if get_manoeuvre(man).key != key:
+            raise ValueError(f"manoeuvre {manoeuvre!r} ({get_manoeuvre(man).key}) does not match "
+                             f"the encoding map's {key!r}")
+    return [InProcessModel(encoding_map, "lf", params, man),
+            InProcessModel(encoding_map, "hf", params, man)]

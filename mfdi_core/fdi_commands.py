@@ -1,0 +1,97 @@
+"""``mfdi identify``, ``mfdi campaign`` and ``mfdi plot-campaign`` (fault identification)."""
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from mfdi_core.bayes.loop import METHODS
+
+
+def _methods(text: str) -> list[str]:
+    ms = [m.strip() for m in text.split(",") if m.strip()]
+    bad = [m for m in ms if m not in METHODS]
+    if bad or not ms:
+        raise argparse.ArgumentTypeError(f"unknown method(s) {bad}; choose from "
+                                         f"{', '.join(METHODS)}")
+    return ms
+
+
+def _positive(text: str) -> float:
+    v = float(text)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return v
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``identify``, ``campaign`` and ``plot-campaign`` sub-commands."""
+    p = subparsers.add_parser("identify", help="identify the fault vector behind one HF signal",
+                              description="Numerical case: the reference is the HF model at "
+                              "--k; prints the DiagnosisResult as JSON.")
+    p.add_argument("--k", required=True, help="true fault vector (7 comma-separated values)")
+    p.add_argument("--method", choices=METHODS, default="nm-mfei")
+    p.add_argument("--budget", type=_positive, default=60.0, help="HF-equivalent evaluations")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--map", default=None, help="encoding map JSON (default: shipped map)")
+    p.add_argument("--q", type=int, default=1, help="candidates per iteration (batch)")
+    p.add_argument("--refine", type=int, default=0, help="HF evaluations of a final local "
+                   "Nelder–Mead refinement (reported separately)")
+    p.add_argument("--history", action="store_true", help="include the full history")
+    p.set_defaults(func=run_diagnose)
+
+    c = subparsers.add_parser("campaign", help="every method on scaled-LHS faults (paper §V)",
+                              description="Resumable: one JSON line per finished run in "
+                              "OUT/runs.jsonl; rerun the same command to continue.")
+    c.add_argument("--faults", type=int, default=50)
+    c.add_argument("--methods", type=_methods, default=list(METHODS))
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--budget", type=_positive, default=60.0)
+    c.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
+    c.add_argument("--map", default=None, help="encoding map JSON (default: shipped map)")
+    c.add_argument("--max-runs", type=int, default=None, help="stop after this many new runs")
+    c.add_argument("--out", required=True)
+    c.set_defaults(func=run_campaign_cmd)
+
+    pc = subparsers.add_parser("plot-campaign", help="Fig. 5 analogue and table of medians")
+    pc.add_argument("dir")
+    pc.set_defaults(func=run_plot)
+
+
+def run_diagnose(args: argparse.Namespace) -> int:
+    from mfdi_core.compression import EncodingMap, load_default_map
+    from mfdi_core.ema.faults import parse_fault_vector
+    from mfdi_core.fdi import Diagnoser, in_process_models
+
+    emap = load_default_map() if args.map is None else EncodingMap.load(args.map)
+    k = parse_fault_vector(args.k)
+    models = in_process_models(emap)
+    ref = models[-1](np.asarray(k)[None])[0]
+    res = Diagnoser(emap, models, method=args.method, budget=args.budget, seed=args.seed,
+                    q=args.q, refine_evals=args.refine).diagnose(ref)
+    d = res.to_dict()
+    if not args.history:
+        d.pop("history")
+        d.pop("overhead")
+    print(json.dumps(d, indent=2))
+    return 0
+
+
+def run_campaign_cmd(args: argparse.Namespace) -> int:
+    from mfdi_core.campaign import format_table, run_campaign, summarize
+
+    runs = run_campaign(args.out, n_faults=args.faults, methods=args.methods, seed=args.seed,
+                        budget=args.budget, workers=args.workers, map_path=args.map,
+                        max_runs=args.max_runs, progress=True)
+    print(format_table(summarize(runs)))
+    return 0
+
+
+def run_plot(args: argparse.Namespace) -> int:
+    from mfdi_core.campaign import format_table, plot_campaign
+
+    summary = plot_campaign(args.dir)
+    print(format_table(summary))
+    print(f"wrote {args.dir}/fig_campaign.png, summary.json, table.md")
+    return 0
