@@ -140,6 +140,9 @@ class NonMyopicMFEI:
         λ_l and σ_{ε,l} per level (σ_ε sets the fantasy spread S_v).
     alpha2_std:
         σ used by α2 (default: ``noise_std``).
+    min_first:
+        Actions whose one-step MFEI is <= ``min_first`` score only that one-step value (guard
+        against "useless first step, best second step" picks; 0 disables it for MFEI > 0).
     nodes, weights:
         Quadrature in ω (default: 10-point Gauss–Hermite); pass N(0,1) samples with equal
         weights for plain Monte Carlo.
@@ -148,8 +151,9 @@ class NonMyopicMFEI:
     def __init__(self, model: AR1MFGP, inner: np.ndarray, costs: np.ndarray,
                  noise_std: np.ndarray, nodes: np.ndarray | None = None,
                  weights: np.ndarray | None = None, c: float = RISK_AVERSION,
-                 alpha2_std: np.ndarray | None = None) -> None:
+                 alpha2_std: np.ndarray | None = None, min_first: float = 0.0) -> None:
         self.model = model
+        self.min_first = float(min_first)
         self.costs = np.asarray(costs, float)
         self.noise_std = np.asarray(noise_std, float)
         self.alpha2_std = self.noise_std if alpha2_std is None else np.asarray(alpha2_std, float)
@@ -229,4 +233,8 @@ class NonMyopicMFEI:
         best_fac = fac.max(axis=0)                                               # (m, B)
         ei2 = expected_improvement(mu_top[:m], var_top[:m][..., None], y_best[None])  # (m,B,N)
         second = np.max(ei2 * best_fac[..., None], axis=0)                       # (B, N)
-        return first + second @ self.weights
+        total = first + second @ self.weights
+        # eligibility guard [A]: an action with (almost) no immediate reward — e.g. re-sampling a
+        # point the model already knows — leaves the stage-2 maximum untouched and would score
+        # max MFEI_z for free; such actions only get their immediate reward.
+        return np.where(first > self.min_first, total, first)

@@ -384,7 +384,9 @@ class MFBO:
             inner_parts += [p[0][None], p[2][top_idx]]
         inner = np.vstack(inner_parts)
         nodes, weights = gauss_hermite(self.n_nodes)
-        u_nm = NonMyopicMFEI(model, inner, costs, noise, nodes, weights, alpha2_std=a2)
+        guard = 1e-3 * max(p[1] for p in per_level)
+        u_nm = NonMyopicMFEI(model, inner, costs, noise, nodes, weights, alpha2_std=a2,
+                             min_first=guard)
         best: tuple[float, np.ndarray, int] = (-np.inf, per_level[-1][0], self.L - 1)
         for lv in range(self.L):
             p = per_level[lv]

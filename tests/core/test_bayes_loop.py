@@ -1,0 +1,127 @@
+"""The MFBO loop on the spec §4 benchmark functions, budget accounting and bad input."""
+import numpy as np
+import pytest
+
+from mfdi_core.bayes.loop import MFBO, default_n_init
+from mfdi_core.benchfuncs import BENCHMARKS, get_benchmark
+from mfdi_core.parallel import map_ordered
+
+#: (benchmark, budget in HF-equivalent evaluations)
+CASES = [("forrester", 20.0), ("currin", 25.0), ("borehole", 40.0)]
+SEEDS = range(5)
+
+
+def cost_to_reach(name: str, method: str, budget: float, seed: int, q: int = 1) -> float:
+    """HF-equivalent cost when an HF value within 1 % of f* is first seen (inf if never)."""
+    b = get_benchmark(name)
+    # the loop stops at the target: the cost to reach it is what is compared
+    r = MFBO(b.levels, b.bounds, method=method, budget=budget, costs=b.costs, seed=seed, q=q,
+             target=b.f_opt + 0.01 * abs(b.f_opt), n_random=400).run()
+    top = len(b.levels) - 1
+    for h in r.history:
+        if h["ok"] and h["fidelity"] == top and b.within(h["value"]):
+            return h["spent"]
+    return np.inf
+
+
+def _reach(args: tuple) -> float:
+    return cost_to_reach(*args)
+
+
+def test_benchmark_optima_are_the_recomputed_values():
+    for b in BENCHMARKS.values():
+        assert b.levels[-1](b.x_opt[None])[0] == pytest.approx(b.f_opt, abs=1e-4)
+    from scipy.optimize import minimize_scalar
+
+    r = minimize_scalar(lambda x: BENCHMARKS["forrester"].levels[1](np.array([[x]]))[0],
+                        bounds=(0.6, 0.9), method="bounded")
+    assert r.x == pytest.approx(0.757249, abs=1e-4)
+    assert BENCHMARKS["borehole"].levels[1](BENCHMARKS["borehole"].bounds[:, 1][None])[0] > 7.8197
+
+
+@pytest.mark.parametrize("name,budget", CASES)
+@pytest.mark.parametrize("q", [1, 2])
+def test_multifidelity_methods_beat_ego_on_benchmarks(name, budget, q):
+    runs = [(name, m, budget, s, q) for m in ("ego", "mfei", "nm-mfei") for s in SEEDS]
+    res = dict(zip([(r[1], r[3]) for r in runs], map_ordered(_reach, runs, workers=2),
+                   strict=True))
+    ego = [res[("ego", s)] for s in SEEDS]
+    for method in ("mfei", "nm-mfei"):
+        costs = [res[(method, s)] for s in SEEDS]
+        assert sum(np.isfinite(costs)) >= 4, (method, costs)
+        assert np.median(costs) < np.median(ego), (method, costs, ego)
+
+
+def test_budget_counts_initial_design_and_failures():
+    b = get_benchmark("forrester")
+    calls = {"n": 0}
+
+    def flaky_hf(x):
+        calls["n"] += 1
+        y = b.levels[1](x)
+        return np.where(np.arange(len(y)) == 0, np.nan, y) if calls["n"] == 3 else y
+
+    r = MFBO([b.levels[0], flaky_hf], b.bounds, method="mfei", budget=8.0, costs=b.costs,
+             seed=0).run()
+    n_lf, n_hf = r.evaluations
+    assert r.spent == pytest.approx(0.1 * n_lf + n_hf)
+    assert r.stop_reason == "budget" and r.spent >= 8.0
+    assert n_lf >= default_n_init(1, 2)[0]
+    init = [h for h in r.history if h["phase"] == "init"]
+    assert len(init) == sum(default_n_init(1, 2))
+    assert init[-1]["spent"] == pytest.approx(0.1 * 6 + 3)
+
+
+@pytest.mark.parametrize("bad", ["nan", "raise", "wrong", "timeout"])
+def test_failed_evaluations_are_recorded_and_loop_continues(bad):
+    import time
+
+    b = get_benchmark("forrester")
+    state = {"n": 0}
+
+    def hf(x):
+        state["n"] += 1
+        if state["n"] == 2:
+            if bad == "nan":
+                return np.full(len(x), np.nan)
+            if bad == "raise":
+                raise RuntimeError("solver diverged")
+            if bad == "wrong":
+                return np.zeros(len(x) + 1)
+            time.sleep(0.5)
+        return b.levels[1](x)
+
+    r = MFBO([b.levels[0], hf], b.bounds, method="mfei", budget=7.0, costs=b.costs, seed=0,
+             timeout_s=0.2 if bad == "timeout" else None).run()
+    failed = [h for h in r.history if not h["ok"]]
+    assert failed and r.failed_evaluations[1] == len(failed)
+    assert all(h["error"] for h in failed)
+    assert r.value is not None and r.stop_reason == "budget"
+
+
+def test_bad_arguments_raise_clear_errors():
+    b = get_benchmark("forrester")
+    with pytest.raises(ValueError, match="unknown method"):
+        MFBO(b.levels, b.bounds, method="sgd")
+    with pytest.raises(ValueError, match="budget"):
+        MFBO(b.levels, b.bounds, budget=0)
+    with pytest.raises(ValueError, match="levels"):
+        MFBO(b.levels[-1:], b.bounds, method="mfei")
+    with pytest.raises(ValueError, match="costs"):
+        MFBO(b.levels, b.bounds, costs=[1.0, -1.0])
+
+
+def test_four_level_forrester_runs_and_uses_cheap_levels():
+    b = get_benchmark("forrester_avt4")
+    r = MFBO(b.levels, b.bounds, method="mfei", budget=10.0, costs=b.costs, seed=0).run()
+    assert r.value <= b.f_opt + 0.01 * abs(b.f_opt)
+    assert sum(r.evaluations[:3]) > r.evaluations[3]
+
+
+def test_refinement_is_reported_separately():
+    b = get_benchmark("currin")
+    r = MFBO(b.levels, b.bounds, method="ego", budget=8.0, costs=b.costs, seed=1,
+             refine_evals=15).run()
+    assert r.refine_evaluations == 15
+    assert r.refined_value <= r.value
+    assert sum(h["phase"] == "refine" for h in r.history) == 15
