@@ -8,12 +8,12 @@ simulations are deterministic and independent of ``--workers``).
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 
 from mfdi_core.compression.database import FaultDatabase, build_database
 from mfdi_core.compression.dmd import DEFAULT_ENERGY
 from mfdi_core.compression.encoder import DEFAULT_N_POINTS, DEFAULT_SELECTOR, SELECTORS, EncodingMap
+from mfdi_core.progress import Progress
 
 
 def _db_args(p: argparse.ArgumentParser) -> None:
@@ -21,6 +21,9 @@ def _db_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--samples", type=int, default=100, help="HF simulations n_s (default: 100)")
     p.add_argument("--seed", type=int, default=0, help="scaled-LHS seed (default: 0)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="Dask scheduler address for the simulations (default: $MFDI_SCHEDULER, "
+                   "else a local process pool)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -47,14 +50,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     q.set_defaults(func=_build_database)
 
 
-def _progress(done: int, total: int) -> None:
-    print(f"\rsimulated {done}/{total}", end="" if done < total else "\n", file=sys.stderr,
-          flush=True)
-
-
 def _database(args: argparse.Namespace, path: str | None) -> FaultDatabase:
+    report = Progress(args.samples, "simulated")
+    state = {"done": 0}
+
+    def progress(done: int, total: int) -> None:
+        report.update(done - state["done"])
+        state["done"] = done
+
     return build_database(args.manoeuvre, args.samples, args.seed, workers=args.workers,
-                          path=path, progress=_progress if sys.stderr.isatty() else None)
+                          path=path, progress=progress, scheduler=args.scheduler)
 
 
 def _build_map(args: argparse.Namespace) -> int:

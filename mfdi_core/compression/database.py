@@ -19,7 +19,6 @@ build resumes from the simulations already done (they are validated, never dropp
 """
 from __future__ import annotations
 
-import inspect
 import json
 import os
 import zipfile
@@ -232,16 +231,17 @@ def model_identity() -> tuple[str, str]:
 def build_database(manoeuvre: str = "default", n_samples: int = 100, seed: int = 0,
                    workers: int | None = None, path: str | os.PathLike | None = None, *,
                    fidelity: str = "hf", gamma: float = DEFAULT_GAMMA, chunk_size: int = 4,
-                   round_size: int | None = None, progress: Any = None) -> FaultDatabase:
+                   progress: Any = None, scheduler: str | None = None) -> FaultDatabase:
     """Simulate ``n_samples`` scaled-LHS fault conditions of one manoeuvre (paper §V: 100).
 
     Parallel through :func:`map_ordered` in chunks of ``chunk_size`` fault vectors; results do
     not depend on ``workers``. With ``path``: a complete database already at ``path`` with the
     same settings is returned as is; otherwise progress is checkpointed after every round of
-    finished chunk (or round of ``round_size`` simulations, if the executor has no per-result
-    callback) in ``<path>.partial.npz`` and reused on the next call, and the final database is
-    written to ``path``. A file at ``path`` built with other settings is an error (never
-    overwritten). ``progress(done, total)`` is called as simulations finish.
+    finished chunk in ``<path>.partial.npz`` and reused on the next call, and the final
+    database is written to ``path``. A file at ``path`` built with other settings is an error
+    (never overwritten). ``progress(done, total)`` is called as simulations finish.
+    ``scheduler`` (or ``$MFDI_SCHEDULER``) runs the simulations on a Dask cluster instead of
+    the local pool, with identical results.
     """
     from mfdi_core.ema.manoeuvre import get_manoeuvre
 
@@ -299,27 +299,18 @@ def build_database(manoeuvre: str = "default", n_samples: int = 100, seed: int =
         bad.extend(int(j) for j in c[~ok])
 
     tasks = [(K[c], manoeuvre, fidelity) for c in chunks]
-    if "on_result" in inspect.signature(map_ordered).parameters:
-        # one pool; every finished chunk is stored (and checkpointed) in this process at once
-        def on_result(i: int, out: np.ndarray) -> None:
-            handle(chunks[i], out)
-            checkpoint()
-            if progress is not None:
-                progress(int(done.sum()), n_samples)
+    # every finished chunk is stored (and checkpointed) in this process at once
+    def on_result(i: int, out: np.ndarray) -> None:
+        handle(chunks[i], out)
+        checkpoint()
+        if progress is not None:
+            progress(int(done.sum()), n_samples)
 
-        try:
-            map_ordered(_simulate_chunk, tasks, workers=n_workers, on_result=on_result)
-        finally:
-            checkpoint()
-    else:  # pragma: no cover - executor without per-result callbacks: checkpoint per round
-        per_round = max(1, (round_size or 4 * chunk_size * n_workers) // chunk_size)
-        for r0 in range(0, len(tasks), per_round):
-            outs = map_ordered(_simulate_chunk, tasks[r0:r0 + per_round], workers=n_workers)
-            for c, out in zip(chunks[r0:r0 + per_round], outs, strict=True):
-                handle(c, out)
-            checkpoint()
-            if progress is not None:
-                progress(int(done.sum()), n_samples)
+    try:
+        map_ordered(_simulate_chunk, tasks, workers=n_workers, on_result=on_result,
+                    scheduler=scheduler)
+    finally:
+        checkpoint()
     where = f"; the {int(done.sum())} good simulations are kept" + (
         f" in {partial}" if partial is not None else "")
     if wrong:
