@@ -142,7 +142,7 @@ class NonMyopicMFEI:
         σ used by α2 (default: ``noise_std``).
     min_first:
         Actions whose one-step MFEI is <= ``min_first`` score only that one-step value (guard
-        against "useless first step, best second step" picks; 0 disables it for MFEI > 0).
+        against "useless first step, best second step" picks; None: the pure formula).
     nodes, weights:
         Quadrature in ω (default: 10-point Gauss–Hermite); pass N(0,1) samples with equal
         weights for plain Monte Carlo.
@@ -151,9 +151,9 @@ class NonMyopicMFEI:
     def __init__(self, model: AR1MFGP, inner: np.ndarray, costs: np.ndarray,
                  noise_std: np.ndarray, nodes: np.ndarray | None = None,
                  weights: np.ndarray | None = None, c: float = RISK_AVERSION,
-                 alpha2_std: np.ndarray | None = None, min_first: float = 0.0) -> None:
+                 alpha2_std: np.ndarray | None = None, min_first: float | None = None) -> None:
         self.model = model
-        self.min_first = float(min_first)
+        self.min_first = min_first
         self.costs = np.asarray(costs, float)
         self.noise_std = np.asarray(noise_std, float)
         self.alpha2_std = self.noise_std if alpha2_std is None else np.asarray(alpha2_std, float)
@@ -237,4 +237,6 @@ class NonMyopicMFEI:
         # eligibility guard [A]: an action with (almost) no immediate reward — e.g. re-sampling a
         # point the model already knows — leaves the stage-2 maximum untouched and would score
         # max MFEI_z for free; such actions only get their immediate reward.
+        if self.min_first is None:
+            return total
         return np.where(first > self.min_first, total, first)

@@ -137,7 +137,7 @@ class MFBO:
                  acq_tol: float = 0.0, patience: int = 3, max_iter: int | None = None,
                  max_wall_s: float | None = None, timeout_s: float | None = None,
                  n_random: int | None = None, n_polish: int = 2, n_nodes: int = 10,
-                 n_inner: int = 256, n_outer: int = 24, restart_every: int = 5,
+                 n_inner: int = 256, n_outer: int = 24, restart_every: int = 10,
                  refine_evals: int = 0, alpha2_floor: float = 1e-2,
                  y_transform: Callable[[np.ndarray], np.ndarray] | None = None,
                  callback: Callable[[dict[str, Any]], None] | None = None) -> None:
@@ -320,10 +320,10 @@ class MFBO:
                         seed=self.seed + iteration)
         full = self.theta is None or (self.restart_every > 0
                                       and iteration % self.restart_every == 0)
-        nr = 3 if self.theta is None else (2 if full else 0)
+        nr = 3 if self.theta is None else (1 if full else 0)
         try:
             model.fit(self.X, self.lev, y, warm_start=self.theta, n_restarts=nr,
-                      maxiter=200 if full else 30)
+                      maxiter=100 if full else 30)
         except np.linalg.LinAlgError:
             model.fit(self.X, self.lev, y, n_restarts=3)
         self.theta = model.theta

@@ -178,7 +178,7 @@ class AR1MFGP:
         for j in range(L):
             m = w * np.outer(p[j], p[j]) * kjs[j]
             off = j * (d + 1)
-            grad[off: off + d] = 0.5 * np.einsum("ab,abd->d", m, self._d2) / ell[j] ** 2
+            grad[off: off + d] = 0.5 * (m.reshape(-1) @ self._d2f) / ell[j] ** 2
             grad[off + d] = np.sum(m)
         base = L * (d + 1)
         for i in range(L - 1):
@@ -228,6 +228,7 @@ class AR1MFGP:
         self.y_scale = sd if sd > 1e-12 else 1.0
         self._ytil = resid / self.y_scale
         self._d2 = sq_dists(self._u, self._u)
+        self._d2f = self._d2.reshape(-1, self._d)
         if theta is not None:
             self.theta = np.asarray(theta, float)
             if self.theta.shape != (self._n_theta(),):
@@ -274,6 +275,7 @@ class AR1MFGP:
         new._u = new.scaling.to_unit(new._x)
         new._ytil = (new._y - new.level_means[new._lev]) / new.y_scale
         new._d2 = sq_dists(new._u, new._u)
+        new._d2f = new._d2.reshape(-1, new._d)
         new._factorise()
         return new
 
