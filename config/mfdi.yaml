@@ -39,8 +39,10 @@ mfdi_model_hf:
 mfdi_diagnosis:
   ros__parameters:
     method: nm-mfei                       # nm-mfei | mfei | ego
-    budget: 30.0                          # Diagnoser budget (cost units, see mfdi_core.fdi)
+    budget: 60.0                          # HF-equivalent evaluations (mfdi_core.fdi.Diagnoser)
     seed: 0
+    costs: [0.0]                          # relative LF, HF cost per call; [0.0] = measured
+    max_wall_s: 0.0                       # stop a diagnosis after this long; 0 = no limit
     services.lf: /mfdi/model/lf/evaluate
     services.hf: /mfdi/model/hf/evaluate
     timeouts.base_s: 2.0                  # model call timeout = base + n_vectors * per_vector

@@ -138,6 +138,14 @@ def _check_thresholds(value: Any) -> None:
         raise ValueError(f"needs 7 finite values >= 0, got {v}")
 
 
+def _check_costs(value: Any) -> None:
+    v = [float(x) for x in value]
+    if v == [0.0]:
+        return
+    if len(v) != len(FIDELITIES) or not all(np.isfinite(x) and x > 0 for x in v):
+        raise ValueError(f"needs [0.0] (measured) or {len(FIDELITIES)} positive costs, got {v}")
+
+
 class DiagnosisNode(Node):
     """``CompressedSignal`` in, ``FaultEstimate`` and ``/diagnostics`` out."""
 
@@ -148,12 +156,16 @@ class DiagnosisNode(Node):
         p = self.params = Params(self)
         p.declare("method", "nm-mfei", "inference method: nm-mfei, mfei or ego",
                   choices=METHODS)
-        p.declare("budget", 30.0, "diagnosis budget (cost units of the Diagnoser, > 0)",
+        p.declare("budget", 60.0, "diagnosis budget in HF-equivalent evaluations (> 0)",
                   float_range=(1e-3, 1e6))
         p.declare("seed", 0, "seed of the inference (initial design, optimiser)",
                   int_range=(0, 2**31 - 1))
         p.declare("map_path", "", "encoding map file ('' = the packaged default map)",
                   read_only=True)
+        p.declare("costs", [0.0], "relative cost per evaluation of each fidelity, low to high "
+                  "([0.0] = measured wall time per call)", validate=_check_costs)
+        p.declare("max_wall_s", 0.0, "stop a diagnosis after this many seconds (0 = no limit)",
+                  float_range=(0.0, 86400.0))
         for fid in FIDELITIES:
             p.declare(f"services.{fid}", MODEL_SERVICE[fid], f"{fid.upper()} model service",
                       read_only=True)
@@ -279,6 +291,10 @@ class DiagnosisNode(Node):
                 self._busy = job[0]
             try:
                 self.diagnose(*job)
+            except Exception as exc:  # never lose the worker: report and wait for the next
+                self.failed += 1
+                self.last_error = f"diagnosis of manoeuvre {job[0]} failed: {exc!r}"
+                self.get_logger().error(self.last_error)
             finally:
                 self._busy = None
 
@@ -293,9 +309,18 @@ class DiagnosisNode(Node):
         self.get_logger().info(f"diagnosing manoeuvre {manoeuvre_id} ({method}, budget "
                                f"{budget:g})")
         t0 = time.perf_counter()
+        options: dict[str, Any] = {}
+        costs = [float(c) for c in p.value("costs")]
+        if any(costs):
+            options["costs"] = costs[-1:] if method == "ego" else costs
+        if float(p.value("max_wall_s")) > 0:
+            options["max_wall_s"] = float(p.value("max_wall_s"))
         try:
             result = Diagnoser(self.map, self.models, method=method, budget=budget,
-                               seed=seed).diagnose(values)
+                               seed=seed, **options).diagnose(values)
+            if result.k is None or not np.all(np.isfinite(np.asarray(result.k, float))):
+                raise RuntimeError(f"no successful model evaluation (stop reason: "
+                                   f"{getattr(result, 'stop_reason', '?')})")
         except Exception as exc:
             self.failed += 1
             reasons = "; ".join(f"{m.fidelity}: {m.last_error}" for m in self.models

@@ -75,6 +75,11 @@ class EmaSimulatorNode(Node):
         p.declare("wait_for_subscriber_s", 5.0, "wait up to this long for a subscriber before "
                   "publishing a manoeuvre", float_range=(0.0, 600.0))
 
+        if p.declare("warm_up", True, "simulate once at start-up (JIT compilation) before "
+                     "offering ~/run_manoeuvre", read_only=True):
+            from mfdi_core.ema import simulate
+
+            simulate(np.zeros(7), fidelity=p.value("fidelity"), manoeuvre=p.value("manoeuvre"))
         self._pub = self.create_publisher(StatorCurrents, STATOR_CURRENTS, STATOR_CURRENTS_QOS)
         self._group = MutuallyExclusiveCallbackGroup()
         self.create_service(Trigger, "~/run_manoeuvre", self._on_trigger,
@@ -125,6 +130,11 @@ class EmaSimulatorNode(Node):
     def _on_trigger(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
         resp.success, resp.message = self.start_manoeuvre()
         return resp
+
+    @property
+    def busy(self) -> bool:
+        """True while a manoeuvre is being simulated or published."""
+        return self._worker is not None and self._worker.is_alive()
 
     def start_manoeuvre(self) -> tuple[bool, str]:
         """Start one manoeuvre in the worker; ``(False, why)`` if one is already running."""

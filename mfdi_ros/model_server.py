@@ -77,6 +77,11 @@ class ModelServerNode(Node):
         self.map = encoding_map if encoding_map is not None else load_map(p.value("map_path"))
         self.model = model if model is not None else make_model(self.map, self.fidelity)
         self.service_name = p.value("service_name") or MODEL_SERVICE[self.fidelity]
+        if p.declare("warm_up", True, "evaluate once at start-up (JIT compilation) before "
+                     "offering the service, so the first request is not slow", read_only=True):
+            t0 = time.perf_counter()
+            self.model(np.zeros((1, 7)))
+            self.get_logger().info(f"warm-up evaluation took {time.perf_counter() - t0:.2f} s")
         self.requests = self.failures = self.vectors = 0
         self.busy_s = 0.0
         self.last_error = ""

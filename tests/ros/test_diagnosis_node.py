@@ -34,10 +34,9 @@ K_TRUE = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 @pytest.fixture(scope="module")
 def core():
-    from mfdi_core.fdi import in_process_models
-
     from mfdi_core.compression import load_default_map
     from mfdi_core.ema import simulate
+    from mfdi_core.fdi import in_process_models
 
     emap = load_default_map()
     lf = in_process_models(emap)[0]
@@ -95,7 +94,8 @@ class Rig:
         model = self.wrap.get(fid, self.lf)
         node = ModelServerNode(encoding_map=self.map, model=model, context=self.ctx,
                                node_name=f"server_{fid}_{len(self.servers)}",
-                               parameter_overrides=[Parameter("fidelity", value=fid)])
+                               parameter_overrides=[Parameter("fidelity", value=fid),
+                                                    Parameter("warm_up", value=False)])
         self.servers[fid] = node
         self.ex.add_node(node)
         return node

@@ -285,8 +285,10 @@ def test_ema_simulator_publishes_manoeuvres_on_request(ros_context, probe):
             fut = cli.call_async(Trigger.Request())
             assert spin_until(ex, fut.done, 5) and fut.result().success
             ids.append(int(fut.result().message.split("=")[1]))
-            n0 = len(got.msgs)
-            assert spin_until(ex, lambda n0=n0: len(got.msgs) >= n0 + 12, 30)
+            mid = ids[-1]
+            assert spin_until(ex, lambda mid=mid: sum(m.manoeuvre_id == mid
+                                                      for m in got.msgs) >= 12, 30)
+            assert spin_until(ex, lambda: not node.busy, 5)
         assert ids[1] == ids[0] + 1
         first = [m for m in got.msgs if m.manoeuvre_id == ids[0]]
         assert [m.first_sample for m in first] == list(range(0, N, 100))
