@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -273,10 +273,36 @@ class BagDiagnosis:
                 "problems": self.problems}
 
 
-def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: int | None = None,
-                 seed: int = 0, encoding_map: Any = None, diagnoser_factory: Callable | None = None,
-                 progress: Callable[[str], None] | None = None) -> BagDiagnosis:
-    """Diagnose every manoeuvre of a bag offline (no ROS), one result per good manoeuvre."""
+def make_diagnoser(encoding_map: Any, *, method: str = "nm-mfei", budget: float | None = None,
+                   seed: int = 0, costs: Sequence[float] | None = None) -> Any:
+    """The :class:`mfdi_core.fdi.Diagnoser` with in-process models for ``encoding_map``.
+
+    ``costs`` (seconds per LF, HF evaluation) fixes the cost model; by default the Diagnoser
+    measures wall time per call, which makes the run depend on the machine's load.
+    """
+    from mfdi_core.fdi import Diagnoser, in_process_models
+
+    kwargs: dict[str, Any] = {"method": method, "seed": seed}
+    if budget is not None:
+        kwargs["budget"] = budget
+    if costs is not None:
+        kwargs["costs"] = list(costs)
+    return Diagnoser(encoding_map, in_process_models(encoding_map), **kwargs)
+
+
+def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | None = None,
+                 seed: int = 0, encoding_map: Any = None,
+                 diagnoser_factory: Callable[..., Any] | None = None,
+                 progress: Callable[[str], None] | None = None,
+                 history: bool = False, costs: Sequence[float] | None = None) -> BagDiagnosis:
+    """Diagnose every manoeuvre of a bag offline (no ROS), one result per good manoeuvre.
+
+    Results are ``DiagnosisResult.to_dict()`` plus the manoeuvre's id, key, stamp and sample
+    count; the per-evaluation ``history``/``overhead`` are kept only with ``history=True``.
+
+    ``diagnoser_factory(encoding_map, method=, budget=, seed=, costs=)`` defaults to
+    :func:`make_diagnoser`; it is built only if the bag has a complete manoeuvre.
+    """
     found = bag_manoeuvres(path)
     out = BagDiagnosis(bag=str(path), rejected=list(found.bad), problems=list(found.problems))
     if not found.complete:
@@ -285,16 +311,8 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: int | Non
         from mfdi_core.compression import load_default_map
 
         encoding_map = load_default_map()
-    if diagnoser_factory is None:
-        from mfdi_core.fdi import Diagnoser, in_process_models
-
-        models = in_process_models(encoding_map)
-        kwargs: dict[str, Any] = {"method": method, "seed": seed}
-        if budget is not None:
-            kwargs["budget"] = budget
-        diagnoser = Diagnoser(encoding_map, models, **kwargs)
-    else:
-        diagnoser = diagnoser_factory(encoding_map)
+    factory = make_diagnoser if diagnoser_factory is None else diagnoser_factory
+    diagnoser = None
     for man in found.complete:
         try:
             values = encoding_map.transform(np.asarray(man.equivalent_current),
@@ -307,11 +325,17 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: int | Non
         if progress is not None:
             progress(f"diagnosing manoeuvre {man.manoeuvre_id} ({man.manoeuvre}, "
                      f"{man.n_samples} samples)")
+        if diagnoser is None:
+            diagnoser = factory(encoding_map, method=method, budget=budget, seed=seed,
+                                costs=costs)
         result = diagnoser.diagnose(values)
         entry = {"manoeuvre_id": man.manoeuvre_id, "manoeuvre": man.manoeuvre,
                  "stamp_ns": man.stamp_ns, "samples": man.n_samples,
                  "map_id": getattr(encoding_map, "map_id", "")}
         entry.update(result.to_dict())
+        if not history:
+            entry.pop("history", None)
+            entry.pop("overhead", None)
         out.results.append(entry)
     out.rejected.sort(key=lambda b: b.manoeuvre_id)
     return out
@@ -340,7 +364,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
     """``mfdi diagnose --bag DIR``."""
     progress = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
     diag = diagnose_bag(args.bag, method=args.method, budget=args.budget, seed=args.seed,
-                        progress=progress)
+                        progress=progress, history=args.history, costs=args.costs)
     if args.json:
         print(json.dumps(diag.to_dict(), indent=2, default=_json_default))
     else:
@@ -362,8 +386,27 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serializable: {type(obj).__name__}")
 
 
+def _costs(text: str) -> list[float]:
+    try:
+        values = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LF,HF seconds, got {text!r}") from None
+    if len(values) != 2 or not all(v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected two positive numbers LF,HF, got {text!r}")
+    return values
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``diagnose`` to the ``mfdi`` command line."""
+    """Add ``diagnose`` to the ``mfdi`` command line.
+
+    If another module registered a ``diagnose`` command first, this one is not added (argparse
+    would refuse the duplicate and break the whole command line); a warning says so.
+    """
+    if "diagnose" in subparsers.choices:
+        print("mfdi: warning: 'diagnose' is already registered by another module; "
+              "'mfdi diagnose --bag' is unavailable (use mfdi_core.bag_commands.diagnose_bag)",
+              file=sys.stderr)
+        return
     p = subparsers.add_parser(
         "diagnose", help="diagnose the manoeuvres of a bag offline (no ROS nodes)",
         description="Read each manoeuvre on /ema/stator_currents of a rosbag2 MCAP bag, "
@@ -373,8 +416,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--bag", required=True, metavar="DIR", help="bag directory (or .mcap file)")
     p.add_argument("--method", choices=DIAGNOSE_METHODS, default="nm-mfei",
                    help="acquisition strategy (default nm-mfei)")
-    p.add_argument("--budget", type=int, default=None,
+    p.add_argument("--budget", type=float, default=None,
                    help="evaluation budget (default: the Diagnoser's)")
     p.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    p.add_argument("--costs", type=_costs, default=None, metavar="LF,HF",
+                   help="fixed seconds per LF and HF evaluation, for runs reproducible on any "
+                        "machine (default: measured wall time)")
     p.add_argument("--json", action="store_true", help="print results as JSON")
+    p.add_argument("--history", action="store_true",
+                   help="include every evaluation (history) in the JSON")
     p.set_defaults(func=run_diagnose)

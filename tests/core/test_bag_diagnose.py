@@ -1,0 +1,151 @@
+"""``mfdi diagnose --bag`` offline: one result per good manoeuvre, bad ones listed with reasons
+(plumbing with a stub diagnoser and the real encoding map), and the real Diagnoser recovering
+the documented fault of a committed sample bag.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from mfdi_core import bag_commands, bagio
+from mfdi_core.cli import main as cli_main
+from mfdi_core.stream import chunk_signal
+
+BAGS = Path(__file__).resolve().parents[2] / "bags"
+SAMPLES = json.loads((BAGS / "samples.json").read_text())
+
+
+class StubDiagnoser:
+    """Records what it was asked; returns a fixed-shape result."""
+
+    def __init__(self, encoding_map, **kwargs):
+        self.kwargs = kwargs
+        self.calls: list[np.ndarray] = []
+
+    def diagnose(self, values):
+        self.calls.append(np.asarray(values))
+        return SimpleNamespace(to_dict=lambda: {
+            "names": ["friction"], "k": [0.1 * len(self.calls)], "discrepancy": 0.5,
+            "method": self.kwargs["method"].upper(), "evaluations": [3, 1],
+            "model_cost_s": 0.0, "elapsed_s": 0.01, "converged": True})
+
+
+def _mixed_bag(path: Path) -> None:
+    """Manoeuvre 1 good, 2 incomplete, 3 with a NaN chunk, 4 from a foreign manoeuvre, 5 with
+    the map's manoeuvre but the wrong length (a 1100-sample default@1)."""
+    from mfdi_core.ema import simulate
+
+    sim = simulate([0.0] * 7, fidelity="lf")
+    t0 = 1_735_689_600 * 10**9
+    good = chunk_signal(sim, 50, manoeuvre_id=1, start_ns=t0)
+    incomplete = chunk_signal(sim, 50, manoeuvre_id=2, start_ns=t0 + 10**9)[:-2]
+    nan = chunk_signal(sim, 50, manoeuvre_id=3, start_ns=t0 + 2 * 10**9)
+    nan[7].equivalent_current[0] = np.nan
+    foreign = chunk_signal(sim, 50, manoeuvre_id=4, manoeuvre="other@2",
+                           start_ns=t0 + 3 * 10**9)
+    short = {"current": sim.current[:1100], "phase_currents": sim.phase_currents[:1100]
+             if sim.phase_currents is not None else np.zeros((1100, 3)),
+             "position_command": sim.position_command[:1100], "position": sim.position[:1100]}
+    wrong_len = chunk_signal(short, 50, manoeuvre_id=5, sample_rate_hz=2000.0,
+                             manoeuvre="default@1", start_ns=t0 + 4 * 10**9)
+    bagio.write_chunks(path, good + incomplete + nan + foreign + wrong_len)
+
+
+def test_good_manoeuvres_diagnosed_bad_ones_listed(tmp_path):
+    _mixed_bag(tmp_path / "mixed")
+    made: list[StubDiagnoser] = []
+
+    def factory(m, **kw):
+        made.append(StubDiagnoser(m, **kw))
+        return made[-1]
+
+    diag = bag_commands.diagnose_bag(tmp_path / "mixed", diagnoser_factory=factory)
+    assert [r["manoeuvre_id"] for r in diag.results] == [1]
+    r = diag.results[0]
+    assert r["method"] == "NM-MFEI" and r["samples"] == 1200 and r["map_id"]
+    assert {"names", "k", "discrepancy", "evaluations", "elapsed_s"} <= set(r)
+    reasons = {b.manoeuvre_id: b.reason for b in diag.rejected}
+    assert sorted(reasons) == [2, 3, 4, 5]
+    assert "incomplete" in reasons[2] and "1100 of 1200" in reasons[2]
+    assert "non-finite" in reasons[3]
+    assert "encoding map refused" in reasons[4] and "other@2" in reasons[4]
+    assert "encoding map refused" in reasons[5]
+    (stub,) = made
+    assert len(stub.calls) == 1 and stub.kwargs == {"method": "nm-mfei", "budget": None,
+                                                    "seed": 0, "costs": None}
+
+
+def test_cli_json_and_exit_codes(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(bag_commands, "make_diagnoser", StubDiagnoser)
+    _mixed_bag(tmp_path / "mixed")
+    code = cli_main(["diagnose", "--bag", str(tmp_path / "mixed"), "--json",
+                     "--method", "mfei"])
+    out, _ = capsys.readouterr()
+    assert code == 1  # results for the good manoeuvre, some rejected
+    doc = json.loads(out)
+    assert [r["manoeuvre_id"] for r in doc["results"]] == [1]
+    assert doc["results"][0]["method"] == "MFEI"
+    assert [b["manoeuvre_id"] for b in doc["rejected"]] == [2, 3, 4, 5]
+    assert all(b["reason"] for b in doc["rejected"])
+
+    code = cli_main(["diagnose", "--bag", str(BAGS / "nominal")])
+    out, err = capsys.readouterr()
+    assert code == 0 and "manoeuvre 1 (default@1)" in out and "friction" in out
+
+    # nothing diagnosable: non-zero, one error line naming the bag
+    only_bad = tmp_path / "bad"
+    sim_chunks = bagio.read_stator_chunks(BAGS / "nominal").chunks[:-1]
+    bagio.write_chunks(only_bad, sim_chunks)
+    code = cli_main(["diagnose", "--bag", str(only_bad)])
+    out, err = capsys.readouterr()
+    assert code == 2
+    (line,) = [x for x in err.splitlines() if "error" in x]
+    assert str(only_bad) in line and "incomplete" in line
+
+
+def test_sample_bags_match_their_documentation():
+    names = [n for n in SAMPLES if not n.endswith(".csv")]
+    assert len(names) == 4 and "nominal" in names
+    total = sum(f.stat().st_size for n in names for f in (BAGS / n).iterdir())
+    assert total < 5 * 2**20
+    readme = (BAGS / "README.md").read_text()
+    for name in names:
+        truth = SAMPLES[name]
+        info = bag_commands.bag_info(BAGS / name)
+        assert info["custom_data"]["mfdi.true_k"] == json.dumps(truth["k"])
+        (man,) = info["manoeuvres"]
+        assert man["status"] == "complete" and man["manoeuvre_id"] == truth["manoeuvre_id"]
+        assert name in readme and str(truth["seed"]) in readme
+
+
+#: What the campaigns claim (issue 5 target): median relative error e(k_i) <= 5 % for friction
+#: and the three short circuits; backlash and eccentricity carry no accuracy claim and are not
+#: asserted. One run on a noisy bag may have twice the median error on a faulted component, and
+#: 0.05 absolute on a healthy one.
+CLAIMED = (0, 2, 3, 4)
+REL_TOL_PERCENT = 10.0
+ABS_TOL_HEALTHY = 0.05
+#: Fixed LF/HF seconds per evaluation (typical of the 2-core build machine: LF 0.005-0.014 s,
+#: HF 0.05 s) so that the run is the same on any machine and under any load.
+COSTS = (0.01, 0.05)
+
+
+def test_diagnose_sample_bag_recovers_documented_fault():
+    """The real Diagnoser (default method and budget) on a committed sample bag."""
+    from mfdi_core.discrepancy import relative_error
+
+    name = "friction_backlash"
+    truth = np.asarray(SAMPLES[name]["k"])
+    diag = bag_commands.diagnose_bag(BAGS / name, costs=COSTS)
+    assert diag.rejected == [] and diag.problems == []
+    (r,) = diag.results
+    assert r["manoeuvre_id"] == SAMPLES[name]["manoeuvre_id"] and r["method"]
+    k = np.asarray(r["k"])
+    for i in CLAIMED:
+        if truth[i] > 0:
+            assert relative_error(truth[i:i + 1], k[i:i + 1])[0] <= REL_TOL_PERCENT, (i, k)
+        else:
+            assert abs(k[i] - truth[i]) <= ABS_TOL_HEALTHY, (i, k)
