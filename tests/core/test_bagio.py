@@ -112,6 +112,7 @@ def test_mfdi_bag_opens_in_rosbags_with_same_values(tmp_path):
             np.testing.assert_array_equal(getattr(msg, name), np.asarray(arr, np.float32))
 
 
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
 def test_mfdi_bag_reads_with_mcap_ros2(tmp_path):
     from mcap_ros2.reader import read_ros2_messages
 
