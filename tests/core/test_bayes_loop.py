@@ -16,7 +16,7 @@ def cost_to_reach(name: str, method: str, budget: float, seed: int, q: int = 1) 
     b = get_benchmark(name)
     # the loop stops at the target: the cost to reach it is what is compared
     r = MFBO(b.levels, b.bounds, method=method, budget=budget, costs=b.costs, seed=seed, q=q,
-             target=b.f_opt + 0.01 * abs(b.f_opt), n_random=400).run()
+             target=b.f_opt + 0.01 * abs(b.f_opt), n_random=250, n_inner=128, n_nodes=6).run()
     top = len(b.levels) - 1
     for h in r.history:
         if h["ok"] and h["fidelity"] == top and b.within(h["value"]):
