@@ -42,7 +42,7 @@ mfdi_diagnosis:
     budget: 60.0                          # HF-equivalent evaluations (mfdi_core.fdi.Diagnoser)
     seed: 0
     costs: [0.0]                          # relative LF, HF cost per call; [0.0] = measured
-    max_wall_s: 0.0                       # stop a diagnosis after this long; 0 = no limit
+    max_wall_s: 110.0                     # stop a diagnosis after this long; 0 = no limit
     services.lf: /mfdi/model/lf/evaluate
     services.hf: /mfdi/model/hf/evaluate
     timeouts.base_s: 2.0                  # model call timeout = base + n_vectors * per_vector

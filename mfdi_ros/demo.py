@@ -227,6 +227,9 @@ def run_demo(fault: list[float], method: str | None = None, budget: float | None
                               any(kv.key == "manoeuvre_id" and kv.value == str(mid)
                                   for kv in probe.status[f"mfdi: {n}"].values)
                               for n in names), 10, "the /diagnostics fault-mode statuses")
+            _wait(lambda: probe.status.get(f"{DIAG}: health") is not None and not
+                  probe.status[f"{DIAG}: health"].message.startswith("diagnosing"), 5,
+                  "the diagnosis health status")
             t_done = time.monotonic()
             levels = [diag.level_name(probe.status[f"mfdi: {n}"].level) for n in names]
             k_hat = np.asarray(est.k, dtype=float)

@@ -42,6 +42,8 @@ class FaultMonitorNode(Node):
         self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics,
                                  DIAGNOSTICS_QOS)
         self._worst_reported: bytes | None = None
+        self.get_logger().info(f"ready: status_prefix={p.value('status_prefix')}, "
+                               f"log_file={p.value('log_file')}")
 
     def worst(self) -> tuple[bytes, str]:
         """The worst level among the watched statuses and the name of one status at it."""

@@ -24,6 +24,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections import deque
@@ -123,15 +124,45 @@ def param_arg(name: str, value: Any) -> str:
     return f"{name}:={text}"
 
 
-def node_command(spec: NodeSpec, graph: GraphSpec, python: str = sys.executable) -> list[str]:
-    """The command line that runs one node."""
+def _plain(value: Any) -> Any:
+    if isinstance(value, (list, tuple)):
+        value = list(value)
+        if any(isinstance(v, float) for v in value):
+            value = [float(v) for v in value]
+    return value
+
+
+def write_overrides(spec: NodeSpec, graph: GraphSpec, directory: str | os.PathLike) -> Path:
+    """Write the node's parameter overrides as a params file keyed by the node's name.
+
+    A node-specific entry is needed: ``-p name:=value`` is a wildcard override in rcl, and a
+    node-specific entry of the shared params file would win over it.
+    """
+    key = f"/{graph.namespace.strip('/')}/{spec.name}" if graph.namespace else spec.name
+    path = Path(directory) / f"{spec.name}.params.yaml"
+    body = {key: {"ros__parameters": {k: _plain(v) for k, v in spec.parameters.items()}}}
+    path.write_text(yaml.safe_dump(body, default_flow_style=False))
+    return path
+
+
+def node_command(spec: NodeSpec, graph: GraphSpec, python: str = sys.executable,
+                 overrides_file: str | os.PathLike | None = None) -> list[str]:
+    """The command line that runs one node.
+
+    Per-node parameters go in ``overrides_file`` (see :func:`write_overrides`), read after the
+    shared params file; without one they are passed as ``-p`` (which loses against a
+    node-specific entry of the shared file).
+    """
     cmd = [python, "-m", spec.module, "--ros-args", "-r", f"__node:={spec.name}"]
     if graph.namespace:
         cmd += ["-r", f"__ns:={graph.namespace}"]
     if graph.params_file is not None:
         cmd += ["--params-file", str(graph.params_file)]
-    for k, v in spec.parameters.items():
-        cmd += ["-p", param_arg(k, v)]
+    if overrides_file is not None:
+        cmd += ["--params-file", str(overrides_file)]
+    else:
+        for k, v in spec.parameters.items():
+            cmd += ["-p", param_arg(k, v)]
     return cmd
 
 
@@ -167,6 +198,7 @@ class Launcher:
         self._lock = threading.Lock()
         self._stop_requested = threading.Event()
         self.exit_codes: dict[str, int | None] = {}
+        self._tmp = tempfile.TemporaryDirectory(prefix="mfdi-launch-")
 
     # -- output ----------------------------------------------------------------------------
     def _emit(self, name: str, line: str) -> None:
@@ -194,19 +226,31 @@ class Launcher:
     def start(self) -> None:
         """Start every node (in graph order)."""
         for spec in self.graph.nodes:
-            env = dict(self.env)
-            env.update(spec.env)
-            cmd = node_command(spec, self.graph, self.python)
-            popen = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     text=True, bufsize=1, start_new_session=True,
-                                     preexec_fn=_die_with_parent)
-            proc = _Proc(spec, popen)
-            proc.reader = threading.Thread(target=self._read, args=(proc,), daemon=True,
-                                           name=f"out-{spec.name}")
-            proc.reader.start()
-            self.procs[spec.name] = proc
-            self.log(f"started {spec.name} ({spec.executable}, pid {popen.pid})")
+            self.start_node(spec)
+
+    def start_node(self, spec: NodeSpec) -> None:
+        """Start one node (also one added to the graph later, e.g. a late monitor)."""
+        if spec.name in self.procs and self.procs[spec.name].popen.poll() is None:
+            raise RuntimeError(f"{spec.name} is already running")
+        old = self.procs.get(spec.name)
+        if old is not None and old.reader is not None:
+            old.reader.join(timeout=2.0)
+        env = dict(self.env)
+        env.update(spec.env)
+        overrides = write_overrides(spec, self.graph, self._tmp.name) if spec.parameters \
+            else None
+        cmd = node_command(spec, self.graph, self.python, overrides)
+        popen = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
+                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                 text=True, bufsize=1, start_new_session=True,
+                                 preexec_fn=_die_with_parent)
+        proc = _Proc(spec, popen)
+        proc.reader = threading.Thread(target=self._read, args=(proc,), daemon=True,
+                                       name=f"out-{spec.name}")
+        proc.reader.start()
+        verb = "restarted" if old is not None else "started"
+        self.procs[spec.name] = proc
+        self.log(f"{verb} {spec.name} ({spec.executable}, pid {popen.pid})")
 
     def alive(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.popen.poll() is None]
@@ -217,23 +261,7 @@ class Launcher:
 
     def restart_node(self, name: str) -> None:
         """Start a node again after it exited (its old process must be gone)."""
-        old = self.procs[name]
-        if old.popen.poll() is None:
-            raise RuntimeError(f"{name} is still running")
-        if old.reader is not None:
-            old.reader.join(timeout=2.0)
-        spec = old.spec
-        env = dict(self.env)
-        env.update(spec.env)
-        popen = subprocess.Popen(node_command(spec, self.graph, self.python), env=env,
-                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                 stdin=subprocess.DEVNULL, text=True, bufsize=1,
-                                 start_new_session=True, preexec_fn=_die_with_parent)
-        proc = _Proc(spec, popen)
-        proc.reader = threading.Thread(target=self._read, args=(proc,), daemon=True)
-        proc.reader.start()
-        self.procs[name] = proc
-        self.log(f"restarted {name} (pid {popen.pid})")
+        self.start_node(self.procs[name].spec)
 
     def request_stop(self) -> None:
         self._stop_requested.set()

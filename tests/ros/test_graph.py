@@ -84,7 +84,7 @@ def probe(peer_context):
     p.close()
 
 
-def _graph(**overrides) -> launcher.GraphSpec:
+def _graph(overrides: dict) -> launcher.GraphSpec:
     g = launcher.load_graph(REPO / "config" / "graph.yaml")
     for (node, param), value in overrides.items():
         g.set_parameter(node, param, value)
@@ -92,7 +92,7 @@ def _graph(**overrides) -> launcher.GraphSpec:
 
 
 def test_end_to_end_friction_fault(ros_env, probe):
-    g = _graph(**{("mfdi_ema_simulator", "fault"): K_TRUE,
+    g = _graph({("mfdi_ema_simulator", "fault"): K_TRUE,
                   ("mfdi_ema_simulator", "noise_std"): 0.0})
     # a second HF model server: two instances of one fidelity serve the diagnosis
     g.nodes.insert(2, launcher.NodeSpec("mfdi_model_hf_2", "model_server", {"fidelity": "hf"}))
@@ -139,25 +139,13 @@ def test_end_to_end_friction_fault(ros_env, probe):
                                              or "0") != "0", 5), srv
         # a fault_monitor started after the estimate still gets it (transient-local)
         la.graph.nodes.append(mon)
-        _start_late(la, mon)
+        la.start_node(mon)
         assert wait_until(lambda: any(n == mon.name and f"FAULT ESTIMATE manoeuvre {mid}" in s
                                       for n, s in lines), 30)
         assert la.alive() == list(la.procs)
     finally:
         codes = la.stop()
     assert all(c == 0 for c in codes.values()), codes
-
-
-def _start_late(la: launcher.Launcher, spec: launcher.NodeSpec) -> None:
-    import subprocess
-
-    popen = subprocess.Popen(launcher.node_command(spec, la.graph, la.python), env=la.env,
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                             bufsize=1, start_new_session=True)
-    proc = launcher._Proc(spec, popen)
-    proc.reader = threading.Thread(target=la._read, args=(proc,), daemon=True)
-    proc.reader.start()
-    la.procs[spec.name] = proc
 
 
 @pytest.fixture(scope="module")
@@ -173,7 +161,7 @@ def reference():
 
 def test_model_server_killed_mid_diagnosis_and_restarted(ros_env, probe, reference):
     emap, ref = reference
-    g = _graph(**{("mfdi_diagnosis", "budget"): 6.0,
+    g = _graph({("mfdi_diagnosis", "budget"): 6.0,
                   ("mfdi_diagnosis", "timeouts.hf_per_vector_s"): 1.0,
                   ("mfdi_diagnosis", "timeouts.base_s"): 1.0})
     g.nodes = [n for n in g.nodes if n.executable in ("model_server", "diagnosis")]

@@ -52,6 +52,34 @@ def test_node_command_line(tmp_path):
     assert cmd[:3] == ["py", "-m", "mfdi_ros.ema_simulator"]
     assert "__node:=sim" in cmd and str(tmp_path / "p.yaml") in cmd
     assert "fault:=[0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]" in cmd and "fidelity:=hf" in cmd
+    # the launcher uses a node-specific overrides file (a -p override is only a wildcard)
+    f = launcher.write_overrides(g.nodes[0], g, tmp_path)
+    cmd = launcher.node_command(g.nodes[0], g, python="py", overrides_file=f)
+    assert cmd[-2:] == ["--params-file", str(f)] and "-p" not in cmd
+    import yaml
+    assert yaml.safe_load(f.read_text()) == {"sim": {"ros__parameters": {
+        "fault": [0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], "fidelity": "hf"}}}
+
+
+def test_overrides_beat_the_shared_params_file(tmp_path, ros_env):
+    """A per-node override wins over the node's entry in the shared file (run a real node)."""
+    params = ("mfdi_fault_monitor:\n  ros__parameters: {status_prefix: from_file, "
+              "log_file: ''}\n")
+    g = launcher.load_graph(_graph(tmp_path, "  - {name: mfdi_fault_monitor, executable: "
+                                             "fault_monitor, parameters: {log_file: "
+                                             f"'{tmp_path / 'est.jsonl'}'}}}}\n", params))
+    lines: list[str] = []
+    la = launcher.Launcher(g, env=ros_env, output=None)
+    la.on_line.append(lambda n, s: lines.append(s))
+    la.start()
+    try:
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline and not any("ready" in s for s in lines):
+            time.sleep(0.05)
+    finally:
+        la.stop()
+    assert any(f"log_file={tmp_path / 'est.jsonl'}" in s and "status_prefix=from_file" in s
+               for s in lines), lines
 
 
 def test_cli_parsers():
