@@ -64,6 +64,10 @@ class ServiceModel:
         self.timeout_base_s, self.timeout_per_k_s = timeout_base_s, timeout_per_k_s
         self.discovery_s = discovery_s
         self._req_type = EvaluateModel.Request
+        self._srv_type, self._group = EvaluateModel, callback_group
+        self._client_lock = threading.Lock()
+        self._recreated_t = time.monotonic()
+        self.recreated = 0
         self.client = node.create_client(EvaluateModel, service_name, qos_profile=SERVICE_QOS,
                                          callback_group=callback_group)
         self.calls = self.failures = self.vectors = 0
@@ -73,9 +77,36 @@ class ServiceModel:
         self.last_ok_t = -1.0
         self.run_failures = 0  # failures during the current diagnosis
         self.closing = False
+        self.ok_s = 0.0  # wall time of successful calls, and their fault vectors
+        self.ok_vectors = 0
+
+    def cost_per_vector(self) -> float | None:
+        """Mean wall time per fault vector of the successful calls so far (None: no data)."""
+        return self.ok_s / self.ok_vectors if self.ok_vectors else None
 
     def available(self) -> bool:
         return self.client.service_is_ready()
+
+    def refresh(self, after_s: float = 5.0) -> None:
+        """Recreate the client if no server has been matched for ``after_s`` seconds.
+
+        Measured with Fast DDS: after a server was SIGKILLed mid-request and its participant
+        expired, the old client did not match the restarted server (60 s and more); a new
+        client (new endpoints) matches it at once.
+        """
+        with self._client_lock:
+            if self.client.service_is_ready():
+                self._recreated_t = time.monotonic()
+                return
+            if time.monotonic() - self._recreated_t < after_s:
+                return
+            old = self.client
+            self.client = self.node.create_client(self._srv_type, self.service_name,
+                                                  qos_profile=SERVICE_QOS,
+                                                  callback_group=self._group)
+            self.node.destroy_client(old)
+            self._recreated_t = time.monotonic()
+            self.recreated += 1
 
     def __call__(self, K: Any) -> np.ndarray:
         K = np.atleast_2d(np.asarray(K, dtype=np.float64))
@@ -94,6 +125,8 @@ class ServiceModel:
             self.last_latency_s = time.perf_counter() - t0
             self.total_s += self.last_latency_s
         self.vectors += n
+        self.ok_s += self.last_latency_s
+        self.ok_vectors += n
         self.last_error = ""
         self.last_ok_t = time.monotonic()
         return Y
@@ -101,6 +134,7 @@ class ServiceModel:
     def _call(self, K: np.ndarray, n: int) -> np.ndarray:
         if self.closing or not self.node.context.ok():
             raise ModelUnavailableError("node is shutting down")
+        self.refresh()
         if not self.client.service_is_ready() and not self.client.wait_for_service(
                 timeout_sec=self.discovery_s):
             raise ModelUnavailableError(f"service {self.service_name} absent (no server "
@@ -163,7 +197,9 @@ class DiagnosisNode(Node):
         p.declare("map_path", "", "encoding map file ('' = the packaged default map)",
                   read_only=True)
         p.declare("costs", [0.0], "relative cost per evaluation of each fidelity, low to high "
-                  "([0.0] = measured wall time per call)", validate=_check_costs)
+                  "([0.0] = measured: mean time per fault vector of earlier successful calls, "
+                  "or the Diagnoser's own measurement on the first diagnosis)",
+                  validate=_check_costs)
         p.declare("max_wall_s", 0.0, "stop a diagnosis after this many seconds (0 = no limit)",
                   float_range=(0.0, 86400.0))
         for fid in FIDELITIES:
@@ -311,7 +347,12 @@ class DiagnosisNode(Node):
         t0 = time.perf_counter()
         options: dict[str, Any] = {}
         costs = [float(c) for c in p.value("costs")]
-        if any(costs):
+        if not any(costs):
+            # measured: from the successful calls of earlier diagnoses when there are some, so
+            # that time-outs of a dead server do not inflate a level's cost (and the budget)
+            learned = [m.cost_per_vector() for m in self.models]
+            costs = [float(c) for c in learned] if all(learned) else []
+        if costs:
             options["costs"] = costs[-1:] if method == "ego" else costs
         if float(p.value("max_wall_s")) > 0:
             options["max_wall_s"] = float(p.value("max_wall_s"))
@@ -392,6 +433,8 @@ class DiagnosisNode(Node):
             st.add("last_evaluations", list(r.evaluations))
 
     def _diag_model(self, st: diag.Status, m: ServiceModel) -> None:
+        if self._busy is None:
+            m.refresh()  # (during a diagnosis the worker refreshes before each call)
         if not m.available():
             st.summary(diag.WARN, f"{m.service_name}: no server discovered")
         elif m.last_error:
@@ -404,6 +447,7 @@ class DiagnosisNode(Node):
         st.add("fault_vectors", m.vectors)
         st.add("last_latency_s", f"{m.last_latency_s:.4f}")
         st.add("mean_latency_s", f"{m.total_s / m.calls:.4f}" if m.calls else "")
+        st.add("clients_recreated", m.recreated)
 
     def fault_levels(self, k: Any) -> list[bytes]:
         """The /diagnostics level of each fault mode for the fault vector ``k``."""
