@@ -29,11 +29,14 @@ mfdi_compression:
 mfdi_model_lf:
   ros__parameters:
     fidelity: lf
+    service_name: ""                      # "" = /mfdi/model/<fidelity>/evaluate; one name per
+                                          # instance (e.g. /mfdi/model/hf_1/evaluate) to share load
     max_batch: 512
 
 mfdi_model_hf:
   ros__parameters:
     fidelity: hf
+    service_name: ""
     max_batch: 512
 
 mfdi_diagnosis:
@@ -45,6 +48,11 @@ mfdi_diagnosis:
     max_wall_s: 110.0                     # stop a diagnosis after this long; 0 = no limit
     services.lf: /mfdi/model/lf/evaluate
     services.hf: /mfdi/model/hf/evaluate
+    # several model_server instances per fidelity, each on its own service name: a batch is split
+    # across them concurrently (a failed share goes to another); [""] = only services.<fid>
+    pools.lf: [""]
+    pools.hf: [""]
+    q: 1                                  # candidates per iteration (1 = the paper; 2-4 with a pool)
     timeouts.base_s: 2.0                  # model call timeout = base + n_vectors * per_vector
     timeouts.lf_per_vector_s: 5.0
     timeouts.hf_per_vector_s: 30.0

@@ -4,7 +4,11 @@ On every ``CompressedSignal`` (checked against the loaded ``EncodingMap``: ``map
 lengths, finite values) it runs :class:`mfdi_core.fdi.Diagnoser` with *service-backed* models:
 callables that send the batch of fault vectors to ``EvaluateModel`` on the LF and HF model
 services and raise on absence, timeout or ``success: false`` (the Diagnoser records a failed
-evaluation and carries on with what it has). It publishes the ``FaultEstimate`` (reliable,
+evaluation and carries on with what it has). Each fidelity may be served by a *pool* of
+model_server instances with their own service names (``pools.lf`` / ``pools.hf``; default: the
+single ``services.*`` name): a batch of ``q`` candidates (parameter ``q``) is split across the
+discovered servers and evaluated concurrently, and a failed server's share is retried on
+another one. It publishes the ``FaultEstimate`` (reliable,
 transient-local: late joiners get the latest) and ``/diagnostics``: one status per fault mode
 (``"mfdi: friction"``, …, level from the ``thresholds.*`` parameters) plus its own health and
 one status per model service.
@@ -13,8 +17,9 @@ Threading (platform spec §4.4): the subscription, the service clients and the t
 separate callback groups on a ``MultiThreadedExecutor``; the Diagnoser runs in a worker thread,
 so the executor keeps delivering service responses, parameter requests and ``/diagnostics``
 while a diagnosis is in progress. A newer manoeuvre arriving meanwhile waits (only the latest is
-kept). Nothing about a model server is cached beyond its name: a server that is killed and
-restarted is used again as soon as DDS rediscovers it.
+kept). Nothing about a model server is cached beyond its name and its client: a server
+that is killed (even mid-request) and restarted is used again by the same client as soon as
+DDS rediscovers it; ``/diagnostics`` reports ``servers_discovered`` per fidelity.
 """
 from __future__ import annotations
 
@@ -51,25 +56,53 @@ class ModelUnavailableError(RuntimeError):
     """A model service could not be used (absent, timed out, refused the request)."""
 
 
-class ServiceModel:
-    """A model callable ``K (n, 7) -> (n, len(x̂))`` backed by an ``EvaluateModel`` service."""
+class _Server:
+    """One ``EvaluateModel`` server of a pool: its client and its request counters."""
 
-    def __init__(self, node: Node, fidelity: str, service_name: str, map_id: str,
-                 n_values: int, callback_group: Any, timeout_base_s: float = 2.0,
+    def __init__(self, node: Node, srv_type: Any, name: str, callback_group: Any) -> None:
+        self.name = name
+        self.client = node.create_client(srv_type, name, qos_profile=SERVICE_QOS,
+                                         callback_group=callback_group)
+        self.requests = self.failures = self.vectors = 0
+        self.last_error = ""
+
+    def ready(self) -> bool:
+        return self.client.service_is_ready()
+
+
+class ServiceModel:
+    """A model callable ``K (n, 7) -> (n, len(x̂))`` backed by one or more ``EvaluateModel``
+    servers of one fidelity (a *pool* of service names, one per server instance).
+
+    A batch of ``n`` fault vectors is split into contiguous shares over the servers that are
+    discovered (``service_is_ready``), sent concurrently (``call_async`` on each) and gathered
+    with a deadline of ``timeout_base_s + timeout_per_k_s * share`` per share. A share whose
+    server times out, refuses it or returns a malformed response is sent again, to another
+    server of the pool that has not failed during this call; rows no server could evaluate
+    come back as NaN (the Diagnoser records them as failed evaluations). When every row fails,
+    :class:`ModelUnavailableError` is raised with the reason.
+
+    Clients are created once and kept: a server that is killed (even mid-request) and
+    restarted under the same name is matched again by the same client as soon as DDS
+    discovers it (measured: ~1-2 s after its start, once the dead participant has expired).
+    """
+
+    def __init__(self, node: Node, fidelity: str, service_names: str | list[str],
+                 map_id: str, n_values: int, callback_group: Any, timeout_base_s: float = 2.0,
                  timeout_per_k_s: float = 5.0, discovery_s: float = 1.0) -> None:
         from mfdi_msgs.srv import EvaluateModel
 
-        self.node, self.fidelity, self.service_name = node, fidelity, service_name
+        names = [service_names] if isinstance(service_names, str) else list(service_names)
+        if not names or len(set(names)) != len(names) or not all(names):
+            raise ValueError(f"{fidelity}: need distinct, non-empty service names, got {names}")
+        self.node, self.fidelity = node, fidelity
+        self.service_name = ", ".join(names)
         self.map_id, self.n_values = map_id, int(n_values)
         self.timeout_base_s, self.timeout_per_k_s = timeout_base_s, timeout_per_k_s
         self.discovery_s = discovery_s
         self._req_type = EvaluateModel.Request
-        self._srv_type, self._group = EvaluateModel, callback_group
-        self._client_lock = threading.Lock()
-        self._recreated_t = time.monotonic()
-        self.recreated = 0
-        self.client = node.create_client(EvaluateModel, service_name, qos_profile=SERVICE_QOS,
-                                         callback_group=callback_group)
+        self.servers = [_Server(node, EvaluateModel, n, callback_group) for n in names]
+        self._done = threading.Condition()
         self.calls = self.failures = self.vectors = 0
         self.total_s = 0.0
         self.last_latency_s = 0.0
@@ -84,29 +117,12 @@ class ServiceModel:
         """Mean wall time per fault vector of the successful calls so far (None: no data)."""
         return self.ok_s / self.ok_vectors if self.ok_vectors else None
 
+    def ready_servers(self) -> list[_Server]:
+        """The servers of the pool discovered now."""
+        return [s for s in self.servers if s.ready()]
+
     def available(self) -> bool:
-        return self.client.service_is_ready()
-
-    def refresh(self, after_s: float = 5.0) -> None:
-        """Recreate the client if no server has been matched for ``after_s`` seconds.
-
-        Measured with Fast DDS: after a server was SIGKILLed mid-request and its participant
-        expired, the old client did not match the restarted server (60 s and more); a new
-        client (new endpoints) matches it at once.
-        """
-        with self._client_lock:
-            if self.client.service_is_ready():
-                self._recreated_t = time.monotonic()
-                return
-            if time.monotonic() - self._recreated_t < after_s:
-                return
-            old = self.client
-            self.client = self.node.create_client(self._srv_type, self.service_name,
-                                                  qos_profile=SERVICE_QOS,
-                                                  callback_group=self._group)
-            self.node.destroy_client(old)
-            self._recreated_t = time.monotonic()
-            self.recreated += 1
+        return any(s.ready() for s in self.servers)
 
     def __call__(self, K: Any) -> np.ndarray:
         K = np.atleast_2d(np.asarray(K, dtype=np.float64))
@@ -114,7 +130,7 @@ class ServiceModel:
         self.calls += 1
         t0 = time.perf_counter()
         try:
-            Y = self._call(K, n)
+            Y, errors = self._call(K)
         except Exception as exc:
             self.failures += 1
             self.run_failures += 1
@@ -124,52 +140,133 @@ class ServiceModel:
         finally:
             self.last_latency_s = time.perf_counter() - t0
             self.total_s += self.last_latency_s
-        self.vectors += n
-        self.ok_s += self.last_latency_s
-        self.ok_vectors += n
-        self.last_error = ""
+        n_ok = int(np.sum(np.all(np.isfinite(Y), axis=1)))
+        self.vectors += n_ok
+        if errors and n_ok == n:
+            self.node.get_logger().warning(f"{self.fidelity.upper()} model: served by another "
+                                           f"server after: {'; '.join(errors)}")
+        if n_ok < n:
+            self.failures += 1
+            self.run_failures += 1
+            self.last_error = f"{n - n_ok} of {n} fault vectors failed: " + "; ".join(errors)
+            self.node.get_logger().warning(f"{self.fidelity.upper()} model: {self.last_error}")
+        else:
+            self.ok_s += self.last_latency_s
+            self.ok_vectors += n
+            self.last_error = ""
         self.last_ok_t = time.monotonic()
         return Y
 
-    def _call(self, K: np.ndarray, n: int) -> np.ndarray:
+    def _wait_ready(self) -> list[_Server]:
+        deadline = time.monotonic() + self.discovery_s
+        ready = self.ready_servers()
+        while not ready and time.monotonic() < deadline and self.node.context.ok() \
+                and not self.closing:
+            with self._done:  # woken by nothing: a bounded poll of the graph
+                self._done.wait(0.05)
+            ready = self.ready_servers()
+        return ready
+
+    def _call(self, K: np.ndarray) -> tuple[np.ndarray, list[str]]:
+        """Evaluate ``K`` over the pool; ``(Y with NaN rows for failures, error texts)``."""
         if self.closing or not self.node.context.ok():
             raise ModelUnavailableError("node is shutting down")
-        self.refresh()
-        if not self.client.service_is_ready() and not self.client.wait_for_service(
-                timeout_sec=self.discovery_s):
+        n = K.shape[0]
+        ready = self._wait_ready()
+        if not ready:
             raise ModelUnavailableError(f"service {self.service_name} absent (no server "
                                         f"discovered within {self.discovery_s:g} s)")
-        req = self._req_type()
-        req.k = as_array("d", K.ravel())
-        req.map_id = self.map_id
-        done = threading.Event()
-        future = self.client.call_async(req)
-        future.add_done_callback(lambda _f: done.set())
-        timeout = self.timeout_base_s + self.timeout_per_k_s * n
-        deadline = time.monotonic() + timeout
-        while not future.done():
-            if time.monotonic() >= deadline or not self.node.context.ok():
-                self.client.remove_pending_request(future)
-                future.cancel()
-                raise ModelUnavailableError(f"service {self.service_name} timed out after "
-                                            f"{timeout:.1f} s ({n} fault vectors)")
-            done.wait(0.05)
-        resp = future.result()
+        Y = np.full((n, self.n_values), np.nan)
+        errors: list[str] = []
+        shares = [idx for idx in np.array_split(np.arange(n), min(n, len(ready))) if idx.size]
+        healthy = list(ready)
+        while shares and healthy:
+            # one round: each pending share to a healthy server (round robin), concurrently
+            sent = [(idx, healthy[i % len(healthy)]) for i, idx in enumerate(shares)]
+            failed_servers: set[str] = set()
+            shares = []
+            for (idx, srv), reason in zip(sent, self._round(K, sent, Y), strict=True):
+                if reason:
+                    errors.append(f"{srv.name}: {reason}")
+                    failed_servers.add(srv.name)
+                    shares.append(idx)
+            healthy = [s for s in healthy if s.name not in failed_servers]
+        if shares and not np.any(np.isfinite(Y)):
+            raise ModelUnavailableError("; ".join(errors))
+        return Y, errors
+
+    def _round(self, K: np.ndarray, sent: list[tuple[np.ndarray, _Server]],
+               Y: np.ndarray) -> list[str]:
+        """Send each share to its server at once, gather; fill ``Y``; one reason per share."""
+        futures = []
+        for idx, srv in sent:
+            req = self._req_type()
+            req.k = as_array("d", K[idx].ravel())
+            req.map_id = self.map_id
+            srv.requests += 1
+            fut = srv.client.call_async(req)
+            fut.add_done_callback(self._notify)
+            timeout = self.timeout_base_s + self.timeout_per_k_s * idx.size
+            futures.append((fut, time.monotonic() + timeout, timeout))
+        reasons = [""] * len(sent)
+        pending = set(range(len(sent)))
+        while pending:
+            now = time.monotonic()
+            stopping = self.closing or not self.node.context.ok()
+            for i in sorted(pending):
+                fut, deadline, timeout = futures[i]
+                idx, srv = sent[i]
+                if fut.done():
+                    reasons[i] = self._take(fut.result(), idx, Y)
+                elif stopping or now >= deadline:
+                    srv.client.remove_pending_request(fut)
+                    fut.cancel()
+                    reasons[i] = ("node is shutting down" if stopping else
+                                  f"timed out after {timeout:.1f} s ({idx.size} fault vectors)")
+                else:
+                    continue
+                pending.discard(i)
+                if reasons[i]:
+                    srv.failures += 1
+                    srv.last_error = reasons[i]
+                else:
+                    srv.vectors += idx.size
+                    srv.last_error = ""
+            if pending:
+                with self._done:
+                    if not any(futures[i][0].done() for i in pending):
+                        self._done.wait(0.05)
+        return reasons
+
+    def _notify(self, _future: Any) -> None:
+        with self._done:
+            self._done.notify_all()
+
+    def _take(self, resp: Any, idx: np.ndarray, Y: np.ndarray) -> str:
+        """Store one response's rows in ``Y``; the reason it is unusable, or ``""``."""
         if resp is None:
-            raise ModelUnavailableError(f"service {self.service_name} returned no response")
+            return "no response"
         if not resp.success:
-            raise ModelUnavailableError(f"service {self.service_name} refused: {resp.message}")
+            return f"refused: {resp.message}"
         values = np.asarray(resp.values, dtype=np.float64)
-        if values.size != n * self.n_values:
-            raise ModelUnavailableError(f"service {self.service_name} returned {values.size} "
-                                        f"values, expected {n} x {self.n_values}")
-        return values.reshape(n, self.n_values)
+        if values.size != idx.size * self.n_values:
+            return f"returned {values.size} values, expected {idx.size} x {self.n_values}"
+        Y[idx] = values.reshape(idx.size, self.n_values)
+        return ""
 
 
 def _check_thresholds(value: Any) -> None:
     v = list(value)
     if len(v) != 7 or not all(np.isfinite(x) and x >= 0 for x in v):
         raise ValueError(f"needs 7 finite values >= 0, got {v}")
+
+
+def _check_pool(value: Any) -> None:
+    names = [str(x) for x in value if str(x)]
+    if len(set(names)) != len(names):
+        raise ValueError(f"service names must be distinct, got {names}")
+    if not all(x.startswith("/") or x[0].isalpha() for x in names):
+        raise ValueError(f"not service names: {names}")
 
 
 def _check_costs(value: Any) -> None:
@@ -200,11 +297,17 @@ class DiagnosisNode(Node):
                   "([0.0] = measured: mean time per fault vector of earlier successful calls, "
                   "or the Diagnoser's own measurement on the first diagnosis)",
                   validate=_check_costs)
+        p.declare("q", 1, "candidate fault vectors evaluated together per iteration "
+                  "(Kriging believer batch; > 1 keeps several model servers busy)",
+                  int_range=(1, 64))
         p.declare("max_wall_s", 0.0, "stop a diagnosis after this many seconds (0 = no limit)",
                   float_range=(0.0, 86400.0))
         for fid in FIDELITIES:
             p.declare(f"services.{fid}", MODEL_SERVICE[fid], f"{fid.upper()} model service",
                       read_only=True)
+            p.declare(f"pools.{fid}", [""], f"{fid.upper()} model service names, one per "
+                      f"model_server instance; a batch is split across them (['']: only "
+                      f"services.{fid})", read_only=True, validate=_check_pool)
             p.declare(f"timeouts.{fid}_per_vector_s", 5.0 if fid == "lf" else 30.0,
                       f"{fid.upper()} call timeout per fault vector in a request [s]",
                       float_range=(1e-3, 3600.0), on_change=self._set_timeouts)
@@ -226,7 +329,7 @@ class DiagnosisNode(Node):
         self._sub_group = MutuallyExclusiveCallbackGroup()
         self._client_group = ReentrantCallbackGroup()
         self._timer_group = MutuallyExclusiveCallbackGroup()
-        self.models = [ServiceModel(self, fid, p.value(f"services.{fid}"), self.map.map_id,
+        self.models = [ServiceModel(self, fid, self.service_names(fid), self.map.map_id,
                                     len(self._indices), self._client_group)
                        for fid in FIDELITIES]
         self._set_timeouts()
@@ -256,6 +359,11 @@ class DiagnosisNode(Node):
                                f"budget {p.value('budget')}")
 
     # -- parameters ------------------------------------------------------------------------
+    def service_names(self, fidelity: str) -> list[str]:
+        """The pool of service names of one fidelity (``pools.*``, else ``services.*``)."""
+        pool = [str(x) for x in self.params.value(f"pools.{fidelity}") if str(x)]
+        return pool or [str(self.params.value(f"services.{fidelity}"))]
+
     def _set_timeouts(self, _value: Any = None) -> None:
         if not hasattr(self, "models"):
             return
@@ -354,6 +462,8 @@ class DiagnosisNode(Node):
             costs = [float(c) for c in learned] if all(learned) else []
         if costs:
             options["costs"] = costs[-1:] if method == "ego" else costs
+        if int(p.value("q")) > 1:
+            options["q"] = int(p.value("q"))
         if float(p.value("max_wall_s")) > 0:
             options["max_wall_s"] = float(p.value("max_wall_s"))
         try:
@@ -433,21 +543,25 @@ class DiagnosisNode(Node):
             st.add("last_evaluations", list(r.evaluations))
 
     def _diag_model(self, st: diag.Status, m: ServiceModel) -> None:
-        if self._busy is None:
-            m.refresh()  # (during a diagnosis the worker refreshes before each call)
-        if not m.available():
+        ready = m.ready_servers()
+        if not ready:
             st.summary(diag.WARN, f"{m.service_name}: no server discovered")
         elif m.last_error:
             st.summary(diag.WARN, f"{m.service_name}: last call failed: {m.last_error}")
+        elif len(ready) < len(m.servers):
+            st.summary(diag.WARN, f"{len(ready)} of {len(m.servers)} servers reachable "
+                       f"({', '.join(s.name for s in ready)})")
         else:
             st.summary(diag.OK, f"{m.service_name} reachable")
         st.add("service", m.service_name)
+        st.add("servers_discovered", f"{len(ready)}/{len(m.servers)}")
         st.add("calls", m.calls)
         st.add("failures", m.failures)
         st.add("fault_vectors", m.vectors)
         st.add("last_latency_s", f"{m.last_latency_s:.4f}")
         st.add("mean_latency_s", f"{m.total_s / m.calls:.4f}" if m.calls else "")
-        st.add("clients_recreated", m.recreated)
+        for s in m.servers:
+            st.add(f"requests[{s.name}]", f"{s.requests} ({s.failures} failed)")
 
     def fault_levels(self, k: Any) -> list[bytes]:
         """The /diagnostics level of each fault mode for the fault vector ``k``."""

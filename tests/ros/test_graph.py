@@ -92,8 +92,14 @@ def _graph(overrides: dict) -> launcher.GraphSpec:
 
 
 def test_end_to_end_friction_fault(ros_env, probe):
+    # Fixed relative costs and no wall-clock cap make the diagnosis deterministic (the same
+    # inputs give the same estimate whatever the machine load); budget 40 keeps it short.
     g = _graph({("mfdi_ema_simulator", "fault"): K_TRUE,
-                  ("mfdi_ema_simulator", "noise_std"): 0.0})
+                ("mfdi_ema_simulator", "noise_std"): 0.0,
+                ("mfdi_diagnosis", "method"): "nm-mfei",
+                ("mfdi_diagnosis", "budget"): 40.0,
+                ("mfdi_diagnosis", "costs"): [0.08, 1.0],
+                ("mfdi_diagnosis", "max_wall_s"): 0.0})
     # a second HF model server: two instances of one fidelity serve the diagnosis
     g.nodes.insert(2, launcher.NodeSpec("mfdi_model_hf_2", "model_server", {"fidelity": "hf"}))
     mon = [n for n in g.nodes if n.executable == "fault_monitor"][0]
@@ -159,11 +165,6 @@ def reference():
                                            sample_rate_hz=emap.sample_rate_hz))
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "open: after the HF server is SIGKILLed mid-request and restarted, the diagnosis node "
-    "survives and finishes on LF (asserted before this point), but its client does not match "
-    "the restarted server within 60 s, even with a re-created client and with UDPv4 only "
-    "(FASTDDS_BUILTIN_TRANSPORTS); a server killed while idle is re-used fine"))
 def test_model_server_killed_mid_diagnosis_and_restarted(ros_env, probe, reference):
     emap, ref = reference
     g = _graph({("mfdi_diagnosis", "budget"): 20.0,
@@ -203,11 +204,12 @@ def test_model_server_killed_mid_diagnosis_and_restarted(ros_env, probe, referen
                                       for n, t in lines[n_lines:]), 30)
         assert wait_until(lambda: "diagnosing" not in
                           probe.status("mfdi_diagnosis: health").message, 60)
-        # discovered again (the status stays WARN with the last failure until a call succeeds)
-        assert wait_until(lambda: "no server discovered" not in
-                          probe.status("mfdi_diagnosis: model_service_hf").message, 60), \
+        # discovered again by the same client (the status message stays WARN with the text of
+        # the last failure, which itself may say "no server discovered", until a call
+        # succeeds: check the structured key, not the message)
+        assert wait_until(lambda: probe.value("mfdi_diagnosis: model_service_hf",
+                                              "servers_discovered") == "1/1", 60), \
             "\n".join(map(str, lines[-20:]))
-        time.sleep(2.0)  # let the diagnosis node's client match the new server's endpoints
         before = int(probe.value("mfdi_model_hf: model_hf", "requests") or 0)
         send(102)
         assert wait_until(lambda: any(e.manoeuvre_id == 102 for e in probe.est.msgs), 120), \

@@ -1,0 +1,254 @@
+"""Load sharing over several named model servers (``ServiceModel`` with a pool of names).
+
+* in process: a batch of fault vectors is split across two ``model_server`` nodes with their
+  own service names (both get requests, the rows come back in order); a server that hangs or
+  refuses has its share served by the other; when every server fails the call raises; the
+  diagnosis node's ``pools.*`` and ``q`` parameters drive the split.
+* multi-process: two ``model_server`` processes; one is SIGKILLed while still discovered (its
+  participant has not expired yet), and the next batch is completed by the survivor.
+"""
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.parameter import Parameter
+
+from mfdi_ros.diagnosis import ModelUnavailableError, ServiceModel
+from mfdi_ros.testing import Collector, wait_until
+from mfdi_ros.topics import DIAGNOSTICS, DIAGNOSTICS_QOS
+
+NAMES = ["/mfdi/model/hf_1/evaluate", "/mfdi/model/hf_2/evaluate"]
+
+
+@pytest.fixture(scope="module")
+def core():
+    from mfdi_core.compression import load_default_map
+    from mfdi_core.fdi import in_process_models
+
+    emap = load_default_map()
+    return emap, in_process_models(emap)[0]
+
+
+class _Counting:
+    """The LF model (fast), optionally slow or failing, counting the rows it evaluates."""
+
+    def __init__(self, model, delay: float = 0.0, fail: bool = False) -> None:
+        self.model, self.delay, self.fail, self.rows = model, delay, fail, 0
+
+    def __call__(self, K):
+        if self.fail:
+            raise RuntimeError("injected model failure")
+        time.sleep(self.delay)
+        self.rows += len(K)
+        return self.model(K)
+
+
+class PoolRig:
+    """Two named model servers and a client node on one MultiThreadedExecutor thread."""
+
+    def __init__(self, ctx, core, models) -> None:
+        import rclpy
+
+        from mfdi_ros.model_server import ModelServerNode
+
+        self.map, self.lf = core
+        self.ex = MultiThreadedExecutor(num_threads=4, context=ctx)
+        self.servers = []
+        for i, (name, model) in enumerate(zip(NAMES, models, strict=True)):
+            node = ModelServerNode(encoding_map=self.map, model=model, context=ctx,
+                                   node_name=f"pool_server_{i}", parameter_overrides=[
+                                       Parameter("fidelity", value="hf"),
+                                       Parameter("service_name", value=name),
+                                       Parameter("warm_up", value=False)])
+            assert node.service_name == name
+            self.servers.append(node)
+            self.ex.add_node(node)
+        self.node = rclpy.create_node("pool_client", context=ctx)
+        self.model = ServiceModel(self.node, "hf", NAMES, self.map.map_id,
+                                  len(self.map.sample_indices), ReentrantCallbackGroup(),
+                                  timeout_base_s=0.5, timeout_per_k_s=0.2, discovery_s=2.0)
+        self.ex.add_node(self.node)
+        self.thread = threading.Thread(target=self.ex.spin, daemon=True)
+        self.thread.start()
+        assert wait_until(lambda: len(self.model.ready_servers()) == 2, 10)
+
+    def close(self) -> None:
+        self.model.closing = True
+        self.ex.shutdown()
+        self.thread.join(timeout=5)
+        for n in [self.node, *self.servers]:
+            n.destroy_node()
+
+
+@pytest.fixture
+def pool(ros_context, core):
+    rigs = []
+
+    def make(models):
+        r = PoolRig(ros_context, core, models)
+        rigs.append(r)
+        return r
+    yield make
+    for r in rigs:
+        r.close()
+
+
+def _batch(n: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).random((n, 7)) * 0.4
+
+
+def test_batch_split_across_two_named_servers(pool, core):
+    a, b = _Counting(core[1]), _Counting(core[1])
+    r = pool([a, b])
+    K = _batch(4)
+    Y = r.model(K)
+    assert Y.shape == (4, len(core[0].sample_indices))
+    np.testing.assert_allclose(Y, core[1](K), rtol=1e-9, atol=1e-12)  # rows in order
+    assert [s.requests for s in r.servers] == [1, 1]  # one request each, concurrently
+    assert a.rows == 2 and b.rows == 2
+    assert [s.requests for s in r.model.servers] == [1, 1]
+    assert r.model.failures == 0 and r.model.last_error == ""
+    # a single vector goes to one server only
+    r.model(_batch(1, 1))
+    assert sum(s.requests for s in r.servers) == 3
+
+
+@pytest.mark.parametrize("bad", [dict(delay=5.0), dict(fail=True)], ids=["hung", "refusing"])
+def test_failed_servers_share_is_served_by_the_other(pool, core, bad):
+    good = _Counting(core[1])
+    r = pool([good, _Counting(core[1], **bad)])
+    K = _batch(4, 2)
+    t0 = time.monotonic()
+    Y = r.model(K)
+    assert np.all(np.isfinite(Y))
+    np.testing.assert_allclose(Y, core[1](K), rtol=1e-9, atol=1e-12)
+    assert good.rows == 4  # its own share, then the failed server's share
+    assert r.servers[0].requests == 2 and r.servers[1].requests == 1
+    assert r.model.servers[1].failures == 1
+    assert r.model.last_error == ""  # every row was evaluated
+    if "delay" in bad:  # bounded by the failed share's timeout (0.5 + 2 x 0.2 s), not 5 s
+        assert time.monotonic() - t0 < 3.5
+
+
+def test_all_servers_failing_raises(pool, core):
+    r = pool([_Counting(core[1], fail=True), _Counting(core[1], fail=True)])
+    with pytest.raises(ModelUnavailableError, match="refused"):
+        r.model(_batch(3))
+    assert r.model.failures == 1 and "injected model failure" in r.model.last_error
+
+
+def test_diagnosis_node_pools_and_q(ros_context, core):
+    """``pools.hf`` with two names and ``q = 2``: the diagnosis uses both HF servers."""
+    from mfdi_core.ema import simulate
+    from mfdi_ros.diagnosis import DiagnosisNode
+    from mfdi_ros.model_server import ModelServerNode
+
+    emap, lf = core
+    ex = MultiThreadedExecutor(num_threads=4, context=ros_context)
+    nodes = []
+    for i, (fid, name) in enumerate([("lf", "/mfdi/model/lf/evaluate"), ("hf", NAMES[0]),
+                                     ("hf", NAMES[1])]):
+        nodes.append(ModelServerNode(encoding_map=emap, model=lf, context=ros_context,
+                                     node_name=f"srv_{i}", parameter_overrides=[
+                                         Parameter("fidelity", value=fid),
+                                         Parameter("service_name", value=name),
+                                         Parameter("warm_up", value=False)]))
+    dn = DiagnosisNode(encoding_map=emap, context=ros_context, parameter_overrides=[
+        Parameter("budget", value=4.0), Parameter("q", value=2),
+        Parameter("costs", value=[0.1, 1.0]), Parameter("pools.hf", value=NAMES)])
+    nodes.append(dn)
+    for n in nodes:
+        ex.add_node(n)
+    th = threading.Thread(target=ex.spin, daemon=True)
+    th.start()
+    try:
+        assert dn.service_names("hf") == NAMES and dn.service_names("lf") == [
+            "/mfdi/model/lf/evaluate"]
+        assert wait_until(lambda: len(dn.models[1].ready_servers()) == 2
+                          and dn.models[0].available(), 10)
+        ref = np.asarray(emap.transform(simulate([0.3, 0, 0, 0, 0, 0, 0], fidelity="lf").current,
+                                        manoeuvre=emap.manoeuvre,
+                                        sample_rate_hz=emap.sample_rate_hz))
+        res = dn.diagnose(1, ref)
+        assert res is not None and res.evaluations[1] > 0
+        assert all(n.requests > 0 for n in nodes[1:3])
+        assert dn.models[1].failures == 0
+        bad = dn.set_parameters([Parameter("q", value=0)])[0]
+        assert not bad.successful
+    finally:
+        dn.close()
+        ex.shutdown()
+        th.join(timeout=5)
+        for n in nodes:
+            n.destroy_node()
+
+
+def test_sigkilled_server_share_served_by_survivor(ros_env, peer_context):
+    """Two model_server processes; one SIGKILLed while its endpoints are still discovered."""
+    import rclpy
+
+    from mfdi_core.compression import load_default_map
+
+    emap = load_default_map()
+    procs = [subprocess.Popen(
+        [sys.executable, "-m", "mfdi_ros.model_server", "--ros-args", "-r",
+         f"__node:=pool_proc_{i}", "-p", "fidelity:=lf", "-p", f"service_name:={name}",
+         "-p", "diagnostic_updater.period:=0.2"],
+        env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT) for i, name in
+        enumerate(NAMES)]
+    node = rclpy.create_node("pool_probe", context=peer_context)
+    diags = Collector()
+    node.create_subscription(DiagnosticArray, DIAGNOSTICS, diags, DIAGNOSTICS_QOS)
+    model = ServiceModel(node, "lf", NAMES, emap.map_id, len(emap.sample_indices),
+                         ReentrantCallbackGroup(), timeout_base_s=1.0, timeout_per_k_s=0.5,
+                         discovery_s=2.0)
+    ex = MultiThreadedExecutor(num_threads=4, context=peer_context)
+    ex.add_node(node)
+    th = threading.Thread(target=ex.spin, daemon=True)
+    th.start()
+
+    def server_requests(i: int) -> int:
+        for arr in reversed(diags.msgs):
+            for st in arr.status:
+                if st.name == f"pool_proc_{i}: model_lf":
+                    return int({kv.key: kv.value for kv in st.values}["requests"])
+        return 0
+    try:
+        assert wait_until(lambda: len(model.ready_servers()) == 2, 30)
+        Y = model(_batch(4))
+        assert np.all(np.isfinite(Y))
+        assert wait_until(lambda: server_requests(0) > 0 and server_requests(1) > 0, 10)
+        procs[1].send_signal(signal.SIGKILL)
+        procs[1].wait(10)
+        # the dead participant is normally still discovered (lease not expired): its share
+        # times out and is sent to the survivor; if DDS has dropped it already, the survivor
+        # gets the whole batch at once
+        still_listed = len(model.ready_servers()) == 2
+        Y = model(_batch(4, 3))
+        assert np.all(np.isfinite(Y))
+        if still_listed:
+            assert model.servers[1].failures == 1 and "timed out" in model.servers[1].last_error
+        assert model.servers[0].requests == (3 if still_listed else 2)
+        assert wait_until(lambda: server_requests(0) == model.servers[0].requests, 10)
+        print(f"dead server still listed: {still_listed}")
+    finally:
+        model.closing = True
+        ex.shutdown()
+        th.join(timeout=5)
+        node.destroy_node()
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
