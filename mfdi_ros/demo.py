@@ -182,8 +182,11 @@ def run_demo(fault: list[float], method: str | None = None, budget: float | None
         graph.set_parameter(SIM, "noise_std", float(noise))
     if method is not None:
         graph.set_parameter(DIAG, "method", method)
-    if budget is not None:
-        graph.set_parameter(DIAG, "budget", float(budget))
+    # The demo is reproducible: fixed relative model costs (LF/HF ≈ 0.08, as measured by
+    # benchmarks/models.py) instead of load-dependent measured wall times, and no wall-clock cap.
+    graph.set_parameter(DIAG, "costs", [0.08, 1.0])
+    graph.set_parameter(DIAG, "max_wall_s", 0.0)
+    graph.set_parameter(DIAG, "budget", 40.0 if budget is None else float(budget))
 
     def say(text: str) -> None:
         print(text, file=out, flush=True)
