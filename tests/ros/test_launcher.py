@@ -140,12 +140,62 @@ def test_mfdi_launch_ctrl_c_exits_zero(tmp_path, ros_env):
     assert "exit codes: mon_a=0, mon_b=0" in text
 
 
-def test_launch_file_is_importable_where_launch_exists():
-    pytest.importorskip("launch")
-    pytest.importorskip("launch_ros")
+def _recording_launch_modules(share: Path):
+    """Stand-ins for ``launch``/``launch_ros`` (not on PyPI, so the real ones cannot run here):
+    they record the actions the launch file builds, so its logic can be checked."""
+    import types
+
+    class Action:
+        def __init__(self, *args, **kwargs):
+            self.args, self.kwargs = args, kwargs
+
+    class LaunchConfiguration:
+        values: dict = {}
+
+        def __init__(self, name):
+            self.name = name
+
+        def perform(self, _context):
+            return self.values.get(self.name, "")
+
+    mods = {name: types.ModuleType(name) for name in (
+        "launch", "launch.actions", "launch.substitutions", "launch_ros", "launch_ros.actions",
+        "ament_index_python", "ament_index_python.packages")}
+    mods["launch"].LaunchDescription = lambda actions: list(actions)
+    mods["launch.actions"].DeclareLaunchArgument = Action
+    mods["launch.actions"].OpaqueFunction = Action
+    mods["launch.substitutions"].LaunchConfiguration = LaunchConfiguration
+    mods["launch_ros.actions"].Node = Action
+    mods["ament_index_python.packages"].get_package_share_directory = lambda _pkg: str(share)
+    return mods, LaunchConfiguration
+
+
+def test_launch_file_starts_the_graph_of_graph_yaml(tmp_path, monkeypatch):
     import runpy
-    mod = runpy.run_path(str(REPO / "launch" / "mfdi.launch.py"))
-    assert mod["generate_launch_description"]() is not None
+
+    import yaml
+
+    share = tmp_path / "share"
+    (share / "config").mkdir(parents=True)
+    for f in ("graph.yaml", "mfdi.yaml"):
+        (share / "config" / f).write_text((REPO / "config" / f).read_text())
+    mods, config = _recording_launch_modules(share)
+    for name, mod in mods.items():
+        monkeypatch.setitem(sys.modules, name, mod)
+    config.values = {"fault": "0.3,0,0,0,0,0,0"}
+    ld = runpy.run_path(str(REPO / "launch" / "mfdi.launch.py"))["generate_launch_description"]()
+    opaque = [a for a in ld if "function" in a.kwargs][0]
+    nodes = opaque.kwargs["function"](None)
+    graph = yaml.safe_load((REPO / "config" / "graph.yaml").read_text())
+    assert [(n.kwargs["name"], n.kwargs["executable"]) for n in nodes] == \
+        [(s["name"], s["executable"]) for s in graph["nodes"]]
+    scripts = (REPO / "setup.py").read_text()
+    for n in nodes:
+        assert n.kwargs["package"] == "mfdi"
+        assert f'"{n.kwargs["executable"]} = mfdi_ros.' in scripts, n.kwargs["executable"]
+        assert n.kwargs["parameters"][0] == str(share / "config" / "mfdi.yaml")
+    sim = [n for n in nodes if n.kwargs["executable"] == "ema_simulator"][0]
+    assert sim.kwargs["parameters"][-1]["fault"] == [0.3, 0, 0, 0, 0, 0, 0]
 
 
 def test_launch_commands_do_not_import_rclpy():
