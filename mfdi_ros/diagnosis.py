@@ -102,6 +102,7 @@ class ServiceModel:
         self.discovery_s = discovery_s
         self._req_type = EvaluateModel.Request
         self.servers = [_Server(node, EvaluateModel, n, callback_group) for n in names]
+        self._next = 0  # rotates the first server of each call (single vectors spread out)
         self._done = threading.Condition()
         self.calls = self.failures = self.vectors = 0
         self.total_s = 0.0
@@ -179,7 +180,9 @@ class ServiceModel:
         Y = np.full((n, self.n_values), np.nan)
         errors: list[str] = []
         shares = [idx for idx in np.array_split(np.arange(n), min(n, len(ready))) if idx.size]
-        healthy = list(ready)
+        start = self._next % len(ready)
+        self._next += 1
+        healthy = ready[start:] + ready[:start]
         while shares and healthy:
             # one round: each pending share to a healthy server (round robin), concurrently
             sent = [(idx, healthy[i % len(healthy)]) for i, idx in enumerate(shares)]

@@ -5,7 +5,10 @@ Parameter ``fidelity`` (``lf`` | ``hf``) picks the model and the default service
 (``n × 7``) and the ``map_id`` whose informative samples x̂ the response must hold; the response
 holds ``n × len(x̂)`` values. Bad requests (length not a multiple of 7, values outside [0, 1] or
 non-finite, an unknown ``map_id``, too many vectors) get ``success: false`` and a message; the
-node keeps serving. Any number of instances may run, here or on other hosts.
+node keeps serving. Any number of instances may run, here or on other hosts; to share the load
+of one fidelity, give each instance its own ``service_name`` (e.g. ``/mfdi/model/hf_1/evaluate``)
+and list the names in the diagnosis node's ``pools.<fidelity>`` (instances on one name all
+receive every request: redundancy, not throughput).
 """
 from __future__ import annotations
 
@@ -74,6 +77,9 @@ class ModelServerNode(Node):
                   read_only=True)
         p.declare("max_batch", 512, "most fault vectors in one request",
                   int_range=(1, 100_000))
+        p.declare("emulated_cost_s", 0.0, "benchmarks only: each request takes at least this "
+                  "long per fault vector (emulates a costlier model; 0 = off)",
+                  float_range=(0.0, 3600.0))
         self.map = encoding_map if encoding_map is not None else load_map(p.value("map_path"))
         self.model = model if model is not None else make_model(self.map, self.fidelity)
         self.service_name = p.value("service_name") or MODEL_SERVICE[self.fidelity]
@@ -101,6 +107,9 @@ class ModelServerNode(Node):
                                               int(self.params.value("max_batch")))
         except Exception as exc:  # a model crash is a failed request, not a dead server
             values, reason = np.empty(0), f"model evaluation failed: {type(exc).__name__}: {exc}"
+        emulated = float(self.params.value("emulated_cost_s")) * (len(req.k) // 7)
+        if emulated > 0 and not reason:
+            time.sleep(max(0.0, emulated - (time.perf_counter() - t0)))
         resp.elapsed_s = time.perf_counter() - t0
         self.busy_s += resp.elapsed_s
         self.last_elapsed_s = resp.elapsed_s
