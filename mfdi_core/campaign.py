@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from mfdi_core.discrepancy import relative_error
-from mfdi_core.parallel import default_workers, map_ordered
+from mfdi_core.parallel import default_workers, map_ordered, resolve_scheduler
 from mfdi_core.sampling import scaled_lhs
 
 RUNS_FILE = "runs.jsonl"
@@ -100,8 +100,12 @@ def run_campaign(out_dir: str | os.PathLike, n_faults: int = 50,
                  methods: Sequence[str] = ("ego", "mfei", "nm-mfei"), seed: int = 0,
                  budget: float = 60.0, workers: int | None = None, map_path: str | None = None,
                  options: dict[str, Any] | None = None, max_runs: int | None = None,
-                 progress: bool = False) -> list[dict[str, Any]]:
-    """Run (or resume) a campaign; return every finished run (see module docstring)."""
+                 progress: bool = False, scheduler: str | None = None) -> list[dict[str, Any]]:
+    """Run (or resume) a campaign; return every finished run (see module docstring).
+
+    ``scheduler`` (or ``$MFDI_SCHEDULER``) runs the diagnoses on a Dask cluster; every run has
+    its own seed, so results do not depend on where it ran. Runs finished on the cluster are
+    appended to ``runs.jsonl`` by this process as they arrive."""
     from mfdi_core.bayes.loop import METHODS
 
     if n_faults < 1:
@@ -136,27 +140,39 @@ def run_campaign(out_dir: str | os.PathLike, n_faults: int = 50,
     if max_runs is not None:
         todo = todo[: max(0, int(max_runs))]
     w = default_workers() if workers is None else int(workers)
-    for item in todo:
-        item["runs_path"] = str(out / RUNS_FILE)
-        item["progress"] = bool(progress)
-    map_ordered(_run_and_record, todo, workers=w)
+    runs_path = str(out / RUNS_FILE)
+    if resolve_scheduler(scheduler) is None:  # local workers append their own lines
+        for item in todo:
+            item["runs_path"] = runs_path
+            item["progress"] = bool(progress)
+        map_ordered(_run_and_record, todo, workers=w)
+    else:  # remote workers may not share this disk: record here, as each run arrives
+        def record(_i: int, rec: dict[str, Any]) -> None:
+            _append_line(runs_path, rec, bool(progress))
+
+        map_ordered(_run_one, todo, scheduler=scheduler, on_result=record)
     return load_runs(out)
 
 
 def _run_and_record(item: dict[str, Any]) -> dict[str, Any]:
-    """Run one diagnosis and append its JSON line at once (one ``write`` on an O_APPEND file,
-    so concurrent workers never interleave lines and an interruption loses only running runs)."""
+    """Run one diagnosis and append its JSON line at once (see :func:`_append_line`)."""
     rec = _run_one(item)
+    _append_line(item["runs_path"], rec, bool(item.get("progress")))
+    return rec
+
+
+def _append_line(runs_path: str, rec: dict[str, Any], progress: bool) -> None:
+    """Append one run as a JSON line with one ``write`` on an O_APPEND file, so concurrent
+    writers never interleave lines and an interruption loses only the runs still running."""
     line = (json.dumps(_json_safe(rec)) + "\n").encode()
-    fd = os.open(item["runs_path"], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    fd = os.open(runs_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     try:
         os.write(fd, line)
     finally:
         os.close(fd)
-    if item.get("progress"):
+    if progress:
         print(f"campaign: fault {rec['fault']} {rec['method']}: delta={rec['delta']} "
               f"wall={rec['wall_s']:.1f}s", flush=True)
-    return rec
 
 
 def _num(v: Any) -> float:

@@ -51,12 +51,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     c.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
     c.add_argument("--map", default=None, help="encoding map JSON (default: shipped map)")
     c.add_argument("--max-runs", type=int, default=None, help="stop after this many new runs")
+    c.add_argument("--costs", type=_costs, default=None, metavar="LF,HF",
+                   help="fixed relative model costs (reproducible runs; default: measured)")
+    c.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="Dask scheduler address (default: $MFDI_SCHEDULER, else local pool)")
     c.add_argument("--out", required=True)
     c.set_defaults(func=run_campaign_cmd)
 
     pc = subparsers.add_parser("plot-campaign", help="Fig. 5 analogue and table of medians")
     pc.add_argument("dir")
     pc.set_defaults(func=run_plot)
+
+
+def _costs(text: str) -> list[float]:
+    try:
+        costs = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"costs must be two numbers LF,HF, got {text!r}") from None
+    if len(costs) != 2 or not all(np.isfinite(c) and c > 0 for c in costs):
+        raise argparse.ArgumentTypeError(f"costs must be two positive numbers LF,HF, got {text!r}")
+    return costs
 
 
 def run_diagnose(args: argparse.Namespace) -> int:
@@ -83,7 +97,8 @@ def run_campaign_cmd(args: argparse.Namespace) -> int:
 
     runs = run_campaign(args.out, n_faults=args.faults, methods=args.methods, seed=args.seed,
                         budget=args.budget, workers=args.workers, map_path=args.map,
-                        max_runs=args.max_runs, progress=True)
+                        max_runs=args.max_runs, progress=True, scheduler=args.scheduler,
+                        options={"costs": args.costs} if args.costs else None)
     print(format_table(summarize(runs)))
     return 0
 

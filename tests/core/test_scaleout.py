@@ -39,3 +39,56 @@ def test_build_map_with_unreachable_scheduler_fails_fast(tmp_path, monkeypatch, 
     assert rc != 0
     assert "cannot reach the Dask scheduler at 'tcp://127.0.0.1:9'" in capsys.readouterr().err
     assert not out.exists()
+
+
+_CAMPAIGN = ["campaign", "--faults", "3", "--methods", "mfei,ego", "--seed", "0",
+             "--budget", "6", "--costs", "0.25,1", "--workers", "2"]
+
+
+def _final(out) -> dict:
+    from mfdi_core.campaign import load_runs
+
+    runs = load_runs(out)
+    keys = [(r["fault"], r["method"]) for r in runs]
+    assert len(keys) == len(set(keys)), "a run was recorded twice"
+    return {(r["fault"], r["method"]): (r["k_est"], r["delta"], r["evaluations"]) for r in runs}
+
+
+def test_interrupted_campaign_resumes_to_the_uninterrupted_results(tmp_path, capsys):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    reference = tmp_path / "whole"
+    assert main(_CAMPAIGN + ["--out", str(reference)]) == 0
+    want = _final(reference)
+    assert len(want) == 6
+
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen([sys.executable, "-m", "mfdi_core.cli", *_CAMPAIGN, "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    runs = out / "runs.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if runs.exists() and len(runs.read_text().splitlines()) >= 2:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "campaign finished before it could be interrupted"
+    os.killpg(proc.pid, signal.SIGKILL)  # the whole process group: parent and pool workers
+    proc.wait(10)
+    partial = _final(out)
+    assert 2 <= len(partial) < 6
+    assert main(_CAMPAIGN + ["--out", str(out)]) == 0  # the same command resumes
+    assert _final(out) == want
+
+
+def test_campaign_on_dask_equals_local_pool(tmp_path, dask_cluster, capsys):
+    args = ["campaign", "--faults", "2", "--methods", "mfei", "--seed", "1", "--budget", "5",
+            "--costs", "0.25,1"]
+    assert main(args + ["--workers", "2", "--out", str(tmp_path / "local")]) == 0
+    assert main(args + ["--scheduler", dask_cluster.scheduler_address,
+                        "--out", str(tmp_path / "dask")]) == 0
+    assert _final(tmp_path / "dask") == _final(tmp_path / "local")
