@@ -60,16 +60,6 @@ def test_bad_worker_count_is_rejected():
         map_ordered(_seeded_draw, range(3), workers=0)
 
 
-@pytest.fixture(scope="module")
-def dask_cluster():
-    from distributed import LocalCluster
-
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=40)
-    yield cluster
-    cluster.close()
-
-
 def test_dask_cluster_gives_the_local_results(dask_cluster, monkeypatch):
     local = map_ordered(_seeded_draw, range(10), workers=2)
     assert map_ordered(_seeded_draw, range(10), scheduler=dask_cluster.scheduler_address) == local

@@ -1,20 +1,8 @@
 """Scale-out: the same commands on a Dask cluster give the local results (issue 8)."""
 from __future__ import annotations
 
-import pytest
-
 from mfdi_core.cli import main
 from mfdi_core.compression import EncodingMap
-
-
-@pytest.fixture(scope="module")
-def dask_cluster():
-    from distributed import LocalCluster
-
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=40)
-    yield cluster
-    cluster.close()
 
 
 def test_build_map_on_dask_equals_local_pool(tmp_path, dask_cluster, capsys):
