@@ -4,11 +4,10 @@ answering ``values = 2·k`` so the caller can check the round trip."""
 from __future__ import annotations
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
-
 from mfdi_msgs.msg import CompressedSignal, FaultEstimate, StatorCurrents
 from mfdi_msgs.srv import EvaluateModel
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
 
 TYPES = (StatorCurrents, CompressedSignal, FaultEstimate)
 

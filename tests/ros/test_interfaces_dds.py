@@ -8,10 +8,9 @@ import sys
 import time
 
 import pytest
-from rclpy.executors import SingleThreadedExecutor
-
 from mfdi_msgs.msg import CompressedSignal, FaultEstimate, StatorCurrents
 from mfdi_msgs.srv import EvaluateModel
+from rclpy.executors import SingleThreadedExecutor
 
 PEER = os.path.join(os.path.dirname(__file__), "echo_peer.py")
 
@@ -23,7 +22,8 @@ def _samples():
     sc.manoeuvre_id, sc.first_sample, sc.sample_rate_hz = 7, 50, 2000.0
     sc.manoeuvre, sc.total_samples = "default@1", 1200
     sc.phase_a, sc.phase_b, sc.phase_c = [1.5, -2.0], [0.25, 3.0], [-1.75, -1.0]
-    sc.equivalent_current, sc.position_command, sc.position = [1.75, -3.0], [0.0, 0.087], [0.0, 0.05]
+    sc.equivalent_current = [1.75, -3.0]
+    sc.position_command, sc.position = [0.0, 0.087], [0.0, 0.05]
     cs = CompressedSignal(manoeuvre_id=7, map_id="abc123", sample_indices=[3, 99, 1000],
                           values=[0.5, -1.25, 2.0])
     fe = FaultEstimate(manoeuvre_id=7, names=["friction", "backlash"], k=[0.3, 0.01],
