@@ -12,6 +12,8 @@ from mfdi_msgs.msg import CompressedSignal, FaultEstimate, StatorCurrents
 from mfdi_msgs.srv import EvaluateModel
 from rclpy.executors import SingleThreadedExecutor
 
+from mfdi_ros.testing import spin_until
+
 PEER = os.path.join(os.path.dirname(__file__), "echo_peer.py")
 
 
@@ -58,13 +60,6 @@ def echo_peer(ros_env):
     assert proc.returncode == 0, proc.stdout.read()
 
 
-def _spin_until(executor, cond, timeout):
-    deadline = time.monotonic() + timeout
-    while not cond() and time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.05)
-    return cond()
-
-
 def test_each_message_and_service_cross_process(peer_context, echo_peer):
     import rclpy
 
@@ -81,14 +76,14 @@ def test_each_message_and_service_cross_process(peer_context, echo_peer):
             node.create_subscription(cls, f"/echo/out/{name}",
                                      lambda m, c=cls: received.setdefault(c, m), 10)
         # discovery of the peer's subscriptions and publishers (separate process)
-        assert _spin_until(executor, lambda: all(
+        assert spin_until(executor, lambda: all(
             p.get_subscription_count() > 0 for p in pubs.values()), 20.0), "peer not discovered"
         deadline = time.monotonic() + 20.0
         while len(received) < len(samples) and time.monotonic() < deadline:
             for cls, msg in samples.items():
                 if cls not in received:
                     pubs[cls].publish(msg)
-            _spin_until(executor, lambda: len(received) == len(samples), 0.5)
+            spin_until(executor, lambda: len(received) == len(samples), 0.5)
         assert set(received) == set(samples)
         for cls, msg in samples.items():
             assert _fields(received[cls]) == _fields(msg), cls.__name__
@@ -98,7 +93,7 @@ def test_each_message_and_service_cross_process(peer_context, echo_peer):
         for map_id, ok in (("test-map", True), ("other", False)):
             future = client.call_async(EvaluateModel.Request(k=[0.1] * 7 + [0.2] * 7,
                                                              map_id=map_id))
-            assert _spin_until(executor, future.done, 10.0)
+            assert spin_until(executor, future.done, 10.0)
             response = future.result()
             assert response.success is ok
             if ok:
