@@ -73,8 +73,8 @@ def main(argv: list[str] | None = None) -> int:
         "batch_hf": {"n": args.batch, "by_workers": batch,
                      "speedup": round(batch["1"]["wall_s"]
                                       / batch[str(args.workers)]["wall_s"], 2),
-                     "note": "a new process pool per call: forkserver start + import + numba "
-                             "cache load per worker; other jobs share the 2 cores"},
+                     "note": "the local pool starts once (forkserver + import + numba cache "
+                             "load, in startup_plus_2_runs_s) and is reused"},
         "targets": {"hf_real_time_factor_ge_10": man.duration_s / hf_wall >= 10.0,
                     "lf_cost_ratio_ge_10": hf_wall / lf_wall >= 10.0},
         "machine": {"cpus_available": len(os.sched_getaffinity(0)),
