@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mfdi_core.ema.signal import box_average, monitored_current
 from mfdi_core.stream import Chunk, chunk_signal
 
 ROLES: tuple[str, ...] = ("time", "phase_a", "phase_b", "phase_c", "torque_sign",
@@ -163,8 +164,9 @@ def read_csv(path: str | os.PathLike[str], sample_rate_hz: float,
     if "equivalent_current" in data:
         current = data["equivalent_current"]
     else:
-        current = 0.5 * (np.abs(data["phase_a"]) + np.abs(data["phase_b"])
-                         + np.abs(data["phase_c"])) * np.sign(data["torque_sign"])
+        current = monitored_current(
+            np.column_stack([data["phase_a"], data["phase_b"], data["phase_c"]]),
+            data["torque_sign"])
     mids = data.get("manoeuvre_id")
     if mids is None:
         groups = [(1, np.arange(len(t)))]
@@ -217,8 +219,7 @@ def _resample(path: Path, lines: np.ndarray, rate: float, mid: int, t: np.ndarra
     used = n_out * m
 
     def box(x: np.ndarray) -> np.ndarray:
-        x = x[:used]
-        return x.reshape(n_out, m, *x.shape[1:]).mean(axis=1)
+        return box_average(x[:used], m)
 
     return CsvManoeuvre(manoeuvre_id=mid, time_s=t[:used:m].copy(),
                         phase_currents=box(phases), equivalent_current=box(current),
