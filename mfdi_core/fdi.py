@@ -36,22 +36,14 @@ from mfdi_core.bayes.loop import (
     OptimizationResult,
 )
 from mfdi_core.discrepancy import discrepancy
+from mfdi_core.ema.faults import FAULT_NAMES, N_FAULTS
 
-#: Fault names used when the EMA package is not importable (order fixed by DESIGN.md contract 1).
-_DEFAULT_NAMES = ("friction", "backlash", "short_circuit_a", "short_circuit_b",
-                  "short_circuit_c", "eccentricity", "eccentricity_phase")
-N_FAULTS = 7
 ModelFn = Callable[[np.ndarray], np.ndarray]
 
 
 def fault_names() -> tuple[str, ...]:
-    """``mfdi_core.ema.FAULT_NAMES`` (falls back to the contract's order)."""
-    try:
-        from mfdi_core.ema import FAULT_NAMES
-
-        return tuple(FAULT_NAMES)
-    except ImportError:  # pragma: no cover - ema always present in the package
-        return _DEFAULT_NAMES
+    """``mfdi_core.ema.FAULT_NAMES`` (the fault vector's one home)."""
+    return tuple(FAULT_NAMES)
 
 
 @dataclass
