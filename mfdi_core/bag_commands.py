@@ -26,10 +26,8 @@ from typing import Any, TextIO
 import numpy as np
 
 from mfdi_core import bagio
+from mfdi_core.bayes.loop import METHODS
 from mfdi_core.stream import CompletedManoeuvre, ManoeuvreAssembler
-
-DIAGNOSE_METHODS = ("nm-mfei", "mfei", "ego")
-
 
 # --------------------------------------------------------------------------------------------
 # manoeuvres of a bag
@@ -414,7 +412,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "multifidelity Diagnoser and in-process models. Exit 0: all diagnosed; 1: some "
         "manoeuvres rejected (listed with reasons); 2: error.")
     p.add_argument("--bag", required=True, metavar="DIR", help="bag directory (or .mcap file)")
-    p.add_argument("--method", choices=DIAGNOSE_METHODS, default="nm-mfei",
+    p.add_argument("--method", choices=METHODS, default="nm-mfei",
                    help="acquisition strategy (default nm-mfei)")
     p.add_argument("--budget", type=float, default=None,
                    help="evaluation budget (default: the Diagnoser's)")
