@@ -26,7 +26,7 @@ from rcl_interfaces.msg import (
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
-from mfdi_core.stream import Chunk
+from mfdi_core.stream import ARRAY_FIELDS, Chunk
 
 Validator = Callable[[Any], None]
 
@@ -134,9 +134,7 @@ def chunk_to_msg(chunk: Chunk, msg_type: type | None = None) -> Any:
 
 def msg_to_chunk(msg: Any) -> Chunk:
     """An ``mfdi_msgs/StatorCurrents`` message as a :class:`Chunk` (arrays as float64)."""
-    arrays = {name: np.asarray(getattr(msg, name), dtype=np.float64)
-              for name in ("phase_a", "phase_b", "phase_c", "equivalent_current",
-                           "position_command", "position")}
+    arrays = {name: np.asarray(getattr(msg, name), dtype=np.float64) for name in ARRAY_FIELDS}
     stamp = msg.header.stamp
     return Chunk(manoeuvre_id=int(msg.manoeuvre_id), first_sample=int(msg.first_sample),
                  sample_rate_hz=float(msg.sample_rate_hz), manoeuvre=str(msg.manoeuvre),
