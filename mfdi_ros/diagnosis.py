@@ -32,6 +32,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 
+from mfdi_core.bayes.loop import METHODS
 from mfdi_ros import diagnostics as diag
 from mfdi_ros.compression import load_map
 from mfdi_ros.node_common import Params, as_array, run_node
@@ -46,7 +47,6 @@ from mfdi_ros.topics import (
 
 NODE_NAME = "mfdi_diagnosis"
 FIDELITIES = ("lf", "hf")
-METHODS = ("nm-mfei", "mfei", "ego")
 #: Default thresholds on k per fault mode; > 1 disables a level (k7 is a phase, not a severity).
 DEFAULT_WARN = [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 2.0]
 DEFAULT_ERROR = [0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 2.0]
