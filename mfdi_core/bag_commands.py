@@ -27,6 +27,7 @@ import numpy as np
 
 from mfdi_core import bagio
 from mfdi_core.bayes.loop import METHODS
+from mfdi_core.fdi_commands import parse_costs
 from mfdi_core.stream import CompletedManoeuvre, ManoeuvreAssembler
 
 # --------------------------------------------------------------------------------------------
@@ -384,16 +385,6 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serializable: {type(obj).__name__}")
 
 
-def _costs(text: str) -> list[float]:
-    try:
-        values = [float(x) for x in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected LF,HF seconds, got {text!r}") from None
-    if len(values) != 2 or not all(v > 0 for v in values):
-        raise argparse.ArgumentTypeError(f"expected two positive numbers LF,HF, got {text!r}")
-    return values
-
-
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``diagnose`` to the ``mfdi`` command line.
 
@@ -417,7 +408,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--budget", type=float, default=None,
                    help="evaluation budget (default: the Diagnoser's)")
     p.add_argument("--seed", type=int, default=0, help="random seed (0)")
-    p.add_argument("--costs", type=_costs, default=None, metavar="LF,HF",
+    p.add_argument("--costs", type=parse_costs, default=None, metavar="LF,HF",
                    help="fixed seconds per LF and HF evaluation, for runs reproducible on any "
                         "machine (default: measured wall time)")
     p.add_argument("--json", action="store_true", help="print results as JSON")

@@ -51,7 +51,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     c.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
     c.add_argument("--map", default=None, help="encoding map JSON (default: shipped map)")
     c.add_argument("--max-runs", type=int, default=None, help="stop after this many new runs")
-    c.add_argument("--costs", type=_costs, default=None, metavar="LF,HF",
+    c.add_argument("--costs", type=parse_costs, default=None, metavar="LF,HF",
                    help="fixed relative model costs (reproducible runs; default: measured)")
     c.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="Dask scheduler address (default: $MFDI_SCHEDULER, else local pool)")
@@ -63,7 +63,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     pc.set_defaults(func=run_plot)
 
 
-def _costs(text: str) -> list[float]:
+def parse_costs(text: str) -> list[float]:
+    """argparse type of ``--costs LF,HF``: two finite positive relative costs."""
     try:
         costs = [float(v) for v in text.split(",")]
     except ValueError:
