@@ -26,7 +26,6 @@ import shutil
 import sys
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -127,11 +126,6 @@ def _referenced_types(spec: Any) -> Iterator[str]:
             return
         for item in spec:
             yield from _referenced_types(item)
-
-
-@lru_cache(maxsize=1)
-def _base_typestore_types() -> frozenset[str]:
-    return frozenset(get_typestore(Stores.ROS2_JAZZY).types)
 
 
 def typestore() -> Typestore:
