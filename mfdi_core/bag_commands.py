@@ -28,7 +28,7 @@ import numpy as np
 from mfdi_core import bagio
 from mfdi_core.bayes.loop import METHODS
 from mfdi_core.fdi_commands import parse_costs
-from mfdi_core.stream import CompletedManoeuvre, ManoeuvreAssembler
+from mfdi_core.stream import CompletedManoeuvre, ManoeuvreAssembler, catalogue_total
 
 # --------------------------------------------------------------------------------------------
 # manoeuvres of a bag
@@ -58,7 +58,7 @@ def bag_manoeuvres(path: str | Path, topic: str = bagio.STATOR_CURRENTS_TOPIC) -
     read = bagio.read_stator_chunks(path, topic)
     out = BagManoeuvres(problems=list(read.problems), n_chunks=len(read.chunks))
     asm = ManoeuvreAssembler(timeout_s=1e12, max_pending=1 << 20,
-                             resolve_total=_catalogue_total)
+                             resolve_total=catalogue_total)
     rejected: dict[int, list[str]] = {}
     keys: dict[int, str] = {}
     for chunk in read.chunks:
@@ -220,16 +220,6 @@ def default_manoeuvre_key() -> str:
     from mfdi_core.ema.manoeuvre import get_manoeuvre
 
     return get_manoeuvre("default").key
-
-
-def _catalogue_total(key: str, sample_rate_hz: float) -> int | None:
-    """Samples of manoeuvre ``key`` at ``sample_rate_hz`` (for chunks with total_samples 0)."""
-    from mfdi_core.ema.manoeuvre import get_manoeuvre
-
-    man = get_manoeuvre(key)
-    if abs(man.output_rate_hz - sample_rate_hz) > 1e-9 * sample_rate_hz:
-        return None
-    return man.n_samples
 
 
 def run_from_csv(args: argparse.Namespace) -> int:

@@ -197,6 +197,20 @@ class _Pending:
         return _covered(self.chunks)
 
 
+def catalogue_total(key: str, sample_rate_hz: float) -> int | None:
+    """Samples of catalogue manoeuvre ``key`` at ``sample_rate_hz`` (``None``: other rate).
+
+    The standard ``resolve_total`` of :class:`ManoeuvreAssembler`, for chunks with
+    ``total_samples == 0``; an unknown key raises ``ValueError``.
+    """
+    from mfdi_core.ema.manoeuvre import get_manoeuvre
+
+    man = get_manoeuvre(key)
+    if abs(man.output_rate_hz - sample_rate_hz) > 1e-9 * sample_rate_hz:
+        return None
+    return man.n_samples
+
+
 def _covered(chunks: Mapping[int, Chunk]) -> int:
     """Number of distinct samples covered by the chunks."""
     total, end = 0, 0

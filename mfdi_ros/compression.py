@@ -30,13 +30,6 @@ def load_map(path: str) -> Any:
     return EncodingMap.load(path) if path else load_default_map()
 
 
-def _resolve_total(key: str, rate: float) -> int | None:
-    from mfdi_core.ema.manoeuvre import get_manoeuvre
-
-    m = get_manoeuvre(key)
-    return m.n_samples if float(m.output_rate_hz) == float(rate) else None
-
-
 class CompressionNode(Node):
     """``StatorCurrents`` chunks in, one ``CompressedSignal`` per manoeuvre out."""
 
@@ -44,7 +37,7 @@ class CompressionNode(Node):
         super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
         from mfdi_msgs.msg import CompressedSignal, StatorCurrents
 
-        from mfdi_core.stream import ManoeuvreAssembler
+        from mfdi_core.stream import ManoeuvreAssembler, catalogue_total
 
         p = self.params = Params(self)
         p.declare("map_path", "", "encoding map file ('' = the packaged default map)",
@@ -57,7 +50,7 @@ class CompressionNode(Node):
                   float_range=(0.0, 86400.0))
         self.map = encoding_map if encoding_map is not None else load_map(p.value("map_path"))
         self.assembler = ManoeuvreAssembler(
-            timeout_s=p.value("chunk_timeout_s"), resolve_total=_resolve_total,
+            timeout_s=p.value("chunk_timeout_s"), resolve_total=catalogue_total,
             max_pending=p.value("max_pending"))
         self._out_type = CompressedSignal
         self.published = 0
