@@ -41,12 +41,12 @@ from mfdi_ros.topics import (
     COMPRESSED_QOS,
     FAULT_ESTIMATE,
     FAULT_ESTIMATE_QOS,
+    FIDELITIES,
     MODEL_SERVICE,
     SERVICE_QOS,
 )
 
 NODE_NAME = "mfdi_diagnosis"
-FIDELITIES = ("lf", "hf")
 #: Default thresholds on k per fault mode; > 1 disables a level (k7 is a phase, not a severity).
 DEFAULT_WARN = [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 2.0]
 DEFAULT_ERROR = [0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 2.0]

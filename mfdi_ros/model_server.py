@@ -21,10 +21,9 @@ from rclpy.node import Node
 from mfdi_ros import diagnostics as diag
 from mfdi_ros.compression import load_map
 from mfdi_ros.node_common import Params, as_array, run_node
-from mfdi_ros.topics import MODEL_SERVICE, SERVICE_QOS
+from mfdi_ros.topics import FIDELITIES, MODEL_SERVICE, SERVICE_QOS
 
 NODE_NAME = "mfdi_model_server"
-FIDELITIES = ("lf", "hf")
 
 
 def make_model(encoding_map: Any, fidelity: str) -> Any:

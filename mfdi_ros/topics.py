@@ -17,6 +17,8 @@ COMPRESSED = "/mfdi/compressed"
 FAULT_ESTIMATE = "/mfdi/fault_estimate"
 DIAGNOSTICS = "/diagnostics"
 MODEL_SERVICE = {"lf": "/mfdi/model/lf/evaluate", "hf": "/mfdi/model/hf/evaluate"}
+#: Model fidelities served over ROS, low to high (the order of the Diagnoser's model list).
+FIDELITIES: tuple[str, ...] = tuple(MODEL_SERVICE)
 
 #: Chunks of one manoeuvre: reliable, keep-last deep enough for a whole manoeuvre of chunks
 #: (0.6 s at 2 kHz in 50-sample chunks = 24; 10x headroom for longer manoeuvres and bursts).
