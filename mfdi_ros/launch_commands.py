@@ -25,14 +25,13 @@ def parse_set(items: list[str]) -> list[tuple[str, str, object]]:
 
 
 def parse_fault(text: str) -> list[float]:
-    """``"0.3,0,0,0,0,0,0"`` → seven floats in [0, 1]."""
+    """``"0.3,0,0,0,0,0,0"`` → seven floats in [0, 1] (``ema.faults.parse_fault_vector``)."""
+    from mfdi_core.ema.faults import parse_fault_vector
+
     try:
-        k = [float(v) for v in text.replace(" ", "").split(",") if v != ""]
+        return parse_fault_vector(text).tolist()
     except ValueError as exc:
-        raise ValueError(f"--fault: not a comma-separated list of numbers: '{text}'") from exc
-    if len(k) != 7 or not all(0.0 <= v <= 1.0 for v in k):
-        raise ValueError(f"--fault needs 7 values in [0, 1], got {text!r}")
-    return k
+        raise ValueError(f"--fault needs 7 values in [0, 1], got {text!r}: {exc}") from None
 
 
 def _launch(args: argparse.Namespace) -> int:
