@@ -69,7 +69,7 @@ def qos(depth: int = 10, *, reliable: bool = True, transient_local: bool = False
 
 #: What the simulator/bench publishes on ``/ema/stator_currents``; mirrors
 #: ``mfdi_ros.topics.STATOR_CURRENTS_QOS`` (the single home; that module needs rclpy, this one
-#: must not). ``tests/ros/test_bag_replay.py`` asserts the two agree.
+#: must not). ``tests/ros/test_bag_ros.py`` asserts the two agree.
 STATOR_CURRENTS_OFFERED_QOS = qos(depth=256, reliable=True)
 
 
