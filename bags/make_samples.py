@@ -6,9 +6,9 @@
 Each sample is one diagnostic manoeuvre (``default@1``: 0.6 s at 2 kHz = 1200 samples) run on
 the HF EMA model with the fault vector below, Gaussian sensor noise of ``NOISE_STD`` A on the
 phase currents and on I (``mfdi_core.ema.simulate(k, "hf", "default", noise_std, seed)``), cut
-into 50-sample ``StatorCurrents`` chunks (``mfdi_core.stream.chunk_signal``) stamped from
-``START_NS`` and written by ``mfdi_core.bagio.write_chunks``. Everything is deterministic: the
-same code gives byte-identical bags. ``samples.json`` records the truth for the tests.
+into 50-sample ``StatorCurrents`` chunks (``mfdi_core.bags.stream.chunk_signal``) stamped from
+``START_NS`` and written by ``mfdi_core.bags.bagfile.write_chunks``. Everything is deterministic:
+the same code gives byte-identical bags. ``samples.json`` records the truth for the tests.
 
 The example CSV is a simulated *bench acquisition*: the same model sampled at 10 kHz (the
 default manoeuvre with a 10 kHz output grid), with the torque sign instead of I, so
@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mfdi_core import bagio
+from mfdi_core.bags import bagfile
+from mfdi_core.bags.stream import chunk_signal
 from mfdi_core.ema import FAULT_NAMES, MODEL_VERSION, get_manoeuvre, simulate
-from mfdi_core.stream import chunk_signal
 
 HERE = Path(__file__).resolve().parent
 NOISE_STD = 0.05          # A, sensor noise on each phase current and on I
@@ -57,7 +57,7 @@ def make_bag(out_dir: Path, name: str) -> dict:
     truth = {"k": k, "fault_names": list(FAULT_NAMES), "seed": seed, "noise_std": NOISE_STD,
              "fidelity": "hf", "manoeuvre": sim.manoeuvre, "manoeuvre_id": mid,
              "model_version": MODEL_VERSION, "samples": int(sim.current.shape[0])}
-    bagio.write_chunks(out_dir / name, chunks, custom_data={
+    bagfile.write_chunks(out_dir / name, chunks, custom_data={
         "mfdi.sample": name, "mfdi.true_k": json.dumps(k), "mfdi.seed": str(seed),
         "mfdi.noise_std": str(NOISE_STD), "mfdi.model_version": MODEL_VERSION})
     return truth

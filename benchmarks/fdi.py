@@ -20,7 +20,7 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from mfdi_core.campaign import format_table, plot_campaign, run_campaign  # noqa: E402
+from mfdi_core.fdi.campaign import format_table, plot_campaign, run_campaign  # noqa: E402
 
 
 def main() -> int:

@@ -30,7 +30,7 @@ def _run_rate(rate: float, manoeuvres: int, chunk_size: int, sim, ctx, did: int,
     from mfdi_msgs.msg import CompressedSignal, StatorCurrents
     from rclpy.executors import SingleThreadedExecutor
 
-    from mfdi_core.stream import chunk_signal
+    from mfdi_core.bags.stream import chunk_signal
     from mfdi_ros.node_common import chunk_to_msg
     from mfdi_ros.topics import (
         COMPRESSED,

@@ -17,8 +17,8 @@ from importlib.metadata import entry_points
 from mfdi_core import __version__
 
 #: Modules of mfdi_core that add sub-commands, in the order ``--help`` lists them.
-CORE_COMMANDS: tuple[str, ...] = ("mfdi_core.ema.commands", "mfdi_core.bag_commands",
-                                  "mfdi_core.compression.commands", "mfdi_core.fdi_commands")
+CORE_COMMANDS: tuple[str, ...] = ("mfdi_core.ema.commands", "mfdi_core.bags.commands",
+                                  "mfdi_core.compression.commands", "mfdi_core.fdi.commands")
 
 ENTRY_POINT_GROUP = "mfdi.commands"
 

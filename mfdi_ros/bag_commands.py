@@ -3,7 +3,7 @@
 This is the one home of the ``bag`` group (registered through the entry-point group
 ``mfdi.commands``). ``record`` and ``replay`` need rclpy and import it only when they run;
 ``info`` and ``from-csv`` are pure core commands whose arguments and implementations live in
-:mod:`mfdi_core.bag_commands` (``mfdi diagnose --bag`` is registered there too). Importing this
+:mod:`mfdi_core.bags.commands` (``mfdi diagnose --bag`` is registered there too). Importing this
 module never imports rclpy.
 """
 from __future__ import annotations
@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mfdi_core import bag_commands as core
+from mfdi_core.bags import commands as core
 
 
 def _run_record(args: argparse.Namespace) -> int:

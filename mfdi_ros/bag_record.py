@@ -1,7 +1,7 @@
 """Record live topics into a rosbag2 MCAP bag (``mfdi bag record DIR [--topics ...]``).
 
 Subscriptions are raw (the CDR bytes go to the bag untouched), written with the receive time
-(node clock) as log time by :class:`mfdi_core.bagio.BagWriter` (rosbags, metadata.yaml v9).
+(node clock) as log time by :class:`mfdi_core.bags.bagfile.BagWriter` (rosbags, metadata.yaml v9).
 
 * The mfdi topics (``mfdi_ros.topics``) are subscribed at once with their documented QoS, so
   nothing published after the recorder is up is missed. Other topics are subscribed when a
@@ -35,7 +35,7 @@ from rosbags.interfaces import (
     QosTime,
 )
 
-from mfdi_core import bagio
+from mfdi_core.bags import bagfile
 from mfdi_ros import topics as topic_table
 from mfdi_ros.bag_replay import message_class
 
@@ -72,7 +72,7 @@ def to_bag_qos(profile: QoSProfile) -> Qos:
 
 
 class BagRecorderNode(Node):
-    """Subscribe raw to topics and append every message to a :class:`bagio.BagWriter`."""
+    """Subscribe raw to topics and append every message to a :class:`bagfile.BagWriter`."""
 
     def __init__(self, out: str, *, topics: Sequence[str] | None = None, all_topics: bool = False,
                  max_messages: int = 0, **kwargs: Any) -> None:
@@ -86,7 +86,7 @@ class BagRecorderNode(Node):
         self._types: dict[str, str] = {}
         self._sub_qos: dict[str, QoSProfile] = {}
         self._skipped: set[str] = set()
-        self.writer = bagio.BagWriter(out, custom_data={"mfdi.recorder": NODE_NAME})
+        self.writer = bagfile.BagWriter(out, custom_data={"mfdi.recorder": NODE_NAME})
         self.writer.open()
         for topic in self.wanted:
             if topic in KNOWN_TOPICS:
@@ -103,8 +103,8 @@ class BagRecorderNode(Node):
     def _subscribe(self, topic: str, msgtype: str, qos: QoSProfile) -> None:
         try:
             cls = message_class(msgtype)
-            bagio.resolve_type(self.writer.ts, msgtype)
-        except bagio.BagError as exc:
+            bagfile.resolve_type(self.writer.ts, msgtype)
+        except bagfile.BagError as exc:
             if topic not in self._skipped:
                 self._skipped.add(topic)
                 self.problems.append(f"{topic}: {exc}")
@@ -192,7 +192,7 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
                 executor.spin_once(timeout_sec=0.05)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
-    except bagio.BagError as exc:
+    except bagfile.BagError as exc:
         print(f"mfdi bag record: error: {exc}", file=sys.stderr, flush=True)
         code = 2
     finally:

@@ -32,7 +32,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from mfdi_core import bagio
+from mfdi_core.bags import bagfile
 from mfdi_ros import topics as topic_table
 
 NODE_NAME = "mfdi_bag_replay"
@@ -53,12 +53,12 @@ def message_class(msgtype: str) -> type:
     if len(parts) == 2:
         parts = [parts[0], "msg", parts[1]]
     if len(parts) != 3:
-        raise bagio.BagError(f"malformed message type name {msgtype!r}")
+        raise bagfile.BagError(f"malformed message type name {msgtype!r}")
     pkg, sub, name = parts
     try:
         return getattr(importlib.import_module(f"{pkg}.{sub}"), name)
     except (ImportError, AttributeError):
-        raise bagio.BagError(f"unknown message type {msgtype!r}: package {pkg} is not "
+        raise bagfile.BagError(f"unknown message type {msgtype!r}: package {pkg} is not "
                              "installed (no Python module)") from None
 
 
@@ -105,7 +105,7 @@ class BagReplayNode(Node):
         self.clock = bool(clock)
         self.wait_s = float(wait_for_subscribers_s)
         self.stats = ReplayStats()
-        self._bag = bagio.BagReader(bag)
+        self._bag = bagfile.BagReader(bag)
         self._bag.open()
         try:
             self._setup(topics)
@@ -118,17 +118,17 @@ class BagReplayNode(Node):
         if topics:
             missing = [t for t in topics if t not in infos]
             if missing:
-                raise bagio.BagError(f"{self._bag.path}: topic(s) not in the bag: "
+                raise bagfile.BagError(f"{self._bag.path}: topic(s) not in the bag: "
                                      f"{', '.join(missing)} (bag has: {', '.join(infos)})")
             infos = {name: infos[name] for name in topics}
         if not infos:
-            raise bagio.BagError(f"{self._bag.path}: the bag has no topics to replay")
-        installed = bagio.typestore()
+            raise bagfile.BagError(f"{self._bag.path}: the bag has no topics to replay")
+        installed = bagfile.typestore()
         self._pubs: dict[str, Any] = {}
         for name, info in infos.items():
             reason = self._bag.undecodable_reason(info.msgtype)
             if reason is not None:
-                raise bagio.BagError(f"{self._bag.path}: topic {name} ({info.msgtype}): {reason}")
+                raise bagfile.BagError(f"{self._bag.path}: topic {name} ({info.msgtype}): {reason}")
             cls = message_class(info.msgtype)
             self._check_hash(installed, info)
             self._pubs[name] = self.create_publisher(cls, name,
@@ -145,9 +145,9 @@ class BagReplayNode(Node):
             f"{', '.join(self._topics)} at rate {self.rate:g}"
             + (" (loop)" if self.loop else "") + (" with /clock" if self.clock else ""))
 
-    def _check_hash(self, installed: Any, info: bagio.TopicInfo) -> None:
+    def _check_hash(self, installed: Any, info: bagfile.TopicInfo) -> None:
         try:
-            bagio.resolve_type(installed, info.msgtype)
+            bagfile.resolve_type(installed, info.msgtype)
             want = installed.hash_rihs01(info.msgtype)
         except Exception:  # noqa: BLE001 - no installed definition to compare with
             return
@@ -156,7 +156,7 @@ class BagReplayNode(Node):
         except Exception:  # noqa: BLE001
             return
         if have and have != want:
-            raise bagio.BagError(
+            raise bagfile.BagError(
                 f"{self._bag.path}: topic {info.name}: the bag's {info.msgtype} definition "
                 f"differs from the installed one (type hash {have[:20]}… vs {want[:20]}…); "
                 "its raw messages would not decode on the live graph")
@@ -258,7 +258,7 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
               f"{stats.max_lag_s * 1e3:.1f} ms", flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except bagio.BagError as exc:
+    except bagfile.BagError as exc:
         print(f"mfdi bag replay: error: {exc}", file=sys.stderr, flush=True)
         code = 2
     finally:

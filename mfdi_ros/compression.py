@@ -1,6 +1,6 @@
 """``compression`` node: reassembles manoeuvres from ``StatorCurrents`` and applies the map.
 
-Chunks are reassembled by :class:`mfdi_core.stream.ManoeuvreAssembler` (ordered by
+Chunks are reassembled by :class:`mfdi_core.bags.stream.ManoeuvreAssembler` (ordered by
 ``first_sample``, duplicates ignored, malformed chunks rejected with the reason); a complete
 manoeuvre goes through the ``EncodingMap`` (which refuses a manoeuvre, sample rate or length it
 was not built for) and is published as one ``CompressedSignal``. A manoeuvre whose chunks stop
@@ -37,7 +37,7 @@ class CompressionNode(Node):
         super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
         from mfdi_msgs.msg import CompressedSignal, StatorCurrents
 
-        from mfdi_core.stream import ManoeuvreAssembler, catalogue_total
+        from mfdi_core.bags.stream import ManoeuvreAssembler, catalogue_total
 
         p = self.params = Params(self)
         p.declare("map_path", "", "encoding map file ('' = the packaged default map)",
@@ -93,7 +93,7 @@ class CompressionNode(Node):
         self._handle(self.assembler.expire())
 
     def _handle(self, results: list) -> None:
-        from mfdi_core.stream import DroppedManoeuvre
+        from mfdi_core.bags.stream import DroppedManoeuvre
 
         for r in results:
             if isinstance(r, DroppedManoeuvre):

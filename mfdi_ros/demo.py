@@ -35,7 +35,7 @@ class _Probe:
         from rclpy.executors import SingleThreadedExecutor
         from std_srvs.srv import Trigger
 
-        from mfdi_core.stream import ManoeuvreAssembler
+        from mfdi_core.bags.stream import ManoeuvreAssembler
         from mfdi_ros.node_common import msg_to_chunk
         from mfdi_ros.topics import (
             COMPRESSED,

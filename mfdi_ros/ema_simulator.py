@@ -2,7 +2,7 @@
 
 For the fault vector in the parameter ``fault`` (changeable at run time), it simulates the
 diagnostic manoeuvre with the HF model (``fidelity``), cuts it into ``StatorCurrents`` chunks
-(:func:`mfdi_core.stream.chunk_signal`) and publishes them on ``/ema/stator_currents`` paced at
+(:func:`mfdi_core.bags.stream.chunk_signal`) and publishes them on ``/ema/stator_currents`` paced at
 real time times ``rate_factor`` (0 = as fast as possible). A manoeuvre starts every ``period_s``
 seconds (0 = only on request) or on ``~/run_manoeuvre`` (``std_srvs/Trigger``); each gets a new
 ``manoeuvre_id``. Simulation and publishing run in a worker thread, so the executor keeps
@@ -151,8 +151,8 @@ class EmaSimulatorNode(Node):
 
     # -- the work --------------------------------------------------------------------------
     def _run(self, mid: int) -> None:
+        from mfdi_core.bags.stream import chunk_signal
         from mfdi_core.ema import get_manoeuvre, simulate
-        from mfdi_core.stream import chunk_signal
 
         p = self.params
         k = np.asarray(list(p.value("fault")), dtype=float)

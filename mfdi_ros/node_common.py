@@ -4,7 +4,7 @@
   read-only) and a validator; invalid values are refused at set time (and at start-up, from a
   YAML file) with ``SetParametersResult(successful=False, reason=...)``.
 * :func:`chunk_to_msg` / :func:`msg_to_chunk` translate between ``mfdi_msgs/StatorCurrents``
-  and :class:`mfdi_core.stream.Chunk`.
+  and :class:`mfdi_core.bags.stream.Chunk`.
 * :func:`run_node` is the ``main()`` of every node: exit code 0 on SIGINT and SIGTERM, 1 with a
   one-line reason when the node cannot start (e.g. an invalid parameter).
 """
@@ -26,7 +26,7 @@ from rcl_interfaces.msg import (
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
-from mfdi_core.stream import ARRAY_FIELDS, Chunk
+from mfdi_core.bags.stream import ARRAY_FIELDS, Chunk
 
 Validator = Callable[[Any], None]
 

@@ -10,9 +10,10 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from mfdi_core import bag_commands, bagio
+from mfdi_core.bags import bagfile
+from mfdi_core.bags import commands as bag_commands
+from mfdi_core.bags.stream import chunk_signal
 from mfdi_core.cli import main as cli_main
-from mfdi_core.stream import chunk_signal
 
 BAGS = Path(__file__).resolve().parents[2] / "bags"
 SAMPLES = json.loads((BAGS / "samples.json").read_text())
@@ -51,7 +52,7 @@ def _mixed_bag(path: Path) -> None:
              "position_command": sim.position_command[:1100], "position": sim.position[:1100]}
     wrong_len = chunk_signal(short, 50, manoeuvre_id=5, sample_rate_hz=2000.0,
                              manoeuvre="default@1", start_ns=t0 + 4 * 10**9)
-    bagio.write_chunks(path, good + incomplete + nan + foreign + wrong_len)
+    bagfile.write_chunks(path, good + incomplete + nan + foreign + wrong_len)
 
 
 def test_good_manoeuvres_diagnosed_bad_ones_listed(tmp_path):
@@ -97,8 +98,8 @@ def test_cli_json_and_exit_codes(tmp_path, capsys, monkeypatch):
 
     # nothing diagnosable: non-zero, one error line naming the bag
     only_bad = tmp_path / "bad"
-    sim_chunks = bagio.read_stator_chunks(BAGS / "nominal").chunks[:-1]
-    bagio.write_chunks(only_bad, sim_chunks)
+    sim_chunks = bagfile.read_stator_chunks(BAGS / "nominal").chunks[:-1]
+    bagfile.write_chunks(only_bad, sim_chunks)
     code = cli_main(["diagnose", "--bag", str(only_bad)])
     out, err = capsys.readouterr()
     assert code == 2
@@ -135,7 +136,7 @@ COSTS = (0.01, 0.05)
 
 def test_diagnose_sample_bag_recovers_documented_fault():
     """The real Diagnoser (default method and budget) on a committed sample bag."""
-    from mfdi_core.discrepancy import relative_error
+    from mfdi_core.fdi.discrepancy import relative_error
 
     name = "friction_backlash"
     truth = np.asarray(SAMPLES[name]["k"])

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
+from mfdi_core.bayes.benchfuncs import BENCHMARKS, get_benchmark
 from mfdi_core.bayes.loop import MFBO, default_n_init
-from mfdi_core.benchfuncs import BENCHMARKS, get_benchmark
 from mfdi_core.parallel import map_ordered
 
 #: (benchmark, budget in HF-equivalent evaluations)

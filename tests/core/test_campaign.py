@@ -4,8 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from mfdi_core.campaign import load_runs, plot_campaign, run_campaign, summarize
 from mfdi_core.cli import main
+from mfdi_core.fdi.campaign import load_runs, plot_campaign, run_campaign, summarize
 
 OPTIONS = {"n_init": [6, 3], "costs": [0.25, 1.0], "n_random": 200, "n_inner": 64}
 

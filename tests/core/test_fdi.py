@@ -5,8 +5,8 @@ import time
 import numpy as np
 import pytest
 
-from mfdi_core.discrepancy import discrepancy, relative_error
 from mfdi_core.fdi import Diagnoser, DiagnosisResult, in_process_models
+from mfdi_core.fdi.discrepancy import discrepancy, relative_error
 
 
 class StubMap:

@@ -34,7 +34,7 @@ _CAMPAIGN = ["campaign", "--faults", "3", "--methods", "mfei,ego", "--seed", "0"
 
 
 def _final(out) -> dict:
-    from mfdi_core.campaign import load_runs
+    from mfdi_core.fdi.campaign import load_runs
 
     runs = load_runs(out)
     keys = [(r["fault"], r["method"]) for r in runs]

@@ -1,4 +1,4 @@
-"""Chunking and reassembly of diagnostic manoeuvres (mfdi_core.stream, no ROS)."""
+"""Chunking and reassembly of diagnostic manoeuvres (mfdi_core.bags.stream, no ROS)."""
 from __future__ import annotations
 
 import random
@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from mfdi_core.stream import (
+from mfdi_core.bags.stream import (
     Chunk,
     CompletedManoeuvre,
     DroppedManoeuvre,

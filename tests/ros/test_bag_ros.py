@@ -21,8 +21,8 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosgraph_msgs.msg import Clock
 
-from mfdi_core import bagio
-from mfdi_core.stream import chunk_signal
+from mfdi_core.bags import bagfile
+from mfdi_core.bags.stream import chunk_signal
 from mfdi_ros.testing import spin_until
 from mfdi_ros.topics import (
     COMPRESSED,
@@ -59,7 +59,7 @@ def _rosbags_write(path: Path, chunks) -> None:
     h, tm = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         conn = w.add_connection(STATOR_CURRENTS, msg_t.__msgtype__, typestore=ts,
-                                offered_qos_profiles=[bagio.STATOR_CURRENTS_OFFERED_QOS])
+                                offered_qos_profiles=[bagfile.STATOR_CURRENTS_OFFERED_QOS])
         for c in chunks:
             sec, nsec = divmod(c.stamp_ns, 10**9)
             m = msg_t(header=h(stamp=tm(sec=sec, nanosec=nsec), frame_id="bench"),
@@ -99,7 +99,7 @@ def _finish(proc: subprocess.Popen, timeout: float = 20.0) -> tuple[int, str]:
 
 
 def test_offered_qos_mirror_matches_topic_table():
-    q = bagio.STATOR_CURRENTS_OFFERED_QOS
+    q = bagfile.STATOR_CURRENTS_OFFERED_QOS
     assert q.depth == STATOR_CURRENTS_QOS.depth
     assert q.reliability.value == int(STATOR_CURRENTS_QOS.reliability)
     assert q.durability.value == int(STATOR_CURRENTS_QOS.durability)
@@ -230,7 +230,7 @@ def test_killed_recorder_leaves_no_complete_looking_bag(tmp_path, peer_context, 
     finally:
         node.destroy_node()
     assert rc == 0, out
-    assert len(bagio.read_stator_chunks(tmp_path / "rec2").chunks) == 5
+    assert len(bagfile.read_stator_chunks(tmp_path / "rec2").chunks) == 5
 
 
 def test_live_run_recorded_then_replayed_at_5x_gives_same_compressed_signal(
@@ -312,7 +312,7 @@ def test_replay_bad_input(tmp_path, capsys):
     lines = [x for x in err.splitlines() if x.strip()]
     assert len(lines) == 1 and "missing" in lines[0] and "not found" in lines[0]
     # a type whose definition the bag stores but whose package is not installed
-    with bagio.BagWriter(tmp_path / "acme") as w:
+    with bagfile.BagWriter(tmp_path / "acme") as w:
         w.add_topic("/acme", "acme_msgs/msg/Foo", msgdef="int32 x\n", rihs01="RIHS01_" + "0" * 64)
         w.write_raw("/acme", 5, b"\0\1\0\0\7\0\0\0")
     code = cli_main(["bag", "replay", str(tmp_path / "acme"), "--wait-for-subscribers", "0"])
@@ -326,7 +326,7 @@ def test_replay_bad_input(tmp_path, capsys):
                      if not x.startswith(("string manoeuvre", "uint32 total_samples")))
     ts = get_typestore(Stores.ROS2_JAZZY)
     ts.register(get_types_from_msg(text, "mfdi_msgs/msg/StatorCurrents"))
-    with bagio.BagWriter(tmp_path / "old", ts=ts) as w:
+    with bagfile.BagWriter(tmp_path / "old", ts=ts) as w:
         w.add_topic(STATOR_CURRENTS, "mfdi_msgs/msg/StatorCurrents")
         w.write(STATOR_CURRENTS, 5, ts.types["mfdi_msgs/msg/StatorCurrents"](
             header=ts.types["std_msgs/msg/Header"](

@@ -12,7 +12,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
-from mfdi_core.stream import Chunk, chunk_signal
+from mfdi_core.bags.stream import Chunk, chunk_signal
 from mfdi_ros import diagnostics as diag
 from mfdi_ros.compression import CompressionNode
 from mfdi_ros.fault_monitor import FaultMonitorNode

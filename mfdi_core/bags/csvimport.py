@@ -38,8 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mfdi_core.bags.stream import Chunk, chunk_signal
 from mfdi_core.ema.signal import box_average, monitored_current
-from mfdi_core.stream import Chunk, chunk_signal
 
 ROLES: tuple[str, ...] = ("time", "phase_a", "phase_b", "phase_c", "torque_sign",
                           "equivalent_current", "position_command", "position", "manoeuvre_id")

@@ -94,7 +94,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
 
 
 def run_campaign_cmd(args: argparse.Namespace) -> int:
-    from mfdi_core.campaign import format_table, run_campaign, summarize
+    from mfdi_core.fdi.campaign import format_table, run_campaign, summarize
 
     runs = run_campaign(args.out, n_faults=args.faults, methods=args.methods, seed=args.seed,
                         budget=args.budget, workers=args.workers, map_path=args.map,
@@ -105,7 +105,7 @@ def run_campaign_cmd(args: argparse.Namespace) -> int:
 
 
 def run_plot(args: argparse.Namespace) -> int:
-    from mfdi_core.campaign import format_table, plot_campaign
+    from mfdi_core.fdi.campaign import format_table, plot_campaign
 
     summary = plot_campaign(args.dir)
     print(format_table(summary))

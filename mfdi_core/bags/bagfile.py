@@ -13,7 +13,7 @@ this module adds what mfdi needs on top:
   back to installed definitions), and turns every failure into one :class:`BagError` line that
   names the file and the problem.
 * :func:`read_stator_chunks` and :func:`write_chunks` convert between bags and
-  :class:`mfdi_core.stream.Chunk` (the core mirror of ``mfdi_msgs/StatorCurrents``).
+  :class:`mfdi_core.bags.stream.Chunk` (the core mirror of ``mfdi_msgs/StatorCurrents``).
 
 Types come from the rosbags Jazzy type store plus the ``mfdi_msgs`` definitions (the installed
 ``share/mfdi_msgs/msg/*.msg`` files, the same ones rosidl compiled, else ``msg_defs/`` of the
@@ -471,12 +471,12 @@ class BagReader:
 
 
 def chunk_from_message(msg: Any) -> Any:
-    """A :class:`mfdi_core.stream.Chunk` from a decoded ``StatorCurrents`` message.
+    """A :class:`mfdi_core.bags.stream.Chunk` from a decoded ``StatorCurrents`` message.
 
     Messages written with the original interface (without the mfdi additions ``manoeuvre`` and
     ``total_samples``) get ``""`` and ``0`` (unknown) for them.
     """
-    from mfdi_core.stream import Chunk
+    from mfdi_core.bags.stream import Chunk
 
     stamp = msg.header.stamp
     return Chunk(manoeuvre_id=int(msg.manoeuvre_id), first_sample=int(msg.first_sample),
@@ -493,7 +493,7 @@ def chunk_from_message(msg: Any) -> Any:
 
 
 def message_from_chunk(ts: Typestore, chunk: Any, frame_id: str = "") -> Any:
-    """A rosbags ``StatorCurrents`` message object from a :class:`~mfdi_core.stream.Chunk`."""
+    """A rosbags ``StatorCurrents`` message object from a :class:`~mfdi_core.bags.stream.Chunk`."""
     types = ts.types
     msg_cls = types[STATOR_CURRENTS_TYPE]
     sec, nanosec = divmod(int(chunk.stamp_ns), 1_000_000_000)

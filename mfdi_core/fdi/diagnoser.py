@@ -35,8 +35,8 @@ from mfdi_core.bayes.loop import (
     FatalObjectiveError,
     OptimizationResult,
 )
-from mfdi_core.discrepancy import discrepancy
 from mfdi_core.ema.faults import FAULT_NAMES, N_FAULTS
+from mfdi_core.fdi.discrepancy import discrepancy
 
 ModelFn = Callable[[np.ndarray], np.ndarray]
 

@@ -7,9 +7,10 @@ The ``mfdi bag`` command group has one home, :mod:`mfdi_ros.bag_commands` (it al
 ``diagnose`` (listed in ``mfdi_core.cli.CORE_COMMANDS``).
 
 ``mfdi diagnose --bag DIR`` works offline: it reads every manoeuvre of the bag's
-``/ema/stator_currents`` topic, reassembles it with :class:`mfdi_core.stream.ManoeuvreAssembler`,
-compresses it with the default encoding map and runs the :class:`mfdi_core.fdi.Diagnoser` with
-in-process models. Bad manoeuvres are listed with their reasons; the good ones still get results.
+``/ema/stator_currents`` topic, reassembles it with
+:class:`mfdi_core.bags.stream.ManoeuvreAssembler`, compresses it with the default encoding map
+and runs the :class:`mfdi_core.fdi.Diagnoser` with in-process models.
+Bad manoeuvres are listed with their reasons; the good ones still get results.
 Exit code: 0 all manoeuvres diagnosed, 1 some rejected (results printed for the rest), 2 error
 or nothing diagnosable.
 """
@@ -25,10 +26,10 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from mfdi_core import bagio
+from mfdi_core.bags import bagfile
+from mfdi_core.bags.stream import CompletedManoeuvre, ManoeuvreAssembler, catalogue_total
 from mfdi_core.bayes.loop import METHODS
-from mfdi_core.fdi_commands import parse_costs
-from mfdi_core.stream import CompletedManoeuvre, ManoeuvreAssembler, catalogue_total
+from mfdi_core.fdi.commands import parse_costs
 
 # --------------------------------------------------------------------------------------------
 # manoeuvres of a bag
@@ -53,9 +54,9 @@ class BagManoeuvres:
     n_chunks: int = 0
 
 
-def bag_manoeuvres(path: str | Path, topic: str = bagio.STATOR_CURRENTS_TOPIC) -> BagManoeuvres:
-    """Reassemble the manoeuvres of a bag (raises :class:`bagio.BagError` for an unusable bag)."""
-    read = bagio.read_stator_chunks(path, topic)
+def bag_manoeuvres(path: str | Path, topic: str = bagfile.STATOR_CURRENTS_TOPIC) -> BagManoeuvres:
+    """Reassemble the manoeuvres of a bag (raises :class:`bagfile.BagError` for an unusable bag)."""
+    read = bagfile.read_stator_chunks(path, topic)
     out = BagManoeuvres(problems=list(read.problems), n_chunks=len(read.chunks))
     asm = ManoeuvreAssembler(timeout_s=1e12, max_pending=1 << 20,
                              resolve_total=catalogue_total)
@@ -106,7 +107,7 @@ def _qos_text(q: Any) -> str:
 
 def bag_info(path: str | Path) -> dict[str, Any]:
     """Summary of a bag: files, duration, topics (type, count, QoS) and manoeuvres found."""
-    with bagio.BagReader(path) as bag:
+    with bagfile.BagReader(path) as bag:
         topics = bag.topics()
         info: dict[str, Any] = {
             "path": str(bag.path),
@@ -121,14 +122,14 @@ def bag_info(path: str | Path) -> dict[str, Any]:
                         "offered_qos": [_qos_text(q) for q in t.offered_qos],
                         "type_hash": t.type_hash, "decodable": t.decodable} for t in topics],
         }
-    stator = [t for t in topics if t.name == bagio.STATOR_CURRENTS_TOPIC]
+    stator = [t for t in topics if t.name == bagfile.STATOR_CURRENTS_TOPIC]
     if not stator:
         info["manoeuvres"] = None
-        info["manoeuvres_note"] = f"no {bagio.STATOR_CURRENTS_TOPIC} topic"
+        info["manoeuvres_note"] = f"no {bagfile.STATOR_CURRENTS_TOPIC} topic"
         return info
     try:
         found = bag_manoeuvres(path)
-    except bagio.BagError as exc:
+    except bagfile.BagError as exc:
         info["manoeuvres"] = None
         info["manoeuvres_note"] = str(exc)
         return info
@@ -164,7 +165,7 @@ def print_info(info: dict[str, Any], out: TextIO | None = None) -> None:
     if mans is None:
         w(f"manoeuvres: none ({info.get('manoeuvres_note', '')})\n")
         return
-    w(f"manoeuvres: {len(mans)} on {bagio.STATOR_CURRENTS_TOPIC}\n")
+    w(f"manoeuvres: {len(mans)} on {bagfile.STATOR_CURRENTS_TOPIC}\n")
     for m in mans:
         if m["status"] == "complete":
             w(f"  id {m['manoeuvre_id']}: {m['manoeuvre'] or '(no key)'}, {m['samples']} samples "
@@ -224,14 +225,14 @@ def default_manoeuvre_key() -> str:
 
 def run_from_csv(args: argparse.Namespace) -> int:
     """``mfdi bag from-csv``."""
-    from mfdi_core import csvimport
+    from mfdi_core.bags import csvimport
 
     columns = csvimport.parse_columns(args.columns)
     key = args.manoeuvre or default_manoeuvre_key()
     chunks = csvimport.csv_to_chunks(args.csv, args.sample_rate, columns=columns,
                                      manoeuvre=key, chunk_size=args.chunk_size,
                                      time_offset_ns=args.time_offset_ns)
-    bagio.write_chunks(args.out, chunks,
+    bagfile.write_chunks(args.out, chunks,
                        custom_data={"mfdi.source": f"csv:{Path(args.csv).name}",
                                     "mfdi.manoeuvre": key})
     n_man = len({c.manoeuvre_id for c in chunks})
@@ -362,7 +363,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
         reasons = "; ".join(f"manoeuvre {b.manoeuvre_id}: {b.reason}" for b in diag.rejected)
         print(f"mfdi diagnose: error: {args.bag}: no manoeuvre could be diagnosed"
               + (f" ({reasons})" if reasons else " (no manoeuvres on "
-                 f"{bagio.STATOR_CURRENTS_TOPIC})"), file=sys.stderr)
+                 f"{bagfile.STATOR_CURRENTS_TOPIC})"), file=sys.stderr)
         return 2
     return 1 if diag.rejected else 0
 
@@ -383,7 +384,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """
     if "diagnose" in subparsers.choices:
         print("mfdi: warning: 'diagnose' is already registered by another module; "
-              "'mfdi diagnose --bag' is unavailable (use mfdi_core.bag_commands.diagnose_bag)",
+              "'mfdi diagnose --bag' is unavailable (use mfdi_core.bags.commands.diagnose_bag)",
               file=sys.stderr)
         return
     p = subparsers.add_parser(

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from mfdi_core.discrepancy import relative_error
+from mfdi_core.fdi.discrepancy import relative_error
 from mfdi_core.parallel import default_workers, map_ordered, resolve_scheduler
 from mfdi_core.sampling import scaled_lhs
 

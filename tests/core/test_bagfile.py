@@ -22,10 +22,10 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from mfdi_core import bagio
-from mfdi_core.bag_commands import bag_info, bag_manoeuvres
+from mfdi_core.bags import bagfile
+from mfdi_core.bags.commands import bag_info, bag_manoeuvres
+from mfdi_core.bags.stream import chunk_signal
 from mfdi_core.cli import main as cli_main
-from mfdi_core.stream import chunk_signal
 
 REPO = Path(__file__).resolve().parents[2]
 MSG_DIR = REPO / "msg_defs" / "msg"
@@ -88,7 +88,7 @@ def _cli(capsys, *argv: str) -> tuple[int, str, str]:
 
 def test_mfdi_bag_opens_in_rosbags_with_same_values(tmp_path):
     chunks = _chunks(mid=3)
-    bagio.write_chunks(tmp_path / "b", chunks)
+    bagfile.write_chunks(tmp_path / "b", chunks)
     ts = get_typestore(Stores.ROS2_JAZZY)  # no mfdi types: register from the bag itself
     with Reader(tmp_path / "b") as r:
         for c in r.connections:
@@ -117,7 +117,7 @@ def test_mfdi_bag_reads_with_mcap_ros2(tmp_path):
     from mcap_ros2.reader import read_ros2_messages
 
     chunks = _chunks()
-    bagio.write_chunks(tmp_path / "b", chunks)
+    bagfile.write_chunks(tmp_path / "b", chunks)
     items = list(read_ros2_messages(str(tmp_path / "b" / "b.mcap")))
     assert len(items) == len(chunks)
     assert items[5].schema.name == "mfdi_msgs/msg/StatorCurrents"
@@ -127,7 +127,7 @@ def test_mfdi_bag_reads_with_mcap_ros2(tmp_path):
 def test_rosbags_written_bag_is_read_by_mfdi(tmp_path):
     chunks = _chunks(mid=9, seed=4)
     _rosbags_write(tmp_path / "ext", chunks)
-    read = bagio.read_stator_chunks(tmp_path / "ext")
+    read = bagfile.read_stator_chunks(tmp_path / "ext")
     assert read.problems == [] and len(read.chunks) == len(chunks)
     found = bag_manoeuvres(tmp_path / "ext")
     (man,) = found.complete
@@ -143,11 +143,11 @@ def test_bare_mcap_without_metadata_is_read(tmp_path):
     _rosbags_write(tmp_path / "ext", _chunks())
     bare = tmp_path / "bare.mcap"
     shutil.copy(tmp_path / "ext" / "ext.mcap", bare)
-    assert len(bagio.read_stator_chunks(bare).chunks) == N // 50
+    assert len(bagfile.read_stator_chunks(bare).chunks) == N // 50
     lone = tmp_path / "lone"
     lone.mkdir()
     shutil.copy(bare, lone / "x.mcap")  # a directory with one .mcap and no metadata.yaml
-    assert len(bagio.read_stator_chunks(lone).chunks) == N // 50
+    assert len(bagfile.read_stator_chunks(lone).chunks) == N // 50
 
 
 def test_older_interface_without_mfdi_additions_is_read(tmp_path):
@@ -165,7 +165,7 @@ def test_older_interface_without_mfdi_additions_is_read(tmp_path):
                       manoeuvre_id=1, first_sample=c.first_sample, sample_rate_hz=RATE,
                       **{k: np.asarray(v, np.float32) for k, v in c.arrays().items()})
             w.write(conn, 10**9 + c.first_sample, ts.serialize_cdr(m, conn.msgtype))
-    read = bagio.read_stator_chunks(tmp_path / "old")
+    read = bagfile.read_stator_chunks(tmp_path / "old")
     assert len(read.chunks) == N // 50
     assert read.chunks[0].manoeuvre == "" and read.chunks[0].total_samples == 0
 
@@ -178,7 +178,7 @@ QOS_KEYS = {"history", "depth", "reliability", "durability", "deadline", "lifesp
 
 def test_metadata_yaml_matches_documented_v9_schema(tmp_path):
     chunks = _chunks()
-    bagio.write_chunks(tmp_path / "run", chunks, custom_data={"mfdi.run": "t1"})
+    bagfile.write_chunks(tmp_path / "run", chunks, custom_data={"mfdi.run": "t1"})
     doc = yaml.safe_load((tmp_path / "run" / "metadata.yaml").read_text())
     assert set(doc) == {"rosbag2_bagfile_information"}
     info = doc["rosbag2_bagfile_information"]
@@ -217,7 +217,7 @@ def test_metadata_yaml_matches_documented_v9_schema(tmp_path):
 
 
 def test_mcap_file_follows_ros2_profile(tmp_path):
-    bagio.write_chunks(tmp_path / "run", _chunks())
+    bagfile.write_chunks(tmp_path / "run", _chunks())
     with open(tmp_path / "run" / "run.mcap", "rb") as fh:
         reader = make_reader(fh)
         header = reader.get_header()
@@ -243,14 +243,14 @@ def test_mcap_file_follows_ros2_profile(tmp_path):
 
 def test_writer_is_atomic(tmp_path):
     out = tmp_path / "bag"
-    with pytest.raises(RuntimeError), bagio.BagWriter(out) as w:
-        w.add_topic("/ema/stator_currents", bagio.STATOR_CURRENTS_TYPE)
+    with pytest.raises(RuntimeError), bagfile.BagWriter(out) as w:
+        w.add_topic("/ema/stator_currents", bagfile.STATOR_CURRENTS_TYPE)
         w.write_raw("/ema/stator_currents", 1, b"\0\1\0\0")
         raise RuntimeError("boom")
     assert list(tmp_path.iterdir()) == []
-    bagio.write_chunks(out, _chunks())
-    with pytest.raises(bagio.BagError, match="already exists"):
-        bagio.write_chunks(out, _chunks())
+    bagfile.write_chunks(out, _chunks())
+    with pytest.raises(bagfile.BagError, match="already exists"):
+        bagfile.write_chunks(out, _chunks())
 
 
 # -- bad input -------------------------------------------------------------------------------
@@ -276,7 +276,7 @@ def test_missing_directory(tmp_path, capsys):
 
 @pytest.mark.parametrize("how", ["truncated", "empty", "garbage_tail"])
 def test_truncated_or_corrupt_mcap(tmp_path, capsys, how):
-    bagio.write_chunks(tmp_path / "b", _chunks())
+    bagfile.write_chunks(tmp_path / "b", _chunks())
     f = tmp_path / "b" / "b.mcap"
     data = f.read_bytes()
     f.write_bytes({"truncated": data[: len(data) // 2], "empty": b"",
@@ -290,7 +290,7 @@ def test_truncated_or_corrupt_mcap(tmp_path, capsys, how):
 def test_corrupt_message_payload_is_reported_per_message(tmp_path):
     """Bytes flipped inside one message: that message is reported, the others still read."""
     chunks = _chunks()
-    bagio.write_chunks(tmp_path / "b", chunks)
+    bagfile.write_chunks(tmp_path / "b", chunks)
     f = tmp_path / "b" / "b.mcap"
     data = bytearray(f.read_bytes())
     marker = np.asarray(chunks[4].phase_a, np.float32).tobytes()[:16]
@@ -299,7 +299,7 @@ def test_corrupt_message_payload_is_reported_per_message(tmp_path):
     # the uint32 length prefix of phase_a sits just before its data: make it absurd
     data[at - 4:at] = (10**8).to_bytes(4, "little")
     f.write_bytes(bytes(data))
-    read = bagio.read_stator_chunks(tmp_path / "b")
+    read = bagfile.read_stator_chunks(tmp_path / "b")
     assert len(read.chunks) == len(chunks) - 1
     assert len(read.problems) == 1 and "message 4" in read.problems[0]
     found = bag_manoeuvres(tmp_path / "b")
@@ -308,7 +308,7 @@ def test_corrupt_message_payload_is_reported_per_message(tmp_path):
 
 def test_bag_without_stator_currents(tmp_path, capsys):
     ts = get_typestore(Stores.ROS2_JAZZY)
-    with bagio.BagWriter(tmp_path / "other", ts=ts) as w:
+    with bagfile.BagWriter(tmp_path / "other", ts=ts) as w:
         w.add_topic("/chatter", "std_msgs/msg/String")
         w.write("/chatter", 5, ts.types["std_msgs/msg/String"](data="hi"))
     code, out, err = _cli(capsys, "diagnose", "--bag", str(tmp_path / "other"))
@@ -320,7 +320,7 @@ def test_bag_without_stator_currents(tmp_path, capsys):
 
 def test_wrong_type_on_stator_topic(tmp_path, capsys):
     ts = get_typestore(Stores.ROS2_JAZZY)
-    with bagio.BagWriter(tmp_path / "wrong", ts=ts) as w:
+    with bagfile.BagWriter(tmp_path / "wrong", ts=ts) as w:
         w.add_topic("/ema/stator_currents", "std_msgs/msg/String")
         w.write("/ema/stator_currents", 5, ts.types["std_msgs/msg/String"](data="hi"))
     code, _, err = _cli(capsys, "diagnose", "--bag", str(tmp_path / "wrong"))
@@ -331,7 +331,7 @@ def test_wrong_type_on_stator_topic(tmp_path, capsys):
 def test_unknown_message_type(tmp_path, capsys):
     """A foreign type on the stator topic; then one with no definition in the bag or installed."""
     msgdef = "int32 x\n"
-    with bagio.BagWriter(tmp_path / "unk") as w:
+    with bagfile.BagWriter(tmp_path / "unk") as w:
         w.add_topic("/ema/stator_currents", "acme_msgs/msg/Currents", msgdef=msgdef,
                     rihs01="RIHS01_" + "0" * 64)
         w.write_raw("/ema/stator_currents", 5, b"\0\1\0\0\7\0\0\0")
@@ -367,7 +367,7 @@ def test_bad_manoeuvres_are_listed_good_ones_kept(tmp_path):
     nan[5].phase_b[3] = np.nan
     foreign = chunk_signal(_signal(3), 50, manoeuvre_id=4, sample_rate_hz=RATE,
                            manoeuvre="nosuch@9", start_ns=T0 + 3 * 10**9)
-    bagio.write_chunks(tmp_path / "mixed", good + incomplete + nan + foreign)
+    bagfile.write_chunks(tmp_path / "mixed", good + incomplete + nan + foreign)
     found = bag_manoeuvres(tmp_path / "mixed")
     assert sorted(m.manoeuvre_id for m in found.complete) == [1, 4]
     bad = {b.manoeuvre_id: b.reason for b in found.bad}

@@ -1,0 +1,21 @@
+"""The inference room: from a reference compressed signal to a fault estimate.
+
+* :class:`Diagnoser`, :class:`DiagnosisResult`, :func:`in_process_models` — the facade
+  (``diagnoser.py``; seed paper §III.B, eq. 7).
+* ``discrepancy.py`` — δ and the campaign metrics (paper eqs 7, 22–23).
+* ``campaign.py`` — numerical campaigns over scaled-LHS faults; ``commands.py`` — the
+  ``identify`` and ``campaign`` sub-commands.
+"""
+from __future__ import annotations
+
+from mfdi_core.fdi.diagnoser import (
+    Diagnoser,
+    DiagnosisResult,
+    InProcessModel,
+    ModelMismatchError,
+    fault_names,
+    in_process_models,
+)
+
+__all__ = ["Diagnoser", "DiagnosisResult", "InProcessModel", "ModelMismatchError",
+           "fault_names", "in_process_models"]
