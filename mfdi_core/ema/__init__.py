@@ -22,6 +22,7 @@ from mfdi_core.ema.simulation import (
                                   FIDELITIES,
                                   MODEL_VERSION,
                                   SimulationResult,
+                                  realisation_state,
                                   simulate,
                                   simulate_batch,
 )
@@ -29,6 +30,6 @@ from mfdi_core.ema.simulation import (
 __all__ = [
     "FAULT_NAMES", "N_FAULTS", "FIDELITIES", "MODEL_VERSION", "EMAParameters", "Manoeuvre",
     "SimulationResult", "default_parameters", "get_manoeuvre", "list_manoeuvres",
-    "parameter_hash", "physical_parameters", "simulate", "simulate_batch",
+    "parameter_hash", "physical_parameters", "realisation_state", "simulate", "simulate_batch",
     "validate_fault_batch", "validate_fault_vector",
 ]

@@ -32,10 +32,15 @@ def param_vector(params: EMAParameters) -> np.ndarray:
 
 
 def run(phys: FaultedPhysics, params: EMAParameters, cmd: np.ndarray, dt: float, sps: int,
-        n_out: int, include_hinge: bool = True) -> dict[str, np.ndarray]:
-    """Integrate the HF model; outputs box-averaged over ``sps`` steps per output sample."""
+        n_out: int, include_hinge: bool = True, init: np.ndarray | None = None
+        ) -> dict[str, np.ndarray]:
+    """Integrate the HF model; outputs box-averaged over ``sps`` steps per output sample.
+
+    ``init`` = (θm0, iA0, iB0, iC0), the initial rotor angle and phase currents (zeros: rest).
+    """
+    state = np.zeros(4) if init is None else np.asarray(init, dtype=np.float64)
     i_mon, ph, c, pos, tm, diag = kernels.hf_kernel(
         param_vector(params), phys.as_vector(), cmd, float(dt), int(sps), int(n_out),
-        bool(include_hinge))
+        bool(include_hinge), state)
     return {"current": i_mon, "phase_currents": ph, "position_command": c, "position": pos,
             "motor_torque": tm, "diag": diag}

@@ -134,7 +134,7 @@ def ku_jinv(ju: float, nr: float, eta: float) -> float:
 
 @njit(cache=True)
 def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int,
-              n_out: int, include_hinge: bool = True):  # noqa: ANN201 - numba tuple
+              n_out: int, include_hinge: bool, init: np.ndarray):  # noqa: ANN201 - numba tuple
     """High-fidelity EMA (spec §3, Appendix A), one fixed step of ``dt`` per iteration.
 
     Electrical [standard, Pillay & Krishnan 1989; spec §3.1–3.3]: per-phase hysteresis
@@ -158,6 +158,10 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     inside the current Hall sector (speed bounded by the sector-crossing speed) and low-passed
     (τ_hall). Position PID with dead band, filtered derivative Kd s/(1 + τD s) and clamping
     anti-windup → ω_ref ∈ ±ωmax; speed PI with clamping anti-windup → I_ref ∈ ±Imax.
+
+    Initial state ``init`` = (θm0 [rad], iA0, iB0, iC0 [A]): zeros for the deterministic run;
+    a switching realisation (``simulation.realisation_state``) sets them to values far below
+    what any sensor resolves.
     """
     vdc = p[0]
     pp = p[1]
@@ -220,11 +224,14 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     diag = np.zeros(8)
 
     cur = np.zeros(3)
+    cur[0] = init[1]
+    cur[1] = init[2]
+    cur[2] = init[3]
     sw = np.ones(3)
     sw[1] = -1.0
     kc = np.zeros(3)
     fj = np.zeros(3)
-    th_m = 0.0
+    th_m = init[0]
     w_m = 0.0
     th_u = 0.0
     w_u = 0.0
@@ -446,7 +453,7 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
 
 @njit(cache=True)
 def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int,
-              n_out: int):  # noqa: ANN201 - numba tuple
+              n_out: int, th_m0: float):  # noqa: ANN201 - numba tuple
     """Low-fidelity "monitor" EMA (spec §4): single-phase equivalent BLDC.
 
     Electrical [R/A]: L_eq(θ) dI/dt = V − R_eq(θ) I − k_eq(θ) ωm, Tm = k_eq(θ) I, with the
@@ -506,7 +513,7 @@ def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     diag = np.zeros(8)
 
     cur = 0.0
-    th_m = 0.0
+    th_m = th_m0
     w_m = 0.0
     th_u = 0.0
     w_u = 0.0

@@ -22,9 +22,13 @@ def max_dt(params: EMAParameters, phys: FaultedPhysics) -> float:
 
 
 def run(phys: FaultedPhysics, params: EMAParameters, cmd: np.ndarray, dt: float, sps: int,
-        n_out: int) -> dict[str, np.ndarray | None]:
-    """Integrate the LF model; outputs box-averaged over ``sps`` steps per output sample."""
+        n_out: int, init: np.ndarray | None = None) -> dict[str, np.ndarray | None]:
+    """Integrate the LF model; outputs box-averaged over ``sps`` steps per output sample.
+
+    ``init`` as for :func:`mfdi_core.ema.hf.run`; the single-phase LF model reads only θm0.
+    """
+    th0 = 0.0 if init is None else float(init[0])
     i_mon, c, pos, tm, diag = kernels.lf_kernel(
-        param_vector(params), phys.as_vector(), cmd, float(dt), int(sps), int(n_out))
+        param_vector(params), phys.as_vector(), cmd, float(dt), int(sps), int(n_out), th0)
     return {"current": i_mon, "phase_currents": None, "position_command": c, "position": pos,
             "motor_torque": tm, "diag": diag}

@@ -53,6 +53,7 @@ class SimulationResult:
     noise_std: float = 0.0
     seed: int | None = None
     diagnostics: dict[str, float] = field(default_factory=dict)
+    realisation: int = 0
 
     def to_npz(self, path: str | Path) -> None:
         """Write every field to a ``.npz`` file (``numpy.load`` reads it back)."""
@@ -62,7 +63,7 @@ class SimulationResult:
             "wall_time_s": self.wall_time_s, "fidelity": self.fidelity,
             "manoeuvre": self.manoeuvre, "dt": self.dt, "params_hash": self.params_hash,
             "model_version": self.model_version, "noise_std": self.noise_std,
-            "seed": -1 if self.seed is None else self.seed,
+            "seed": -1 if self.seed is None else self.seed, "realisation": self.realisation,
             "diagnostics_names": np.array(list(self.diagnostics)),
             "diagnostics_values": np.array(list(self.diagnostics.values()), dtype=np.float64),
         }
@@ -97,6 +98,37 @@ def _resolve_dt(dt: float | None, fidelity: str, params: EMAParameters, phys: Fa
     return man.sample_interval_s / sps, sps
 
 
+#: Realisation jitter [A]: the rotor angle is drawn in ±ROTOR_ANGLE_JITTER rad (mechanical; the
+#: Hall sensors resolve π/3 electrical, the LVDT measures the output shaft, so no sensor sees
+#: it) and each of iA0, iB0 in ±h/4 (inside the comparators' band h; iC0 = −iA0 − iB0).
+ROTOR_ANGLE_JITTER = 1e-4
+#: Stream key of the realisation generator (distinct from the sensor-noise seeds).
+REALISATION_STREAM = 0x5EED
+
+
+def realisation_state(realisation: int, params: EMAParameters) -> np.ndarray:
+    """Initial state (θm0, iA0, iB0, iC0) of switching realisation ``realisation``.
+
+    ``0`` is the deterministic run (all zeros: rest, no current). ``r ≥ 1`` draws a physically
+    negligible state from ``numpy.random.default_rng((REALISATION_STREAM, r))``: the
+    hysteresis comparators then switch in a pattern independent of every other realisation
+    (``spec/identifiability.md`` §1: σ_sw ≈ 0.066 A per 2 kHz sample of I), while the
+    expected signal is unchanged.
+    """
+    try:
+        r = int(realisation)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"realisation must be an integer >= 0, got {realisation!r}") from exc
+    if r != realisation or r < 0:
+        raise ValueError(f"realisation must be an integer >= 0, got {realisation!r}")
+    if r == 0:
+        return np.zeros(4)
+    rng = np.random.default_rng((REALISATION_STREAM, r))
+    th0 = ROTOR_ANGLE_JITTER * rng.uniform(-1.0, 1.0)
+    ia, ib = 0.25 * params.hyst_band * rng.uniform(-1.0, 1.0, size=2)
+    return np.array([th0, ia, ib, -(ia + ib)])
+
+
 def _check_fidelity(fidelity: str) -> str:
     if fidelity not in FIDELITIES:
         raise ValueError(f"fidelity must be one of {FIDELITIES}, got {fidelity!r}")
@@ -105,12 +137,15 @@ def _check_fidelity(fidelity: str) -> str:
 
 def simulate(k: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "default",
              params: EMAParameters | None = None, dt: float | None = None,
-             noise_std: float = 0.0, seed: int | None = None) -> SimulationResult:
+             noise_std: float = 0.0, seed: int | None = None,
+             realisation: int = 0) -> SimulationResult:
     """Simulate the EMA with fault vector ``k`` on a diagnostic manoeuvre.
 
     ``fidelity`` is ``"hf"`` (spec §3) or ``"lf"`` (spec §4); ``dt`` defaults to
     ``params.dt_hf`` / ``params.dt_lf``. ``noise_std`` [A] adds seeded Gaussian noise to the
-    measured current(s) after box averaging (``seed`` makes it reproducible).
+    measured current(s) after box averaging (``seed`` makes it reproducible). ``realisation``
+    selects the switching realisation (:func:`realisation_state`): 0 is the deterministic run,
+    each r ≥ 1 an independent one with the same physics.
     """
     kk = validate_fault_vector(k)
     fidelity = _check_fidelity(fidelity)
@@ -124,12 +159,16 @@ def simulate(k: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "defa
         raise ValueError(f"noise_std must be a number >= 0, got {noise_std!r}") from exc
     if not math.isfinite(noise) or noise < 0.0:
         raise ValueError(f"noise_std = {noise_std!r} is outside the allowed range [0, +inf) A")
+    init = realisation_state(realisation, params)
     phys = physical_parameters(kk, params)
     step, sps = _resolve_dt(dt, fidelity, params, phys, man)
     n_out = man.n_samples
     cmd = command_samples(man, step, n_out * sps)
     t0 = time.perf_counter()
-    raw = (hf.run if fidelity == "hf" else lf.run)(phys, params, cmd, step, sps, n_out)
+    if fidelity == "hf":
+        raw = hf.run(phys, params, cmd, step, sps, n_out, init=init)
+    else:
+        raw = lf.run(phys, params, cmd, step, sps, n_out, init=init)
     wall = time.perf_counter() - t0
     current, phase = raw["current"], raw["phase_currents"]
     if noise > 0.0:
@@ -143,21 +182,24 @@ def simulate(k: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "defa
         position_command=raw["position_command"], position=raw["position"],
         motor_torque=raw["motor_torque"], wall_time_s=wall, fidelity=fidelity,
         manoeuvre=man.key, k=kk, dt=step, params_hash=parameter_hash(params),
-        noise_std=noise, seed=seed, diagnostics=diag)
+        noise_std=noise, seed=seed, diagnostics=diag, realisation=int(realisation))
 
 
 def _simulate_item(item: tuple) -> SimulationResult:
-    k, fidelity, manoeuvre, params, dt = item
-    return simulate(k, fidelity=fidelity, manoeuvre=manoeuvre, params=params, dt=dt)
+    k, fidelity, manoeuvre, params, dt, realisation = item
+    return simulate(k, fidelity=fidelity, manoeuvre=manoeuvre, params=params, dt=dt,
+                    realisation=realisation)
 
 
 def simulate_batch(K: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "default",
                    params: EMAParameters | None = None, dt: float | None = None,
-                   workers: int | None = None) -> list[SimulationResult]:
+                   workers: int | None = None, realisations: object = 0
+                   ) -> list[SimulationResult]:
     """Simulate every row of ``K`` (n, 7) on a process pool (``mfdi_core.parallel``).
 
-    Deterministic: result j equals ``simulate(K[j], ...)`` whatever ``workers`` is (every
-    input is validated here, before any process starts).
+    Deterministic: result j equals ``simulate(K[j], ..., realisation=r_j)`` whatever
+    ``workers`` is (every input is validated here, before any process starts). ``realisations``
+    is one integer for every row or a sequence of n.
     """
     KK = validate_fault_batch(K)
     fidelity = _check_fidelity(fidelity)
@@ -165,5 +207,8 @@ def simulate_batch(K: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre =
     params = default_parameters() if params is None else params
     for row in KK:  # reject a bad step before starting workers
         _resolve_dt(dt, fidelity, params, physical_parameters(row, params), man)
-    items = [(row, fidelity, man, params, dt) for row in KK]
+    reals = np.broadcast_to(np.asarray(realisations), (KK.shape[0],)).tolist()
+    for r in reals:
+        realisation_state(r, params)
+    items = [(row, fidelity, man, params, dt, r) for row, r in zip(KK, reals, strict=True)]
     return map_ordered(_simulate_item, items, workers=workers)

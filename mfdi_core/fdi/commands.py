@@ -58,6 +58,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     c.add_argument("--out", required=True)
     c.set_defaults(func=run_campaign_cmd)
 
+    ic = subparsers.add_parser(
+        "identifiability", help="Cramér–Rao bound per fault at k for a map or the full signal",
+        description="Jacobian of the expected HF signal (central differences, each side the "
+        "mean of --realisations switching realisations), Fisher information F = JᵀΣ⁻¹J with "
+        "the noise model (reference realisation + model realisation + sensor noise), and the "
+        "Cramér–Rao sd sqrt(diag F⁻¹)/√M of every fault (spec identifiability.md §3).")
+    ic.add_argument("--k", required=True, help="fault vector (7 comma-separated values)")
+    src = ic.add_mutually_exclusive_group()
+    src.add_argument("--map", default=None, help="encoding map JSON (default: shipped map)")
+    src.add_argument("--full", action="store_true", help="the full monitored current instead")
+    ic.add_argument("--manoeuvres", type=int, default=1, metavar="M",
+                    help="independent manoeuvres of one health state (sd / sqrt(M))")
+    ic.add_argument("--sensor-noise", type=float, default=0.02, metavar="A",
+                    help="sensor noise sd per sample [A] (0.02)")
+    ic.add_argument("--model-realisations", type=int, default=1, metavar="R",
+                    help="HF runs the model prediction averages (0 = noise-free; 1)")
+    ic.add_argument("--realisations", type=int, default=4,
+                    help="realisations per side of each central difference (4)")
+    ic.add_argument("--step", type=float, default=0.03, help="central-difference step (0.03)")
+    ic.add_argument("--workers", type=int, default=None)
+    ic.add_argument("--json", action="store_true", help="print JSON (names, crlb_sd, sigma)")
+    ic.set_defaults(func=run_identifiability)
+
     pc = subparsers.add_parser("plot-campaign", help="Fig. 5 analogue and table of medians")
     pc.add_argument("dir")
     pc.set_defaults(func=run_plot)
@@ -90,6 +113,36 @@ def run_diagnose(args: argparse.Namespace) -> int:
         d.pop("history")
         d.pop("overhead")
     print(json.dumps(d, indent=2))
+    return 0
+
+
+def run_identifiability(args: argparse.Namespace) -> int:
+    from mfdi_core.compression import EncodingMap, load_default_map
+    from mfdi_core.ema.faults import parse_fault_vector
+    from mfdi_core.fdi.identifiability import NoiseModel, identifiability
+
+    if args.manoeuvres < 1:
+        raise ValueError(f"--manoeuvres must be >= 1, got {args.manoeuvres}")
+    if not (np.isfinite(args.sensor_noise) and args.sensor_noise >= 0):
+        raise ValueError(f"--sensor-noise must be >= 0 A, got {args.sensor_noise}")
+    if args.model_realisations < 0 or args.realisations < 1:
+        raise ValueError("--model-realisations must be >= 0 and --realisations >= 1")
+    emap = None if args.full else (
+        load_default_map() if args.map is None else EncodingMap.load(args.map))
+    noise = NoiseModel(sensor_sd=args.sensor_noise, model_realisations=args.model_realisations)
+    res = identifiability(parse_fault_vector(args.k), emap, manoeuvres=args.manoeuvres,
+                          noise=noise, step=args.step, realisations=args.realisations,
+                          workers=args.workers)
+    d = res.to_dict()
+    if args.json:
+        print(json.dumps(d, indent=2))
+        return 0
+    what = "full signal" if emap is None else f"map {emap.map_id}"
+    print(f"Cramér–Rao bound at k = {np.round(res.k, 4).tolist()} ({what}, "
+          f"{res.n_values} values, M = {res.manoeuvres})")
+    for name, k, sd in zip(res.names, res.k, res.crlb_sd, strict=True):
+        rel = f"{100 * sd / k:6.1f} %" if k > 0.02 and np.isfinite(sd) else "     -  "
+        print(f"  {name:<22} k = {k:6.3f}   sd >= {sd:8.5f}   ({rel} of k)")
     return 0
 
 

@@ -1,0 +1,225 @@
+"""How much a signal can tell about k: noise model, Jacobian, Fisher information, Cramér–Rao.
+
+The reference a diagnosis sees is y = μ(k*) + ε: μ(k) is the *expected* observed signal (the
+mean over switching realisations, ``spec/identifiability.md`` §1) and ε the sum of the
+reference's own switching realisation, the sensor noise and, when the model prediction is an
+average of R HF runs, the model's residual switching noise. Per observed value [M, spec §1, §7]
+
+    σ² = σ_sw² (1 + 1/R) + σ_sensor²      (R = 0: a noise-free model, the 1/R term vanishes)
+
+with σ_sw ≈ 0.066 A for I and ≈ 0.073 A for a phase current at 2 kHz, nearly white. For that
+Gaussian model the Fisher information on the observed values is (Kay, *Fundamentals of
+Statistical Signal Processing I*, 1993, eq. 3.31)
+
+    F = Jᵀ Σ⁻¹ J,     J = ∂μ/∂k,     Σ = diag(σ²),
+
+and no unbiased estimator of k_i has a standard deviation below sqrt((F⁻¹)_ii) (the CRLB,
+Kay eq. 3.20); M independent manoeuvres of one health state add their information (sd ∝ 1/√M).
+J must be the derivative of the *expected* signal: central differences with a step large
+against the switching floor, each side the mean of R realisations (:func:`jacobian`).
+
+What is observed of a run is set by an *observation*: the full monitored current, or the values
+an encoding map keeps (:func:`observe`; a multi-channel map also keeps phase currents and says
+which channel each value comes from through ``value_channels``).
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mfdi_core.ema.faults import FAULT_NAMES, N_FAULTS, validate_fault_vector
+
+#: Switching noise per 2 kHz sample of one HF realisation [M, spec §1 and §7], by channel.
+SWITCHING_SD = {"current": 0.066, "phase": 0.073}
+#: Sensor noise of the bench's current sensors [A, spec §4: 0.02 A].
+SENSOR_SD = 0.02
+#: Central-difference step for J: large against the switching floor (spec §3 used 0.03).
+JACOBIAN_STEP = 0.03
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Per-value noise of reference minus model prediction (module doc, σ² formula).
+
+    ``model_realisations`` R: the prediction is the mean of R HF runs (1 = a single run, as the
+    paper's loop; 0 = a noise-free expected signal). ``reference_switching`` False describes a
+    reference without its own switching realisation (the paper's same-realisation protocol).
+    """
+
+    switching_sd: float = SWITCHING_SD["current"]
+    phase_switching_sd: float = SWITCHING_SD["phase"]
+    sensor_sd: float = SENSOR_SD
+    model_realisations: int = 1
+    reference_switching: bool = True
+
+    def value_sd(self, channels: Sequence[str] | int) -> np.ndarray:
+        """σ of each observed value; ``channels`` names each value's channel (or a count of I)."""
+        chans = ["current"] * channels if isinstance(channels, int) else list(channels)
+        sw = np.array([self.switching_sd if c == "current" else self.phase_switching_sd
+                       for c in chans], dtype=float)
+        r = int(self.model_realisations)
+        factor = (1.0 if self.reference_switching else 0.0) + (1.0 / r if r > 0 else 0.0)
+        return np.sqrt(sw ** 2 * factor + self.sensor_sd ** 2)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON description."""
+        return {"switching_sd": self.switching_sd, "phase_switching_sd": self.phase_switching_sd,
+                "sensor_sd": self.sensor_sd, "model_realisations": self.model_realisations,
+                "reference_switching": self.reference_switching}
+
+
+def value_channels(encoding_map: Any | None, n_full: int | None = None) -> list[str]:
+    """The channel of every observed value: the map's ``value_channels``, else all ``current``."""
+    if encoding_map is None:
+        if n_full is None:
+            raise ValueError("n_full is needed for the full-signal observation")
+        return ["current"] * int(n_full)
+    chans = getattr(encoding_map, "value_channels", None)
+    if chans is not None:
+        return list(chans)
+    return ["current"] * int(encoding_map.n_points)
+
+
+def observe(result: Any, encoding_map: Any | None = None) -> np.ndarray:
+    """What the diagnosis observes of a simulation: the map's values, or the full current.
+
+    A map with an ``observe(result)`` method (multi-channel) decides itself; a DMD–SOM map of I
+    keeps ``transform(result.current)``.
+    """
+    if encoding_map is None:
+        return np.asarray(result.current, dtype=float)
+    custom = getattr(encoding_map, "observe", None)
+    if custom is not None:
+        return np.asarray(custom(result), dtype=float)
+    return np.asarray(encoding_map.transform(result.current, manoeuvre=result.manoeuvre),
+                      dtype=float)
+
+
+def _batch(K: np.ndarray, realisations: Sequence[int], encoding_map: Any | None,
+           params: Any, manoeuvre: str | None, workers: int | None) -> np.ndarray:
+    """Observed signals of every (row of K, realisation) pair: shape (len(K), R, n)."""
+    from mfdi_core.ema import simulate_batch
+
+    reals = list(realisations)
+    rows = np.repeat(np.asarray(K, float), len(reals), axis=0)
+    rr = np.tile(reals, len(K))
+    man = manoeuvre if manoeuvre is not None else (
+        "default" if encoding_map is None else encoding_map.manoeuvre.split("@")[0])
+    runs = simulate_batch(rows, "hf", man, params=params, workers=workers, realisations=rr)
+    obs = np.array([observe(r, encoding_map) for r in runs])
+    return obs.reshape(len(K), len(reals), -1)
+
+
+def expected_signal(k: object, realisations: int = 4, encoding_map: Any | None = None,
+                    params: Any = None, manoeuvre: str | None = None, first: int = 1,
+                    workers: int | None = None) -> np.ndarray:
+    """μ̂(k): the observed signal averaged over HF realisations ``first … first+R−1``."""
+    kk = validate_fault_vector(k)
+    return _batch(kk[None], range(first, first + int(realisations)), encoding_map, params,
+                  manoeuvre, workers)[0].mean(axis=0)
+
+
+def switching_sd(k: object, realisations: int = 6, encoding_map: Any | None = None,
+                 params: Any = None, manoeuvre: str | None = None,
+                 workers: int | None = None) -> float:
+    """Measured σ_sw: pooled sd of one realisation about the mean of ``realisations`` runs."""
+    if realisations < 2:
+        raise ValueError("switching_sd needs at least 2 realisations")
+    obs = _batch(validate_fault_vector(k)[None], range(1, realisations + 1), encoding_map,
+                 params, manoeuvre, workers)[0]
+    return float(np.sqrt(np.mean(np.var(obs, axis=0, ddof=1))))
+
+
+def jacobian(k: object, step: float = JACOBIAN_STEP, realisations: int = 4,
+             encoding_map: Any | None = None, params: Any = None,
+             manoeuvre: str | None = None, workers: int | None = None) -> np.ndarray:
+    """J = ∂μ/∂k (n × 7) by central differences of the realisation-averaged signal.
+
+    Each side of a difference is the mean of ``realisations`` independent HF runs (the two
+    sides use different realisations, so their switching noise does not cancel by accident).
+    At a bound the difference is one-sided over the same total step.
+    """
+    kk = validate_fault_vector(k)
+    h = float(step)
+    if not 0.0 < h <= 0.25:
+        raise ValueError(f"step must be in (0, 0.25], got {step!r}")
+    lo = np.clip(kk - h, 0.0, 1.0)
+    hi = np.clip(kk + h, 0.0, 1.0)
+    plus = np.tile(kk, (N_FAULTS, 1))
+    minus = plus.copy()
+    idx = np.arange(N_FAULTS)
+    plus[idx, idx] = hi
+    minus[idx, idx] = lo
+    r = int(realisations)
+    obs_p = _batch(plus, range(1, r + 1), encoding_map, params, manoeuvre, workers)
+    obs_m = _batch(minus, range(r + 1, 2 * r + 1), encoding_map, params, manoeuvre, workers)
+    return ((obs_p.mean(axis=1) - obs_m.mean(axis=1)) / (hi - lo)[:, None]).T
+
+
+def fisher_information(J: np.ndarray, sd: np.ndarray | float) -> np.ndarray:
+    """F = Jᵀ diag(1/σ²) J (Kay eq. 3.31 for independent Gaussian noise)."""
+    JJ = np.asarray(J, float)
+    w = 1.0 / np.broadcast_to(np.asarray(sd, float), (JJ.shape[0],)) ** 2
+    return JJ.T @ (JJ * w[:, None])
+
+
+def crlb_sd(F: np.ndarray, manoeuvres: int = 1) -> np.ndarray:
+    """sqrt(diag(F⁻¹)) / √M: the smallest sd of an unbiased estimator of each k_i (Kay 3.20).
+
+    Directions the information does not reach (a singular F) give ``inf``.
+    """
+    FF = np.asarray(F, float) * int(manoeuvres)
+    w, V = np.linalg.eigh(0.5 * (FF + FF.T))
+    tol = 1e-12 * max(float(w.max()), 1e-300)
+    good = w > tol
+    var = (V[:, good] ** 2 / w[good]).sum(axis=1)
+    unreached = (V[:, ~good] ** 2).sum(axis=1) > 1e-9
+    var = np.where(unreached, np.inf, var)
+    return np.sqrt(var)
+
+
+@dataclass
+class Identifiability:
+    """The bound at one k for one observation (JSON through :meth:`to_dict`)."""
+
+    k: np.ndarray
+    names: tuple[str, ...]
+    crlb_sd: np.ndarray
+    sigma: np.ndarray
+    jacobian: np.ndarray
+    fisher: np.ndarray
+    manoeuvres: int
+    noise: NoiseModel
+    n_values: int
+
+    def to_dict(self, with_jacobian: bool = False) -> dict[str, Any]:
+        """Plain JSON: ``names``, ``crlb_sd`` (absolute), ``sigma`` (per value), the settings."""
+        d: dict[str, Any] = {
+            "k": self.k.tolist(), "names": list(self.names),
+            "crlb_sd": [float(x) if np.isfinite(x) else None for x in self.crlb_sd],
+            "sigma": self.sigma.tolist(), "manoeuvres": self.manoeuvres,
+            "n_values": self.n_values, "noise": self.noise.to_dict()}
+        if with_jacobian:
+            d["jacobian"] = self.jacobian.tolist()
+            d["fisher"] = self.fisher.tolist()
+        return d
+
+
+def identifiability(k: object, encoding_map: Any | None = None, manoeuvres: int = 1,
+                    noise: NoiseModel | None = None, step: float = JACOBIAN_STEP,
+                    realisations: int = 4, params: Any = None, manoeuvre: str | None = None,
+                    workers: int | None = None) -> Identifiability:
+    """Cramér–Rao bound per fault at ``k`` for the map's values (or the full current)."""
+    kk = validate_fault_vector(k)
+    noise = NoiseModel() if noise is None else noise
+    if int(manoeuvres) < 1:
+        raise ValueError(f"manoeuvres must be >= 1, got {manoeuvres!r}")
+    J = jacobian(kk, step, realisations, encoding_map, params, manoeuvre, workers)
+    sd = noise.value_sd(value_channels(encoding_map, J.shape[0]))
+    F = fisher_information(J, sd)
+    return Identifiability(k=kk, names=tuple(FAULT_NAMES), crlb_sd=crlb_sd(F, manoeuvres),
+                           sigma=sd, jacobian=J, fisher=F, manoeuvres=int(manoeuvres),
+                           noise=noise, n_values=J.shape[0])
