@@ -3,8 +3,9 @@
 This is the one home of the ``bag`` group (registered through the entry-point group
 ``mfdi.commands``). ``record`` and ``replay`` need rclpy and import it only when they run;
 ``info`` and ``from-csv`` are pure core commands whose arguments and implementations live in
-:mod:`mfdi_core.bags.commands` (``mfdi diagnose --bag`` is registered there too). Importing this
-module never imports rclpy.
+:mod:`mfdi_core.bags.commands` (``mfdi diagnose --bag`` is registered there too). The arguments of
+``record`` and ``replay`` live in :mod:`mfdi_ros.arguments`, shared with the nodes' own mains.
+Importing this module never imports rclpy.
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import argparse
 import sys
 
 from mfdi_core.bags import commands as core
+from mfdi_ros.arguments import add_record_arguments, add_replay_arguments
 
 
 def _run_record(args: argparse.Namespace) -> int:
@@ -24,33 +26,6 @@ def _run_replay(args: argparse.Namespace) -> int:
     from mfdi_ros import bag_replay
 
     return bag_replay.run(args, ros_args=args.ros_args)
-
-
-def add_record_arguments(p: argparse.ArgumentParser) -> None:
-    """Arguments of ``mfdi bag record`` (also of ``python -m mfdi_ros.bag_record``)."""
-    p.add_argument("out", metavar="DIR", help="output bag directory (must not exist)")
-    p.add_argument("--topics", nargs="+", metavar="TOPIC",
-                   help="topics to record (default: /ema/stator_currents /mfdi/compressed "
-                        "/mfdi/fault_estimate /diagnostics)")
-    p.add_argument("--all", action="store_true", dest="all_topics",
-                   help="record every topic that appears (except /rosout, /parameter_events)")
-    p.add_argument("--duration", type=float, default=0.0, metavar="S",
-                   help="stop after S seconds (default: until Ctrl-C / SIGTERM)")
-    p.add_argument("--max-messages", type=int, default=0, metavar="N",
-                   help="stop after N messages (default: no limit)")
-
-
-def add_replay_arguments(p: argparse.ArgumentParser) -> None:
-    """Arguments of ``mfdi bag replay`` (also of the ``bag_replay`` console script)."""
-    p.add_argument("bag", metavar="DIR", help="bag directory (or a bare .mcap file)")
-    p.add_argument("--rate", type=float, default=1.0,
-                   help="playback speed factor: 5 = five times faster (default 1)")
-    p.add_argument("--loop", action="store_true", help="play again and again until stopped")
-    p.add_argument("--clock", action="store_true",
-                   help="publish /clock (bag time, 40 Hz) for nodes with use_sim_time")
-    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="replay only these topics")
-    p.add_argument("--wait-for-subscribers", type=float, default=5.0, metavar="S",
-                   help="wait up to S seconds for every topic to have a subscriber (5)")
 
 
 def _ros_args_option(p: argparse.ArgumentParser) -> None:

@@ -37,6 +37,7 @@ from rosbags.interfaces import (
 
 from mfdi_core.bags import bagfile
 from mfdi_ros import topics as topic_table
+from mfdi_ros.arguments import add_record_arguments
 from mfdi_ros.bag_replay import message_class
 
 NODE_NAME = "mfdi_bag_record"
@@ -214,8 +215,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     argv = list(sys.argv if argv is None else ["bag_record", *argv])
     p = argparse.ArgumentParser(prog="bag_record", description=__doc__.splitlines()[0])
-    from mfdi_ros.bag_commands import add_record_arguments
-
     add_record_arguments(p)
     args = p.parse_args(remove_ros_args(argv)[1:])
     return run(args, ros_args=argv)

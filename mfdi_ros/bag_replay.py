@@ -34,6 +34,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from mfdi_core.bags import bagfile
 from mfdi_ros import topics as topic_table
+from mfdi_ros.arguments import add_replay_arguments
 
 NODE_NAME = "mfdi_bag_replay"
 CLOCK_PERIOD_S = 0.025  # 40 Hz, like ``ros2 bag play --clock``
@@ -235,8 +236,6 @@ def build_arg_parser(prog: str = "bag_replay") -> argparse.ArgumentParser:
     """Command-line arguments of the player (shared with ``mfdi bag replay``)."""
     p = argparse.ArgumentParser(prog=prog, description="Replay a rosbag2 MCAP bag into the "
                                 "live ROS graph (raw messages, original timing / rate).")
-    from mfdi_ros.bag_commands import add_replay_arguments
-
     add_replay_arguments(p)
     return p
 

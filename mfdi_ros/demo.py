@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from mfdi_ros import launcher as launch_mod
-from mfdi_ros.launch_commands import parse_fault
+from mfdi_ros.arguments import add_demo_arguments, parse_fault
 
 SIM, DIAG, COMP = "mfdi_ema_simulator", "mfdi_diagnosis", "mfdi_compression"
 
@@ -292,19 +292,17 @@ def run_demo(fault: list[float], method: str | None = None, budget: float | None
 
 
 def main_from_args(args: argparse.Namespace) -> int:
+    """Run the demo with parsed :func:`mfdi_ros.arguments.add_demo_arguments` arguments."""
     return run_demo(parse_fault(args.fault), method=args.method, budget=args.budget,
                     noise=args.noise, timeout_s=args.timeout, png=args.png,
                     json_path=args.json)
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mfdi_ros.launch_commands import register
-
-    ap = argparse.ArgumentParser(prog="demo")
-    sub = ap.add_subparsers(dest="command")
-    register(sub)
-    return main_from_args(ap.parse_args(["demo", *(argv if argv is not None
-                                                   else sys.argv[1:])]))
+    """``python -m mfdi_ros.demo [options]``: the same as ``mfdi demo [options]``."""
+    ap = argparse.ArgumentParser(prog="demo", description=__doc__.splitlines()[0])
+    add_demo_arguments(ap)
+    return main_from_args(ap.parse_args(argv))
 
 
 if __name__ == "__main__":

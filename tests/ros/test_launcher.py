@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from mfdi_ros import launcher
-from mfdi_ros.launch_commands import parse_fault, parse_set
+from mfdi_ros.arguments import parse_fault, parse_set
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -204,3 +204,16 @@ def test_launch_commands_do_not_import_rclpy():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          env=dict(os.environ), check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_demo_module_and_mfdi_demo_take_the_same_arguments():
+    """``python -m mfdi_ros.demo`` and ``mfdi demo`` share one argument definition."""
+    def options(argv: list[str]) -> set[str]:
+        out = subprocess.run([sys.executable, *argv, "--help"], capture_output=True, text=True,
+                             env=dict(os.environ), check=True).stdout
+        return {w.strip("[],") for w in out.split() if w.startswith(("--", "[--"))}
+
+    direct = options(["-m", "mfdi_ros.demo"])
+    via_cli = options(["-m", "mfdi_core.cli", "demo"])
+    assert {"--fault", "--method", "--budget", "--timeout", "--png", "--json"} <= direct
+    assert direct == via_cli
