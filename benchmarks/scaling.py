@@ -35,8 +35,9 @@ from typing import Any
 
 import numpy as np
 
+from mfdi_core.ema.simulation import FIDELITIES
+
 K_TRUE = [0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-FIDELITIES = ("lf", "hf")
 
 
 # --------------------------------------------------------------------------- database

@@ -3,10 +3,11 @@
 Subscriptions are raw (the CDR bytes go to the bag untouched), written with the receive time
 (node clock) as log time by :class:`mfdi_core.bags.bagfile.BagWriter` (rosbags, metadata.yaml v9).
 
-* The mfdi topics (``mfdi_ros.topics``) are subscribed at once with their documented QoS, so
-  nothing published after the recorder is up is missed. Other topics are subscribed when a
-  publisher appears, with a QoS compatible with every publisher (reliable/transient-local only
-  if all publishers offer it), as ``ros2 bag record`` does.
+* The mfdi topics (:data:`mfdi_core.interfaces.TOPICS`) are subscribed at once with their
+  documented QoS, so nothing published after the recorder is up is missed. Other topics are
+  subscribed when a publisher appears, with a QoS compatible with every publisher
+  (reliable/transient-local only if all publishers offer it), as ``ros2 bag record`` does
+  (:func:`mfdi_core.interfaces.compatible_qos`, shared with the player).
 * Each topic enters the bag with its first message; its ``offered_qos_profiles`` are the QoS
   profiles the publishers offer, as DDS discovery reports them (history and depth are not
   propagated by discovery and show as ``unknown``/0, exactly as with ``ros2 bag record``).
@@ -25,7 +26,7 @@ from typing import Any
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rosbags.interfaces import (
     Qos,
     QosDurability,
@@ -35,23 +36,15 @@ from rosbags.interfaces import (
     QosTime,
 )
 
+from mfdi_core import interfaces
 from mfdi_core.bags import bagfile
-from mfdi_ros import topics as topic_table
 from mfdi_ros.arguments import add_record_arguments
-from mfdi_ros.bag_replay import message_class
+from mfdi_ros.topics import message_class, qos_profile
 
 NODE_NAME = "mfdi_bag_record"
 
-#: Topics recorded when none are named: the mfdi graph.
-DEFAULT_TOPICS: tuple[str, ...] = (topic_table.STATOR_CURRENTS, topic_table.COMPRESSED,
-                                   topic_table.FAULT_ESTIMATE, topic_table.DIAGNOSTICS)
-#: Known types and subscription QoS of the mfdi topics (subscribed before publishers appear).
-KNOWN_TOPICS: dict[str, tuple[str, QoSProfile]] = {
-    topic_table.STATOR_CURRENTS: ("mfdi_msgs/msg/StatorCurrents", topic_table.STATOR_CURRENTS_QOS),
-    topic_table.COMPRESSED: ("mfdi_msgs/msg/CompressedSignal", topic_table.COMPRESSED_QOS),
-    topic_table.FAULT_ESTIMATE: ("mfdi_msgs/msg/FaultEstimate", topic_table.FAULT_ESTIMATE_QOS),
-    topic_table.DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", topic_table.DIAGNOSTICS_QOS),
-}
+#: Topics recorded when none are named: the mfdi graph (:data:`mfdi_core.interfaces.TOPICS`).
+DEFAULT_TOPICS: tuple[str, ...] = tuple(interfaces.TOPICS)
 #: Never recorded by ``--all``.
 EXCLUDED_FROM_ALL: frozenset[str] = frozenset({"/parameter_events", "/rosout"})
 
@@ -90,9 +83,9 @@ class BagRecorderNode(Node):
         self.writer = bagfile.BagWriter(out, custom_data={"mfdi.recorder": NODE_NAME})
         self.writer.open()
         for topic in self.wanted:
-            if topic in KNOWN_TOPICS:
-                msgtype, qos = KNOWN_TOPICS[topic]
-                self._subscribe(topic, msgtype, qos)
+            if topic in interfaces.TOPICS:  # known type and QoS: subscribe before publishers
+                msgtype, spec = interfaces.TOPICS[topic]
+                self._subscribe(topic, msgtype, qos_profile(spec))
         self._scan()
         self._timer = self.create_timer(0.2, self._scan)
 
@@ -105,7 +98,7 @@ class BagRecorderNode(Node):
         try:
             cls = message_class(msgtype)
             bagfile.resolve_type(self.writer.ts, msgtype)
-        except bagfile.BagError as exc:
+        except (LookupError, bagfile.BagError) as exc:
             if topic not in self._skipped:
                 self._skipped.add(topic)
                 self.problems.append(f"{topic}: {exc}")
@@ -133,15 +126,9 @@ class BagRecorderNode(Node):
             if len(types) > 1:
                 self.get_logger().warning(f"{topic} has several types {types}; "
                                           f"recording {types[0]}")
-            reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
-                           for i in infos)
-            latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
-                          for i in infos)
-            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
-                             reliability=(ReliabilityPolicy.RELIABLE if reliable
-                                          else ReliabilityPolicy.BEST_EFFORT),
-                             durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
-                                         else DurabilityPolicy.VOLATILE))
+            known = interfaces.TOPICS.get(topic)
+            depth = max(interfaces.DEFAULT_DEPTH, known[1].depth if known else 0)
+            qos = qos_profile(interfaces.compatible_qos([i.qos_profile for i in infos], depth))
             self._subscribe(topic, types[0], qos)
 
     def _offered(self, topic: str) -> list[Qos]:

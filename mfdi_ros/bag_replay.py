@@ -3,7 +3,7 @@
 The raw CDR bytes of each message are published as recorded (no decode/encode), with the
 original spacing of the receive times scaled by ``1/rate``, on publishers whose QoS follows the
 bag's recorded offered QoS (reliability and durability; history/depth, which DDS discovery does
-not report, from ``mfdi_ros.topics`` for the mfdi topics, else keep-last 100). Optionally
+not report, from ``mfdi_core.interfaces`` for the mfdi topics, else keep-last 100). Optionally
 ``/clock`` is published (at every message and at 40 Hz in between) for ``use_sim_time``
 consumers. Before playing, the player waits (up to ``wait_for_subscribers_s``) until every
 publisher has a subscriber; at the end it waits until reliable messages are acknowledged.
@@ -19,7 +19,6 @@ its raw bytes would not decode on the live graph.
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 import time
 from collections.abc import Sequence
@@ -30,55 +29,30 @@ import rclpy
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+from mfdi_core import interfaces
 from mfdi_core.bags import bagfile
-from mfdi_ros import topics as topic_table
 from mfdi_ros.arguments import add_replay_arguments
+from mfdi_ros.topics import message_class, qos_profile
 
 NODE_NAME = "mfdi_bag_replay"
 CLOCK_PERIOD_S = 0.025  # 40 Hz, like ``ros2 bag play --clock``
-DEFAULT_DEPTH = 100
-
-_KNOWN_QOS: dict[str, QoSProfile] = {
-    topic_table.STATOR_CURRENTS: topic_table.STATOR_CURRENTS_QOS,
-    topic_table.COMPRESSED: topic_table.COMPRESSED_QOS,
-    topic_table.FAULT_ESTIMATE: topic_table.FAULT_ESTIMATE_QOS,
-    topic_table.DIAGNOSTICS: topic_table.DIAGNOSTICS_QOS,
-}
-
-
-def message_class(msgtype: str) -> type:
-    """The Python class of ``pkg/msg/Name`` (stand-in for rosidl_runtime_py's get_message)."""
-    parts = msgtype.split("/")
-    if len(parts) == 2:
-        parts = [parts[0], "msg", parts[1]]
-    if len(parts) != 3:
-        raise bagfile.BagError(f"malformed message type name {msgtype!r}")
-    pkg, sub, name = parts
-    try:
-        return getattr(importlib.import_module(f"{pkg}.{sub}"), name)
-    except (ImportError, AttributeError):
-        raise bagfile.BagError(f"unknown message type {msgtype!r}: package {pkg} is not "
-                             "installed (no Python module)") from None
 
 
 def replay_qos(topic: str, offered: Sequence[Any]) -> QoSProfile:
-    """Publisher QoS for ``topic`` from the recorded offered profiles (rosbags ``Qos``)."""
-    known = _KNOWN_QOS.get(topic)
-    depth = known.depth if known is not None else DEFAULT_DEPTH
+    """Publisher QoS for ``topic`` from the recorded offered profiles (rosbags ``Qos``).
+
+    Compatible with every recorded profile (:func:`mfdi_core.interfaces.compatible_qos`), at
+    least as deep as the topic's documented depth; without recorded profiles, the documented
+    QoS of an mfdi topic, else reliable keep-last :data:`~mfdi_core.interfaces.DEFAULT_DEPTH`.
+    """
+    known = interfaces.TOPICS.get(topic)
     if not offered:
-        return known if known is not None else QoSProfile(depth=depth)
-    reliable = all(q.reliability.name == "RELIABLE" for q in offered)
-    latched = all(q.durability.name == "TRANSIENT_LOCAL" for q in offered)
-    recorded_depth = max(int(q.depth) for q in offered)
-    keep_all = all(q.history.name == "KEEP_ALL" for q in offered)
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_ALL if keep_all else HistoryPolicy.KEEP_LAST,
-        depth=max(depth, recorded_depth),
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
-                    else DurabilityPolicy.VOLATILE))
+        return qos_profile(known[1] if known is not None
+                           else interfaces.QosSpec(depth=interfaces.DEFAULT_DEPTH))
+    depth = known[1].depth if known is not None else interfaces.DEFAULT_DEPTH
+    return qos_profile(interfaces.compatible_qos(offered, depth))
 
 
 @dataclass
@@ -130,7 +104,10 @@ class BagReplayNode(Node):
             reason = self._bag.undecodable_reason(info.msgtype)
             if reason is not None:
                 raise bagfile.BagError(f"{self._bag.path}: topic {name} ({info.msgtype}): {reason}")
-            cls = message_class(info.msgtype)
+            try:
+                cls = message_class(info.msgtype)
+            except LookupError as exc:
+                raise bagfile.BagError(f"{self._bag.path}: topic {name}: {exc}") from None
             self._check_hash(installed, info)
             self._pubs[name] = self.create_publisher(cls, name,
                                                      replay_qos(name, info.offered_qos))

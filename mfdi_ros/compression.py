@@ -16,8 +16,9 @@ import numpy as np
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 
+from mfdi_core.bags.stream import chunk_from_message
 from mfdi_ros import diagnostics as diag
-from mfdi_ros.node_common import Params, as_array, msg_to_chunk, run_node
+from mfdi_ros.node_common import Params, as_array, run_node
 from mfdi_ros.topics import COMPRESSED, COMPRESSED_QOS, STATOR_CURRENTS, STATOR_CURRENTS_QOS
 
 NODE_NAME = "mfdi_compression"
@@ -80,7 +81,7 @@ class CompressionNode(Node):
         self.updater.force_update()
 
     def _on_chunk(self, msg: Any) -> None:
-        chunk = msg_to_chunk(msg)
+        chunk = chunk_from_message(msg)
         try:
             results = self.assembler.add(chunk)
         except ValueError as exc:

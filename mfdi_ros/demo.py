@@ -35,8 +35,7 @@ class _Probe:
         from rclpy.executors import SingleThreadedExecutor
         from std_srvs.srv import Trigger
 
-        from mfdi_core.bags.stream import ManoeuvreAssembler
-        from mfdi_ros.node_common import msg_to_chunk
+        from mfdi_core.bags.stream import ManoeuvreAssembler, chunk_from_message
         from mfdi_ros.topics import (
             COMPRESSED,
             COMPRESSED_QOS,
@@ -57,7 +56,7 @@ class _Probe:
         self.manoeuvres: list[Any] = []
         self.times: dict[str, float] = {}
         self._asm = ManoeuvreAssembler(timeout_s=5.0)
-        self._to_chunk = msg_to_chunk
+        self._to_chunk = chunk_from_message
 
         def on_chunk(msg: Any) -> None:
             self.times.setdefault("first_chunk", time.monotonic())

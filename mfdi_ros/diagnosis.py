@@ -33,6 +33,7 @@ from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 
 from mfdi_core.bayes.loop import METHODS
+from mfdi_core.ema.simulation import FIDELITIES
 from mfdi_ros import diagnostics as diag
 from mfdi_ros.compression import load_map
 from mfdi_ros.node_common import Params, as_array, run_node
@@ -41,7 +42,6 @@ from mfdi_ros.topics import (
     COMPRESSED_QOS,
     FAULT_ESTIMATE,
     FAULT_ESTIMATE_QOS,
-    FIDELITIES,
     MODEL_SERVICE,
     SERVICE_QOS,
 )

@@ -19,6 +19,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
+from mfdi_core.ema.simulation import FIDELITIES
 from mfdi_ros import diagnostics as diag
 from mfdi_ros.node_common import Params, chunk_to_msg, run_node
 from mfdi_ros.topics import STATOR_CURRENTS, STATOR_CURRENTS_QOS
@@ -57,7 +58,7 @@ class EmaSimulatorNode(Node):
                   validate=_check_fault)
         p.declare("manoeuvre", "default", "diagnostic manoeuvre name or key (e.g. default@1)",
                   validate=_check_manoeuvre)
-        p.declare("fidelity", "hf", "model that plays the real actuator", choices=("hf", "lf"))
+        p.declare("fidelity", "hf", "model that plays the real actuator", choices=FIDELITIES)
         p.declare("period_s", 0.0, "start a manoeuvre every period_s seconds; 0 = only on "
                   "~/run_manoeuvre", float_range=(0.0, 86400.0), on_change=self._reset_timer)
         p.declare("start_delay_s", 1.0, "delay before the first timed manoeuvre",

@@ -3,8 +3,9 @@
 * :class:`Params` declares parameters with a ``ParameterDescriptor`` (description, ranges,
   read-only) and a validator; invalid values are refused at set time (and at start-up, from a
   YAML file) with ``SetParametersResult(successful=False, reason=...)``.
-* :func:`chunk_to_msg` / :func:`msg_to_chunk` translate between ``mfdi_msgs/StatorCurrents``
-  and :class:`mfdi_core.bags.stream.Chunk`.
+* :func:`chunk_to_msg` turns a :class:`mfdi_core.bags.stream.Chunk` into an
+  ``mfdi_msgs/StatorCurrents`` message (the way back, for rclpy and bag messages alike, is
+  :func:`mfdi_core.bags.stream.chunk_from_message`).
 * :func:`run_node` is the ``main()`` of every node: exit code 0 on SIGINT and SIGTERM, 1 with a
   one-line reason when the node cannot start (e.g. an invalid parameter).
 """
@@ -26,7 +27,7 @@ from rcl_interfaces.msg import (
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
-from mfdi_core.bags.stream import ARRAY_FIELDS, Chunk
+from mfdi_core.bags.stream import Chunk
 
 Validator = Callable[[Any], None]
 
@@ -130,16 +131,6 @@ def chunk_to_msg(chunk: Chunk, msg_type: type | None = None) -> Any:
     for name, arr in chunk.arrays().items():
         setattr(msg, name, as_array("f", arr))
     return msg
-
-
-def msg_to_chunk(msg: Any) -> Chunk:
-    """An ``mfdi_msgs/StatorCurrents`` message as a :class:`Chunk` (arrays as float64)."""
-    arrays = {name: np.asarray(getattr(msg, name), dtype=np.float64) for name in ARRAY_FIELDS}
-    stamp = msg.header.stamp
-    return Chunk(manoeuvre_id=int(msg.manoeuvre_id), first_sample=int(msg.first_sample),
-                 sample_rate_hz=float(msg.sample_rate_hz), manoeuvre=str(msg.manoeuvre),
-                 total_samples=int(msg.total_samples),
-                 stamp_ns=int(stamp.sec) * 10**9 + int(stamp.nanosec), **arrays)
 
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,

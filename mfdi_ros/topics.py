@@ -1,8 +1,13 @@
-"""Default topic and service names and their QoS, as fixed in ``spec/ros_interfaces.md``.
+"""The mfdi interface table (:mod:`mfdi_core.interfaces`) as rclpy objects.
 
-All names are remappable; nodes take them from here so one table is the single home.
+Names and QoS are defined once, as plain data, in :mod:`mfdi_core.interfaces` (importable
+without rclpy: the bag files use it too); this module re-exports the names and turns each
+:class:`~mfdi_core.interfaces.QosSpec` into an rclpy ``QoSProfile``. It also resolves message
+classes from type names (``pkg/msg/Name``) for the raw bag recorder and player.
 """
 from __future__ import annotations
+
+import importlib
 
 from rclpy.qos import (
                        DurabilityPolicy,
@@ -12,27 +17,47 @@ from rclpy.qos import (
                        qos_profile_services_default,
 )
 
-STATOR_CURRENTS = "/ema/stator_currents"
-COMPRESSED = "/mfdi/compressed"
-FAULT_ESTIMATE = "/mfdi/fault_estimate"
-DIAGNOSTICS = "/diagnostics"
-MODEL_SERVICE = {"lf": "/mfdi/model/lf/evaluate", "hf": "/mfdi/model/hf/evaluate"}
-#: Model fidelities served over ROS, low to high (the order of the Diagnoser's model list).
-FIDELITIES: tuple[str, ...] = tuple(MODEL_SERVICE)
+from mfdi_core import interfaces
+from mfdi_core.interfaces import (  # noqa: F401 - re-exported names of the interface table
+    COMPRESSED,
+    DIAGNOSTICS,
+    FAULT_ESTIMATE,
+    MODEL_SERVICE,
+    STATOR_CURRENTS,
+    QosSpec,
+)
 
-#: Chunks of one manoeuvre: reliable, keep-last deep enough for a whole manoeuvre of chunks
-#: (0.6 s at 2 kHz in 50-sample chunks = 24; 10x headroom for longer manoeuvres and bursts).
-STATOR_CURRENTS_QOS = QoSProfile(depth=256, history=HistoryPolicy.KEEP_LAST,
-                                 reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.VOLATILE)
-#: One compressed signal per manoeuvre: reliable.
-COMPRESSED_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
-                            reliability=ReliabilityPolicy.RELIABLE,
-                            durability=DurabilityPolicy.VOLATILE)
-#: Latched estimate: late-joining monitors get the latest one.
-FAULT_ESTIMATE_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
-                                reliability=ReliabilityPolicy.RELIABLE,
-                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
-#: ROS default for /diagnostics (reliable, volatile, depth 10).
-DIAGNOSTICS_QOS = QoSProfile(depth=10)
+
+def qos_profile(spec: QosSpec) -> QoSProfile:
+    """The rclpy ``QoSProfile`` of a :class:`~mfdi_core.interfaces.QosSpec`."""
+    return QoSProfile(depth=int(spec.depth),
+                      history=HistoryPolicy.KEEP_ALL if spec.keep_all else HistoryPolicy.KEEP_LAST,
+                      reliability=(ReliabilityPolicy.RELIABLE if spec.reliable
+                                   else ReliabilityPolicy.BEST_EFFORT),
+                      durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local
+                                  else DurabilityPolicy.VOLATILE))
+
+
+STATOR_CURRENTS_QOS = qos_profile(interfaces.STATOR_CURRENTS_QOS)
+COMPRESSED_QOS = qos_profile(interfaces.COMPRESSED_QOS)
+FAULT_ESTIMATE_QOS = qos_profile(interfaces.FAULT_ESTIMATE_QOS)
+DIAGNOSTICS_QOS = qos_profile(interfaces.DIAGNOSTICS_QOS)
 SERVICE_QOS = qos_profile_services_default
+
+
+def message_class(msgtype: str) -> type:
+    """The Python class of ``pkg/msg/Name`` (stand-in for rosidl_runtime_py's get_message).
+
+    Raises ``LookupError`` naming the type when it is malformed or its package is not installed.
+    """
+    parts = msgtype.split("/")
+    if len(parts) == 2:
+        parts = [parts[0], "msg", parts[1]]
+    if len(parts) != 3:
+        raise LookupError(f"malformed message type name {msgtype!r}")
+    pkg, sub, name = parts
+    try:
+        return getattr(importlib.import_module(f"{pkg}.{sub}"), name)
+    except (ImportError, AttributeError):
+        raise LookupError(f"unknown message type {msgtype!r}: package {pkg} is not installed "
+                          "(no Python module)") from None

@@ -13,7 +13,12 @@ this module adds what mfdi needs on top:
   back to installed definitions), and turns every failure into one :class:`BagError` line that
   names the file and the problem.
 * :func:`read_stator_chunks` and :func:`write_chunks` convert between bags and
-  :class:`mfdi_core.bags.stream.Chunk` (the core mirror of ``mfdi_msgs/StatorCurrents``).
+  :class:`mfdi_core.bags.stream.Chunk` (the core mirror of ``mfdi_msgs/StatorCurrents``;
+  messages become chunks with :func:`mfdi_core.bags.stream.chunk_from_message`, the one
+  conversion the nodes use too).
+
+Topic names, types and QoS come from :mod:`mfdi_core.interfaces` (:func:`bag_qos` turns its
+plain-data QoS into rosbags records).
 
 Types come from the rosbags Jazzy type store plus the ``mfdi_msgs`` definitions (the installed
 ``share/mfdi_msgs/msg/*.msg`` files, the same ones rosidl compiled, else ``msg_defs/`` of the
@@ -45,8 +50,14 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-STATOR_CURRENTS_TOPIC = "/ema/stator_currents"
-STATOR_CURRENTS_TYPE = "mfdi_msgs/msg/StatorCurrents"
+from mfdi_core.bags.stream import chunk_from_message
+from mfdi_core.interfaces import (
+    STATOR_CURRENTS,
+    STATOR_CURRENTS_QOS,
+    STATOR_CURRENTS_TYPE,
+    QosSpec,
+)
+
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 _ZERO = QosTime(sec=0, nsec=0)
@@ -56,21 +67,17 @@ class BagError(ValueError):
     """A bag (or a file in it) cannot be read or written; the message names file and problem."""
 
 
-def qos(depth: int = 10, *, reliable: bool = True, transient_local: bool = False,
-        keep_all: bool = False) -> Qos:
-    """A rosbags ``Qos`` record (deadline, lifespan and lease left at 0 = unspecified)."""
-    return Qos(history=QosHistory.KEEP_ALL if keep_all else QosHistory.KEEP_LAST, depth=depth,
-               reliability=QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
-               durability=(QosDurability.TRANSIENT_LOCAL if transient_local
+def bag_qos(spec: QosSpec) -> Qos:
+    """A :class:`~mfdi_core.interfaces.QosSpec` as a rosbags ``Qos`` record (deadline, lifespan
+    and lease left at 0 = unspecified, liveliness automatic)."""
+    return Qos(history=QosHistory.KEEP_ALL if spec.keep_all else QosHistory.KEEP_LAST,
+               depth=int(spec.depth),
+               reliability=(QosReliability.RELIABLE if spec.reliable
+                            else QosReliability.BEST_EFFORT),
+               durability=(QosDurability.TRANSIENT_LOCAL if spec.transient_local
                            else QosDurability.VOLATILE),
                deadline=_ZERO, lifespan=_ZERO, liveliness=QosLiveliness.AUTOMATIC,
                liveliness_lease_duration=_ZERO, avoid_ros_namespace_conventions=False)
-
-
-#: What the simulator/bench publishes on ``/ema/stator_currents``; mirrors
-#: ``mfdi_ros.topics.STATOR_CURRENTS_QOS`` (the single home; that module needs rclpy, this one
-#: must not). ``tests/ros/test_bag_ros.py`` asserts the two agree.
-STATOR_CURRENTS_OFFERED_QOS = qos(depth=256, reliable=True)
 
 
 # --------------------------------------------------------------------------------------------
@@ -470,28 +477,6 @@ class BagReader:
 # StatorCurrents <-> Chunk
 
 
-def chunk_from_message(msg: Any) -> Any:
-    """A :class:`mfdi_core.bags.stream.Chunk` from a decoded ``StatorCurrents`` message.
-
-    Messages written with the original interface (without the mfdi additions ``manoeuvre`` and
-    ``total_samples``) get ``""`` and ``0`` (unknown) for them.
-    """
-    from mfdi_core.bags.stream import Chunk
-
-    stamp = msg.header.stamp
-    return Chunk(manoeuvre_id=int(msg.manoeuvre_id), first_sample=int(msg.first_sample),
-                 sample_rate_hz=float(msg.sample_rate_hz),
-                 manoeuvre=str(getattr(msg, "manoeuvre", "")),
-                 total_samples=int(getattr(msg, "total_samples", 0)),
-                 phase_a=np.asarray(msg.phase_a, np.float32),
-                 phase_b=np.asarray(msg.phase_b, np.float32),
-                 phase_c=np.asarray(msg.phase_c, np.float32),
-                 equivalent_current=np.asarray(msg.equivalent_current, np.float32),
-                 position_command=np.asarray(msg.position_command, np.float32),
-                 position=np.asarray(msg.position, np.float32),
-                 stamp_ns=int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec))
-
-
 def message_from_chunk(ts: Typestore, chunk: Any, frame_id: str = "") -> Any:
     """A rosbags ``StatorCurrents`` message object from a :class:`~mfdi_core.bags.stream.Chunk`."""
     types = ts.types
@@ -513,11 +498,11 @@ def message_from_chunk(ts: Typestore, chunk: Any, frame_id: str = "") -> Any:
 
 
 def write_chunks(path: str | os.PathLike[str], chunks: Iterable[Any], *,
-                 topic: str = STATOR_CURRENTS_TOPIC,
+                 topic: str = STATOR_CURRENTS,
                  custom_data: dict[str, str] | None = None) -> Path:
     """Write chunks as ``StatorCurrents`` messages, each logged at its header stamp."""
     with BagWriter(path, custom_data=custom_data) as bag:
-        bag.add_topic(topic, STATOR_CURRENTS_TYPE, [STATOR_CURRENTS_OFFERED_QOS])
+        bag.add_topic(topic, STATOR_CURRENTS_TYPE, [bag_qos(STATOR_CURRENTS_QOS)])
         for chunk in chunks:
             bag.write(topic, int(chunk.stamp_ns), message_from_chunk(bag.ts, chunk))
     return Path(path)
@@ -531,7 +516,7 @@ class StatorRead:
     problems: list[str] = field(default_factory=list)
 
 
-def read_stator_chunks(path: str | os.PathLike[str], topic: str = STATOR_CURRENTS_TOPIC
+def read_stator_chunks(path: str | os.PathLike[str], topic: str = STATOR_CURRENTS
                        ) -> StatorRead:
     """All ``StatorCurrents`` chunks of a bag in log-time order.
 

@@ -30,6 +30,7 @@ from mfdi_core.bags import bagfile
 from mfdi_core.bags.stream import CompletedManoeuvre, ManoeuvreAssembler, catalogue_total
 from mfdi_core.bayes.loop import METHODS
 from mfdi_core.fdi.commands import parse_costs
+from mfdi_core.interfaces import STATOR_CURRENTS
 
 # --------------------------------------------------------------------------------------------
 # manoeuvres of a bag
@@ -54,7 +55,7 @@ class BagManoeuvres:
     n_chunks: int = 0
 
 
-def bag_manoeuvres(path: str | Path, topic: str = bagfile.STATOR_CURRENTS_TOPIC) -> BagManoeuvres:
+def bag_manoeuvres(path: str | Path, topic: str = STATOR_CURRENTS) -> BagManoeuvres:
     """Reassemble the manoeuvres of a bag (raises :class:`bagfile.BagError` for an unusable bag)."""
     read = bagfile.read_stator_chunks(path, topic)
     out = BagManoeuvres(problems=list(read.problems), n_chunks=len(read.chunks))
@@ -122,10 +123,10 @@ def bag_info(path: str | Path) -> dict[str, Any]:
                         "offered_qos": [_qos_text(q) for q in t.offered_qos],
                         "type_hash": t.type_hash, "decodable": t.decodable} for t in topics],
         }
-    stator = [t for t in topics if t.name == bagfile.STATOR_CURRENTS_TOPIC]
+    stator = [t for t in topics if t.name == STATOR_CURRENTS]
     if not stator:
         info["manoeuvres"] = None
-        info["manoeuvres_note"] = f"no {bagfile.STATOR_CURRENTS_TOPIC} topic"
+        info["manoeuvres_note"] = f"no {STATOR_CURRENTS} topic"
         return info
     try:
         found = bag_manoeuvres(path)
@@ -165,7 +166,7 @@ def print_info(info: dict[str, Any], out: TextIO | None = None) -> None:
     if mans is None:
         w(f"manoeuvres: none ({info.get('manoeuvres_note', '')})\n")
         return
-    w(f"manoeuvres: {len(mans)} on {bagfile.STATOR_CURRENTS_TOPIC}\n")
+    w(f"manoeuvres: {len(mans)} on {STATOR_CURRENTS}\n")
     for m in mans:
         if m["status"] == "complete":
             w(f"  id {m['manoeuvre_id']}: {m['manoeuvre'] or '(no key)'}, {m['samples']} samples "
@@ -363,7 +364,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
         reasons = "; ".join(f"manoeuvre {b.manoeuvre_id}: {b.reason}" for b in diag.rejected)
         print(f"mfdi diagnose: error: {args.bag}: no manoeuvre could be diagnosed"
               + (f" ({reasons})" if reasons else " (no manoeuvres on "
-                 f"{bagfile.STATOR_CURRENTS_TOPIC})"), file=sys.stderr)
+                 f"{STATOR_CURRENTS})"), file=sys.stderr)
         return 2
     return 1 if diag.rejected else 0
 

@@ -1,8 +1,9 @@
 """Chunked streaming of one diagnostic manoeuvre, and its reassembly (pure Python, no ROS).
 
 The actuator (simulator, bench, bag) sends a manoeuvre as a sequence of chunks, each mirroring
-one ``mfdi_msgs/StatorCurrents`` message. :func:`chunk_signal` cuts a simulation (or plain
-arrays) into :class:`Chunk` objects; :class:`ManoeuvreAssembler` puts them back together,
+one ``mfdi_msgs/StatorCurrents`` message (:func:`chunk_from_message` converts a message, from
+rclpy or rosbags alike). :func:`chunk_signal` cuts a simulation (or plain arrays) into
+:class:`Chunk` objects; :class:`ManoeuvreAssembler` puts them back together,
 ordering by ``first_sample``, ignoring exact duplicates, tolerating out-of-order arrival, and
 rejecting malformed chunks with a :class:`ValueError` that says why, without losing any other
 manoeuvre. A manoeuvre whose chunks stop arriving is dropped after ``timeout_s`` and reported as
@@ -52,6 +53,23 @@ class Chunk:
     def arrays(self) -> dict[str, np.ndarray]:
         """The six sample arrays by field name."""
         return {name: getattr(self, name) for name in ARRAY_FIELDS}
+
+
+def chunk_from_message(msg: Any) -> Chunk:
+    """A :class:`Chunk` from a ``StatorCurrents`` message object (arrays as float64).
+
+    Duck-typed: an rclpy ``mfdi_msgs.msg.StatorCurrents`` and a message decoded by rosbags
+    both work (``header.stamp.sec/nanosec``, the scalar fields and the six array fields of
+    :data:`ARRAY_FIELDS`). Messages of the original interface, without the mfdi additions
+    ``manoeuvre`` and ``total_samples``, get ``""`` and ``0`` (unknown) for them.
+    """
+    stamp = msg.header.stamp
+    arrays = {name: np.asarray(getattr(msg, name), dtype=np.float64) for name in ARRAY_FIELDS}
+    return Chunk(manoeuvre_id=int(msg.manoeuvre_id), first_sample=int(msg.first_sample),
+                 sample_rate_hz=float(msg.sample_rate_hz),
+                 manoeuvre=str(getattr(msg, "manoeuvre", "")),
+                 total_samples=int(getattr(msg, "total_samples", 0)),
+                 stamp_ns=int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec), **arrays)
 
 
 @dataclass

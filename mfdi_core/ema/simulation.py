@@ -24,7 +24,9 @@ from mfdi_core.parallel import map_ordered
 #: Version of the model equations; bump whenever a change alters any simulated output.
 MODEL_VERSION = "ema-1"
 
-FIDELITIES = ("hf", "lf")
+#: The model fidelities, low to high: the order of the Diagnoser's model list
+#: (``in_process_models``), of the diagnosis node's ``costs`` and of ``interfaces.MODEL_SERVICE``.
+FIDELITIES: tuple[str, ...] = ("lf", "hf")
 
 
 @dataclass

@@ -17,12 +17,15 @@ import rclpy
 from mfdi_msgs.msg import CompressedSignal, FaultEstimate, StatorCurrents
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosgraph_msgs.msg import Clock
 
+from mfdi_core import interfaces
 from mfdi_core.bags import bagfile
 from mfdi_core.bags.stream import chunk_signal
+from mfdi_ros import topics
 from mfdi_ros.testing import spin_until
 from mfdi_ros.topics import (
     COMPRESSED,
@@ -58,8 +61,9 @@ def _rosbags_write(path: Path, chunks) -> None:
     msg_t = ts.types["mfdi_msgs/msg/StatorCurrents"]
     h, tm = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        offered = [bagfile.bag_qos(interfaces.STATOR_CURRENTS_QOS)]
         conn = w.add_connection(STATOR_CURRENTS, msg_t.__msgtype__, typestore=ts,
-                                offered_qos_profiles=[bagfile.STATOR_CURRENTS_OFFERED_QOS])
+                                offered_qos_profiles=offered)
         for c in chunks:
             sec, nsec = divmod(c.stamp_ns, 10**9)
             m = msg_t(header=h(stamp=tm(sec=sec, nanosec=nsec), frame_id="bench"),
@@ -98,12 +102,32 @@ def _finish(proc: subprocess.Popen, timeout: float = 20.0) -> tuple[int, str]:
     return proc.returncode, out
 
 
-def test_offered_qos_mirror_matches_topic_table():
-    q = bagfile.STATOR_CURRENTS_OFFERED_QOS
-    assert q.depth == STATOR_CURRENTS_QOS.depth
-    assert q.reliability.value == int(STATOR_CURRENTS_QOS.reliability)
-    assert q.durability.value == int(STATOR_CURRENTS_QOS.durability)
-    assert q.history.value == int(STATOR_CURRENTS_QOS.history)
+@pytest.mark.parametrize("topic", sorted(interfaces.TOPICS))
+def test_rclpy_profiles_and_bag_records_match_the_interface_table(topic):
+    """``mfdi_ros.topics`` (rclpy) and ``bagfile.bag_qos`` (rosbags) render the one table."""
+    _, spec = interfaces.TOPICS[topic]
+    by_topic = {STATOR_CURRENTS: topics.STATOR_CURRENTS_QOS, COMPRESSED: topics.COMPRESSED_QOS,
+                FAULT_ESTIMATE: topics.FAULT_ESTIMATE_QOS,
+                topics.DIAGNOSTICS: topics.DIAGNOSTICS_QOS}
+    for q in (by_topic[topic], topics.qos_profile(spec)):
+        assert q.depth == spec.depth
+        assert q.reliability == (ReliabilityPolicy.RELIABLE if spec.reliable
+                                 else ReliabilityPolicy.BEST_EFFORT)
+        assert q.durability == (DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local
+                                else DurabilityPolicy.VOLATILE)
+        assert q.history == (HistoryPolicy.KEEP_ALL if spec.keep_all else HistoryPolicy.KEEP_LAST)
+    b = bagfile.bag_qos(spec)
+    rq = by_topic[topic]
+    assert b.depth == rq.depth
+    assert b.reliability.value == int(rq.reliability)
+    assert b.durability.value == int(rq.durability)
+    assert b.history.value == int(rq.history)
+
+
+def test_topic_names_are_the_interface_table():
+    assert (STATOR_CURRENTS, COMPRESSED, FAULT_ESTIMATE, topics.DIAGNOSTICS) == tuple(
+        interfaces.TOPICS)
+    assert topics.MODEL_SERVICE is interfaces.MODEL_SERVICE
 
 
 def test_rosbags_bag_replays_with_timing_and_clock(tmp_path, peer_context, ros_env):

@@ -12,12 +12,12 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
-from mfdi_core.bags.stream import Chunk, chunk_signal
+from mfdi_core.bags.stream import Chunk, chunk_from_message, chunk_signal
 from mfdi_ros import diagnostics as diag
 from mfdi_ros.compression import CompressionNode
 from mfdi_ros.fault_monitor import FaultMonitorNode
 from mfdi_ros.model_server import ModelServerNode
-from mfdi_ros.node_common import as_array, chunk_to_msg, msg_to_chunk
+from mfdi_ros.node_common import as_array, chunk_to_msg
 from mfdi_ros.testing import Collector, StandInMap, spin_until, statuses
 from mfdi_ros.topics import (
     COMPRESSED,
@@ -96,7 +96,7 @@ def compression(ros_context, probe):
 
 def test_chunk_message_roundtrip():
     c = _manoeuvre(5)[3]
-    back = msg_to_chunk(chunk_to_msg(c))
+    back = chunk_from_message(chunk_to_msg(c))
     assert (back.manoeuvre_id, back.first_sample, back.total_samples, back.manoeuvre) == (
         5, 150, N, "default@1")
     np.testing.assert_allclose(back.phase_c, c.phase_c.astype(np.float32))
