@@ -30,12 +30,12 @@ from typing import Any
 import numpy as np
 
 from mfdi_core import __version__
+from mfdi_core.ema.faults import validate_fault_batch
 from mfdi_core.parallel import default_workers, map_ordered
 from mfdi_core.sampling import DEFAULT_GAMMA, scaled_lhs
 
 DATABASE_FORMAT = "mfdi-fault-database"
 DATABASE_FORMAT_VERSION = 1
-N_FAULTS = 7
 
 
 def _bad_columns(mask: np.ndarray, limit: int = 10) -> str:
@@ -64,11 +64,12 @@ class FaultDatabase:
     extra: dict[str, Any] = field(default_factory=dict)  #: free-form provenance (JSON-able)
 
     def __post_init__(self) -> None:
-        K = np.array(self.K, dtype=float, copy=True)
+        try:  # shape (n_s >= 1, 7), finite, in [0, 1]: the fault contract's one check
+            K = validate_fault_batch(self.K)
+        except ValueError as exc:
+            raise ValueError(f"fault database: {exc}") from None
         Y = np.array(self.Y, dtype=float, copy=True)
         x = np.array(self.x, dtype=float, copy=True)
-        if K.ndim != 2 or K.shape[1] != N_FAULTS:
-            raise ValueError(f"fault database: K must have shape (n_s, {N_FAULTS}), got {K.shape}")
         if Y.ndim != 2:
             raise ValueError(f"fault database: Y must be 2-D (n_e, n_s), got shape {Y.shape}")
         if x.ndim != 1:
@@ -82,12 +83,6 @@ class FaultDatabase:
         if K.shape[0] < 1 or Y.shape[0] < 2:
             raise ValueError(f"fault database: needs at least one signal of at least 2 samples, "
                              f"got Y shape {Y.shape}")
-        if not np.isfinite(K).all():
-            raise ValueError("fault database: fault vectors K contain NaN/inf in rows "
-                             + _bad_columns(~np.isfinite(K).all(axis=1)))
-        if (K < 0).any() or (K > 1).any():
-            raise ValueError("fault database: fault vectors must lie in [0, 1]^7; rows "
-                             + _bad_columns(((K < 0) | (K > 1)).any(axis=1)) + " do not")
         bad = ~np.isfinite(Y).all(axis=0)
         if bad.any():
             raise ValueError("fault database: signals contain NaN/inf in columns "

@@ -50,8 +50,17 @@ def test_mismatched_lengths_are_named():
         FaultDatabase(K=K, Y=_signals(K).T, x=X[:-1], **_meta())
     with pytest.raises(ValueError, match="grid spacing"):
         FaultDatabase(K=K, Y=_signals(K).T, x=X, **{**_meta(), "sample_rate_hz": 1000.0})
-    with pytest.raises(ValueError, match=r"\[0, 1\]\^7"):
+    # the fault contract's one check (mfdi_core.ema.faults) names the first bad component
+    with pytest.raises(ValueError, match=r"fault database: K\[0, 0\] \(k1 'friction'\) = .* "
+                       r"outside the allowed range \[0, 1\]"):
         FaultDatabase(K=K + 1.0, Y=_signals(K).T, x=X, **_meta())
+    bad = K.copy()
+    bad[2, 4] = np.nan
+    with pytest.raises(ValueError, match=r"fault database: K\[2, 4\] \(k5 'short_circuit_c'\)"):
+        FaultDatabase(K=bad, Y=_signals(K).T, x=X, **_meta())
+    with pytest.raises(ValueError, match=r"fault database: fault batch K must have shape "
+                       r"\(n >= 1, 7\), got \(4, 6\)"):
+        FaultDatabase(K=K[:, :6], Y=_signals(K).T, x=X, **_meta())
 
 
 def test_fewer_samples_than_modes():
