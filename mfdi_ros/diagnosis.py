@@ -1,15 +1,16 @@
 """``diagnosis`` node: multifidelity Bayesian fault identification on each compressed manoeuvre.
 
 On every ``CompressedSignal`` (checked against the loaded ``EncodingMap``: ``map_id``, x̂,
-lengths, finite values) it runs :class:`mfdi_core.fdi.Diagnoser` with *service-backed* models:
-callables that send the batch of fault vectors to ``EvaluateModel`` on the LF and HF model
-services and raise on absence, timeout or ``success: false`` (the Diagnoser records a failed
-evaluation and carries on with what it has). Each fidelity may be served by a *pool* of
-model_server instances with their own service names (``pools.lf`` / ``pools.hf``; default: the
-single ``services.*`` name): a batch of ``q`` candidates (parameter ``q``) is split across the
-discovered servers and evaluated concurrently, and a failed server's share is retried on
-another one. It publishes the ``FaultEstimate`` (reliable,
-transient-local: late joiners get the latest) and ``/diagnostics``: one status per fault mode
+lengths, finite values) it runs :class:`mfdi_core.fdi.Diagnoser` with *service-backed* models,
+one :class:`mfdi_ros.model_client.ServiceModel` per fidelity: callables that send the batch of
+fault vectors to ``EvaluateModel`` on the LF and HF model services and raise on absence,
+timeout or ``success: false`` (the Diagnoser records a failed evaluation and carries on with
+what it has). Each fidelity may be served by a *pool* of model_server instances with their own
+service names (``pools.lf`` / ``pools.hf``; default: the single ``services.*`` name): a batch
+of ``q`` candidates (parameter ``q``) is split across the discovered servers and evaluated
+concurrently, and a failed server's share is retried on another one (see
+:mod:`mfdi_ros.model_client`). It publishes the ``FaultEstimate`` (reliable, transient-local:
+late joiners get the latest) and ``/diagnostics``: one status per fault mode
 (``"mfdi: friction"``, …, level from the ``thresholds.*`` parameters) plus its own health and
 one status per model service.
 
@@ -33,17 +34,18 @@ from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 
 from mfdi_core.bayes.loop import METHODS
+from mfdi_core.ema.faults import N_FAULTS
 from mfdi_core.ema.simulation import FIDELITIES
 from mfdi_ros import diagnostics as diag
 from mfdi_ros.compression import load_map
-from mfdi_ros.node_common import Params, as_array, run_node
+from mfdi_ros.model_client import ServiceModel
+from mfdi_ros.node_common import Params, run_node
 from mfdi_ros.topics import (
     COMPRESSED,
     COMPRESSED_QOS,
     FAULT_ESTIMATE,
     FAULT_ESTIMATE_QOS,
     MODEL_SERVICE,
-    SERVICE_QOS,
 )
 
 NODE_NAME = "mfdi_diagnosis"
@@ -52,216 +54,10 @@ DEFAULT_WARN = [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 2.0]
 DEFAULT_ERROR = [0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 2.0]
 
 
-class ModelUnavailableError(RuntimeError):
-    """A model service could not be used (absent, timed out, refused the request)."""
-
-
-class _Server:
-    """One ``EvaluateModel`` server of a pool: its client and its request counters."""
-
-    def __init__(self, node: Node, srv_type: Any, name: str, callback_group: Any) -> None:
-        self.name = name
-        self.client = node.create_client(srv_type, name, qos_profile=SERVICE_QOS,
-                                         callback_group=callback_group)
-        self.requests = self.failures = self.vectors = 0
-        self.last_error = ""
-
-    def ready(self) -> bool:
-        return self.client.service_is_ready()
-
-
-class ServiceModel:
-    """A model callable ``K (n, 7) -> (n, len(x̂))`` backed by one or more ``EvaluateModel``
-    servers of one fidelity (a *pool* of service names, one per server instance).
-
-    A batch of ``n`` fault vectors is split into contiguous shares over the servers that are
-    discovered (``service_is_ready``), sent concurrently (``call_async`` on each) and gathered
-    with a deadline of ``timeout_base_s + timeout_per_k_s * share`` per share. A share whose
-    server times out, refuses it or returns a malformed response is sent again, to another
-    server of the pool that has not failed during this call; rows no server could evaluate
-    come back as NaN (the Diagnoser records them as failed evaluations). When every row fails,
-    :class:`ModelUnavailableError` is raised with the reason.
-
-    Clients are created once and kept: a server that is killed (even mid-request) and
-    restarted under the same name is matched again by the same client as soon as DDS
-    discovers it (measured: ~1-2 s after its start, once the dead participant has expired).
-    """
-
-    def __init__(self, node: Node, fidelity: str, service_names: str | list[str],
-                 map_id: str, n_values: int, callback_group: Any, timeout_base_s: float = 2.0,
-                 timeout_per_k_s: float = 5.0, discovery_s: float = 1.0) -> None:
-        from mfdi_msgs.srv import EvaluateModel
-
-        names = [service_names] if isinstance(service_names, str) else list(service_names)
-        if not names or len(set(names)) != len(names) or not all(names):
-            raise ValueError(f"{fidelity}: need distinct, non-empty service names, got {names}")
-        self.node, self.fidelity = node, fidelity
-        self.service_name = ", ".join(names)
-        self.map_id, self.n_values = map_id, int(n_values)
-        self.timeout_base_s, self.timeout_per_k_s = timeout_base_s, timeout_per_k_s
-        self.discovery_s = discovery_s
-        self._req_type = EvaluateModel.Request
-        self.servers = [_Server(node, EvaluateModel, n, callback_group) for n in names]
-        self._next = 0  # rotates the first server of each call (single vectors spread out)
-        self._done = threading.Condition()
-        self.calls = self.failures = self.vectors = 0
-        self.total_s = 0.0
-        self.last_latency_s = 0.0
-        self.last_error = ""
-        self.last_ok_t = -1.0
-        self.run_failures = 0  # failures during the current diagnosis
-        self.closing = False
-        self.ok_s = 0.0  # wall time of successful calls, and their fault vectors
-        self.ok_vectors = 0
-
-    def cost_per_vector(self) -> float | None:
-        """Mean wall time per fault vector of the successful calls so far (None: no data)."""
-        return self.ok_s / self.ok_vectors if self.ok_vectors else None
-
-    def ready_servers(self) -> list[_Server]:
-        """The servers of the pool discovered now."""
-        return [s for s in self.servers if s.ready()]
-
-    def available(self) -> bool:
-        return any(s.ready() for s in self.servers)
-
-    def __call__(self, K: Any) -> np.ndarray:
-        K = np.atleast_2d(np.asarray(K, dtype=np.float64))
-        n = K.shape[0]
-        self.calls += 1
-        t0 = time.perf_counter()
-        try:
-            Y, errors = self._call(K)
-        except Exception as exc:
-            self.failures += 1
-            self.run_failures += 1
-            self.last_error = str(exc)
-            self.node.get_logger().warning(f"{self.fidelity.upper()} model: {exc}")
-            raise
-        finally:
-            self.last_latency_s = time.perf_counter() - t0
-            self.total_s += self.last_latency_s
-        n_ok = int(np.sum(np.all(np.isfinite(Y), axis=1)))
-        self.vectors += n_ok
-        if errors and n_ok == n:
-            self.node.get_logger().warning(f"{self.fidelity.upper()} model: served by another "
-                                           f"server after: {'; '.join(errors)}")
-        if n_ok < n:
-            self.failures += 1
-            self.run_failures += 1
-            self.last_error = f"{n - n_ok} of {n} fault vectors failed: " + "; ".join(errors)
-            self.node.get_logger().warning(f"{self.fidelity.upper()} model: {self.last_error}")
-        else:
-            self.ok_s += self.last_latency_s
-            self.ok_vectors += n
-            self.last_error = ""
-        self.last_ok_t = time.monotonic()
-        return Y
-
-    def _wait_ready(self) -> list[_Server]:
-        deadline = time.monotonic() + self.discovery_s
-        ready = self.ready_servers()
-        while not ready and time.monotonic() < deadline and self.node.context.ok() \
-                and not self.closing:
-            with self._done:  # woken by nothing: a bounded poll of the graph
-                self._done.wait(0.05)
-            ready = self.ready_servers()
-        return ready
-
-    def _call(self, K: np.ndarray) -> tuple[np.ndarray, list[str]]:
-        """Evaluate ``K`` over the pool; ``(Y with NaN rows for failures, error texts)``."""
-        if self.closing or not self.node.context.ok():
-            raise ModelUnavailableError("node is shutting down")
-        n = K.shape[0]
-        ready = self._wait_ready()
-        if not ready:
-            raise ModelUnavailableError(f"service {self.service_name} absent (no server "
-                                        f"discovered within {self.discovery_s:g} s)")
-        Y = np.full((n, self.n_values), np.nan)
-        errors: list[str] = []
-        shares = [idx for idx in np.array_split(np.arange(n), min(n, len(ready))) if idx.size]
-        start = self._next % len(ready)
-        self._next += 1
-        healthy = ready[start:] + ready[:start]
-        while shares and healthy:
-            # one round: each pending share to a healthy server (round robin), concurrently
-            sent = [(idx, healthy[i % len(healthy)]) for i, idx in enumerate(shares)]
-            failed_servers: set[str] = set()
-            shares = []
-            for (idx, srv), reason in zip(sent, self._round(K, sent, Y), strict=True):
-                if reason:
-                    errors.append(f"{srv.name}: {reason}")
-                    failed_servers.add(srv.name)
-                    shares.append(idx)
-            healthy = [s for s in healthy if s.name not in failed_servers]
-        if shares and not np.any(np.isfinite(Y)):
-            raise ModelUnavailableError("; ".join(errors))
-        return Y, errors
-
-    def _round(self, K: np.ndarray, sent: list[tuple[np.ndarray, _Server]],
-               Y: np.ndarray) -> list[str]:
-        """Send each share to its server at once, gather; fill ``Y``; one reason per share."""
-        futures = []
-        for idx, srv in sent:
-            req = self._req_type()
-            req.k = as_array("d", K[idx].ravel())
-            req.map_id = self.map_id
-            srv.requests += 1
-            fut = srv.client.call_async(req)
-            fut.add_done_callback(self._notify)
-            timeout = self.timeout_base_s + self.timeout_per_k_s * idx.size
-            futures.append((fut, time.monotonic() + timeout, timeout))
-        reasons = [""] * len(sent)
-        pending = set(range(len(sent)))
-        while pending:
-            now = time.monotonic()
-            stopping = self.closing or not self.node.context.ok()
-            for i in sorted(pending):
-                fut, deadline, timeout = futures[i]
-                idx, srv = sent[i]
-                if fut.done():
-                    reasons[i] = self._take(fut.result(), idx, Y)
-                elif stopping or now >= deadline:
-                    srv.client.remove_pending_request(fut)
-                    fut.cancel()
-                    reasons[i] = ("node is shutting down" if stopping else
-                                  f"timed out after {timeout:.1f} s ({idx.size} fault vectors)")
-                else:
-                    continue
-                pending.discard(i)
-                if reasons[i]:
-                    srv.failures += 1
-                    srv.last_error = reasons[i]
-                else:
-                    srv.vectors += idx.size
-                    srv.last_error = ""
-            if pending:
-                with self._done:
-                    if not any(futures[i][0].done() for i in pending):
-                        self._done.wait(0.05)
-        return reasons
-
-    def _notify(self, _future: Any) -> None:
-        with self._done:
-            self._done.notify_all()
-
-    def _take(self, resp: Any, idx: np.ndarray, Y: np.ndarray) -> str:
-        """Store one response's rows in ``Y``; the reason it is unusable, or ``""``."""
-        if resp is None:
-            return "no response"
-        if not resp.success:
-            return f"refused: {resp.message}"
-        values = np.asarray(resp.values, dtype=np.float64)
-        if values.size != idx.size * self.n_values:
-            return f"returned {values.size} values, expected {idx.size} x {self.n_values}"
-        Y[idx] = values.reshape(idx.size, self.n_values)
-        return ""
-
-
 def _check_thresholds(value: Any) -> None:
     v = list(value)
-    if len(v) != 7 or not all(np.isfinite(x) and x >= 0 for x in v):
-        raise ValueError(f"needs 7 finite values >= 0, got {v}")
+    if len(v) != N_FAULTS or not all(np.isfinite(x) and x >= 0 for x in v):
+        raise ValueError(f"needs {N_FAULTS} finite values >= 0, got {v}")
 
 
 def _check_pool(value: Any) -> None:

@@ -22,7 +22,7 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
 
-from mfdi_ros.diagnosis import ModelUnavailableError, ServiceModel
+from mfdi_ros.model_client import ModelUnavailableError, ServiceModel
 from mfdi_ros.testing import Collector, wait_until
 from mfdi_ros.topics import DIAGNOSTICS, DIAGNOSTICS_QOS
 
