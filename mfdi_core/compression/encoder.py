@@ -360,6 +360,10 @@ class EncodingMap:
     @classmethod
     def from_dict(cls, doc: dict[str, Any], source: str = "encoding map") -> EncodingMap:
         """Rebuild a map from :meth:`to_dict` output, verifying format, checksum and map_id."""
+        if isinstance(doc, dict) and doc.get("format") == "mfdi-channel-map":
+            raise ValueError(f"{source}: a multi-channel map (format 'mfdi-channel-map'), not an "
+                             "I-only encoding map; read it with "
+                             "mfdi_core.compression.ChannelMap.load (or load_map, either kind)")
         if not isinstance(doc, dict) or doc.get("format") != MAP_FORMAT:
             raise ValueError(f"{source}: not an mfdi encoding map (format tag "
                              f"{doc.get('format') if isinstance(doc, dict) else None!r})")
