@@ -168,7 +168,7 @@ def test_save_load_round_trip_byte_for_byte_and_rebuild(tmp_path, jset, fmap):
     assert a.read_bytes() == b.read_bytes()
     assert m.map_id == fmap.map_id and m.value_sources == fmap.value_sources
     c = ChannelMap("fisher", 70, channels=list(reversed(CHANS))).fit(jset).save(tmp_path / "c")
-    assert c.read_bytes() == a.read_bytes()       # same settings -> same bytes (channel order canonical)
+    assert c.read_bytes() == a.read_bytes()       # same settings, same bytes (canonical order)
     assert isinstance(load_map(a), ChannelMap)
     doc = json.loads(a.read_text())
     assert doc["format"] == "mfdi-channel-map" and doc["format_version"] == 1
