@@ -99,6 +99,8 @@ class OptimizationResult:
     refined_value: float | None = None
     refine_evaluations: int = 0
     overhead: list[dict[str, float]] = field(default_factory=list)
+    posterior_x: np.ndarray | None = None
+    posterior_value: float | None = None
 
 
 class MFBO:
@@ -479,6 +481,7 @@ class MFBO:
                 acq = max(p[2] for p in picks if p[1] == lv)
                 self._evaluate(lv, us, "search", iteration, t_loop, acq)
         result = self._result(stop or "budget", iteration, overhead)
+        self._posterior_best(result, iteration + 1)
         if self.refine_evals > 0:
             self._refine(result)
         if self._executor is not None:
@@ -505,6 +508,26 @@ class MFBO:
             model_cost_s=self.model_cost_s, elapsed_s=time.perf_counter() - self._t0,
             converged=stop in ("target", "converged"), stop_reason=stop, budget=self.budget,
             spent=self.spent(), costs=costs, iterations=iteration, overhead=overhead)
+
+    def _posterior_best(self, result: OptimizationResult, iteration: int) -> None:
+        """Plug-in estimate: the observed top-level point of least posterior mean μ_L(x).
+
+        For noisy objectives the best *observation* is biased low (it is the luckiest draw);
+        the minimiser of the posterior mean over the sampled points is the rule Picheny, Wagner
+        & Ginsbourger (2013, "A benchmark of kriging-based infill criteria for noisy
+        optimization", SMO 48:607) recommend. Falls back to the best observation.
+        """
+        top = self.lev == self.L - 1
+        if int(np.sum(top)) < 2:
+            return
+        try:
+            model = self._fit(iteration)
+            mu, _ = model.predict(self.X[top], self.L - 1)
+        except (np.linalg.LinAlgError, ValueError):
+            return
+        i = int(np.argmin(mu))
+        result.posterior_x = self._to_obj(self.X[top][i])
+        result.posterior_value = float(mu[i])
 
     def _refine(self, result: OptimizationResult) -> None:
         """Bounded Nelder–Mead on the top level from the incumbent, ``refine_evals`` calls [A]."""

@@ -2,6 +2,8 @@
 
 * :class:`Diagnoser`, :class:`DiagnosisResult`, :func:`in_process_models` — the facade
   (``diagnoser.py``; seed paper §III.B, eq. 7).
+* ``identifiability.py`` — noise model, Jacobian of the expected signal, Fisher information,
+  Cramér–Rao bound; ``local_stage.py`` — the Gauss–Newton local stage with its covariance.
 * ``discrepancy.py`` — δ and the campaign metrics (paper eqs 7, 22–23).
 * ``campaign.py`` — numerical campaigns over scaled-LHS faults; ``commands.py`` — the
   ``identify`` and ``campaign`` sub-commands.
@@ -14,8 +16,9 @@ from mfdi_core.fdi.diagnoser import (
     InProcessModel,
     ModelMismatchError,
     fault_names,
+    in_process_local_stage,
     in_process_models,
 )
 
 __all__ = ["Diagnoser", "DiagnosisResult", "InProcessModel", "ModelMismatchError",
-           "fault_names", "in_process_models"]
+           "fault_names", "in_process_local_stage", "in_process_models"]

@@ -67,7 +67,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ic.add_argument("--k", required=True, help="fault vector (7 comma-separated values)")
     src = ic.add_mutually_exclusive_group()
     src.add_argument("--map", default=None, help="encoding map JSON (default: shipped map)")
-    src.add_argument("--full", action="store_true", help="the full monitored current instead")
+    src.add_argument("--full", action="store_true", help="the full 2 kHz signal instead")
+    ic.add_argument("--channels", default="current", metavar="C[,C]",
+                    help="with --full: channels kept (current, phase_a, phase_b, phase_c; "
+                    "default current)")
     ic.add_argument("--manoeuvres", type=int, default=1, metavar="M",
                     help="independent manoeuvres of one health state (sd / sqrt(M))")
     ic.add_argument("--sensor-noise", type=float, default=0.02, metavar="A",
@@ -119,7 +122,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
 def run_identifiability(args: argparse.Namespace) -> int:
     from mfdi_core.compression import EncodingMap, load_default_map
     from mfdi_core.ema.faults import parse_fault_vector
-    from mfdi_core.fdi.identifiability import NoiseModel, identifiability
+    from mfdi_core.fdi.identifiability import NoiseModel, full_observation, identifiability
 
     if args.manoeuvres < 1:
         raise ValueError(f"--manoeuvres must be >= 1, got {args.manoeuvres}")
@@ -127,8 +130,9 @@ def run_identifiability(args: argparse.Namespace) -> int:
         raise ValueError(f"--sensor-noise must be >= 0 A, got {args.sensor_noise}")
     if args.model_realisations < 0 or args.realisations < 1:
         raise ValueError("--model-realisations must be >= 0 and --realisations >= 1")
-    emap = None if args.full else (
-        load_default_map() if args.map is None else EncodingMap.load(args.map))
+    emap = full_observation(channels=[c.strip() for c in args.channels.split(",")]) \
+        if args.full else (load_default_map() if args.map is None
+                           else EncodingMap.load(args.map))
     noise = NoiseModel(sensor_sd=args.sensor_noise, model_realisations=args.model_realisations)
     res = identifiability(parse_fault_vector(args.k), emap, manoeuvres=args.manoeuvres,
                           noise=noise, step=args.step, realisations=args.realisations,
@@ -137,7 +141,7 @@ def run_identifiability(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(d, indent=2))
         return 0
-    what = "full signal" if emap is None else f"map {emap.map_id}"
+    what = (f"full signal {'+'.join(emap.channels)}" if args.full else f"map {emap.map_id}")
     print(f"Cramér–Rao bound at k = {np.round(res.k, 4).tolist()} ({what}, "
           f"{res.n_values} values, M = {res.manoeuvres})")
     for name, k, sd in zip(res.names, res.k, res.crlb_sd, strict=True):

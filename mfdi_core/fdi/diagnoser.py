@@ -15,6 +15,14 @@ number of values. One exception [A]: if the **first** call of a level already re
 the wrong length, the map and model do not belong together and :meth:`Diagnoser.diagnose`
 raises ``ValueError`` (nothing useful could come out of the run).
 
+The estimate [spec identifiability.md §5]: the global stage ends with the plug-in rule (the
+sampled point of least posterior mean, Picheny et al. 2013), not the luckiest observation; a
+:class:`~mfdi_core.fdi.local_stage.LocalStage`, when given, then fits the residual vector from
+that point and its short-circuit permutations with a χ² stop rule, and gives every fault a
+standard deviation and a 95 % interval (Laplace approximation) and the fit its adequacy (χ²/ν
+and p-value against the noise model). M references of one health state (rows of a 2-D
+reference) are fused by their mean, whose noise the local stage divides by M.
+
 Defaults [A] for the EMA problem: the simulator output chatters (hysteresis switching), so δ
 jumps by ~0.5 A for any change of k however small; the GP therefore estimates a nugget by MLE
 (``fit_noise=True``), which then acts as σ_ε in α2 and in the fantasies.
@@ -37,6 +45,10 @@ from mfdi_core.bayes.loop import (
 )
 from mfdi_core.ema.faults import FAULT_NAMES, N_FAULTS
 from mfdi_core.fdi.discrepancy import discrepancy
+from mfdi_core.fdi.local_stage import LocalFit, LocalStage
+
+#: Two-sided 95 % normal quantile for the reported intervals.
+Z95 = 1.959963984540054
 
 ModelFn = Callable[[np.ndarray], np.ndarray]
 
@@ -70,13 +82,21 @@ class DiagnosisResult:
     refined_discrepancy: float | None = None
     refine_evaluations: int = 0
     overhead: list[dict[str, float]] = field(default_factory=list)
+    global_k: np.ndarray | None = None
+    k_std: np.ndarray | None = None
+    k_low: np.ndarray | None = None
+    k_high: np.ndarray | None = None
+    adequacy: dict[str, Any] | None = None
+    local_evaluations: int = 0
+    local_stop: str | None = None
+    manoeuvres: int = 1
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON dictionary (arrays → lists, non-finite floats → None)."""
         d = asdict(self)
-        for key in ("k", "refined_k"):
+        for key in ("k", "refined_k", "global_k", "k_std", "k_low", "k_high"):
             v = getattr(self, key)
-            d[key] = None if v is None else [float(x) for x in v]
+            d[key] = None if v is None else [float(x) if np.isfinite(x) else None for x in v]
         d["names"] = list(self.names)
         d["costs"] = [None if not np.isfinite(c) else float(c) for c in self.costs]
         return d
@@ -134,6 +154,9 @@ class Diagnoser:
         HF-equivalent evaluations (λ_l measured as wall time per model call unless ``costs``).
     seed:
         Seeds the initial LHS designs and the acquisition search.
+    local_stage:
+        A :class:`~mfdi_core.fdi.local_stage.LocalStage` run after the global stage (None: the
+        paper's scheme alone, no uncertainty).
     options:
         Passed to :class:`~mfdi_core.bayes.loop.MFBO` (``n_init``, ``q``, ``target``,
         ``acq_tol``, ``refine_evals``, ``timeout_s``, ``max_wall_s``, ``max_iter``, ...).
@@ -141,7 +164,8 @@ class Diagnoser:
 
     def __init__(self, encoding_map: Any, models: Sequence[ModelFn], method: str = "nm-mfei",
                  budget: float = 60.0, seed: int = 0, costs: Sequence[float] | None = None,
-                 fit_noise: bool = True, **options: Any) -> None:
+                 fit_noise: bool = True, local_stage: LocalStage | None = None,
+                 **options: Any) -> None:
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
         try:
@@ -164,18 +188,19 @@ class Diagnoser:
         self.seed = int(seed)
         self.costs = costs
         self.fit_noise = bool(fit_noise)
+        self.local_stage = local_stage
         self.options = options
         self.names = fault_names()
 
-    def diagnose(self, reference_values: np.ndarray) -> DiagnosisResult:
-        """Run the inversion for one reference compressed signal ``ŷ(k*)`` of length len(x̂)."""
-        ref = np.asarray(reference_values, dtype=float).ravel()
-        if ref.size != self.n_values:
-            raise ValueError(f"reference has {ref.size} values, but the encoding map has "
-                             f"{self.n_values} informative samples")
-        if not np.all(np.isfinite(ref)):
-            raise ValueError("reference values contain NaN/inf")
-        objectives = [_Objective(m, ref, i) for i, m in enumerate(self.models)]
+    def diagnose(self, reference_values: np.ndarray,
+                 local_reference: np.ndarray | None = None) -> DiagnosisResult:
+        """Identify k from ``ŷ(k*)`` (length len(x̂)), or from M rows of one health state.
+
+        ``local_reference`` is the reference in the local stage's observation (default: the
+        map values, when the stage observes through the map); rows again mean M manoeuvres.
+        """
+        ref, m = _references(reference_values, self.n_values, "reference")
+        objectives = [_Objective(mdl, ref, i) for i, mdl in enumerate(self.models)]
         opt = MFBO(objectives, np.tile([[0.0, 1.0]], (N_FAULTS, 1)), method=self.method,
                    budget=self.budget, costs=self.costs, seed=self.seed,
                    fit_noise=self.fit_noise, **self.options)
@@ -184,8 +209,56 @@ class Diagnoser:
             res = opt.run()
         except ModelMismatchError as exc:
             raise ValueError(f"encoding map / model mismatch: {exc}") from None
-        return _to_diagnosis(res, self.names, getattr(self.encoding_map, "map_id", None),
-                             time.perf_counter() - t0)
+        out = _to_diagnosis(res, self.names, getattr(self.encoding_map, "map_id", None),
+                            time.perf_counter() - t0)
+        out.manoeuvres = m
+        out.global_k = None if res.x is None else np.asarray(res.x, float)
+        if self.local_stage is not None and res.x is not None:
+            self._local(out, res, ref if local_reference is None else local_reference, m)
+        out.elapsed_s = time.perf_counter() - t0
+        return out
+
+    def _local(self, out: DiagnosisResult, res: OptimizationResult, local_ref: np.ndarray,
+               m: int) -> None:
+        from dataclasses import replace
+
+        stage = self.local_stage
+        assert stage is not None
+        n_local = _map_length(stage.observation)
+        y, m_local = _references(local_ref, n_local, "local reference")
+        if m_local != m:
+            raise ValueError(f"{m} references but {m_local} local references")
+        stage = replace(stage, noise=replace(stage.noise, reference_manoeuvres=m))
+        cands = [np.asarray(x, float) for x in (res.posterior_x, res.x) if x is not None]
+        fit, fits, spent = stage.run(y, cands, seed=self.seed)
+        _apply_fit(out, fit, fits, spent)
+
+
+def _references(values: np.ndarray, n: int, what: str) -> tuple[np.ndarray, int]:
+    """The mean of M reference rows (or the one reference) and M; clear errors otherwise."""
+    arr = np.asarray(values, dtype=float)
+    if arr.ndim == 1:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[0] < 1 or arr.shape[1] != n:
+        raise ValueError(f"{what} has shape {np.shape(values)}, but the encoding map has "
+                         f"{n} informative samples (pass {n} values, or M rows of {n})")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} values contain NaN/inf")
+    return arr.mean(axis=0), int(arr.shape[0])
+
+
+def _apply_fit(out: DiagnosisResult, fit: LocalFit, fits: list[LocalFit], spent: int) -> None:
+    """Put the local stage's estimate, sd, 95 % interval and adequacy into the result."""
+    out.k = np.asarray(fit.k, float)
+    out.k_std = np.asarray(fit.k_std, float)
+    out.k_low = np.clip(out.k - Z95 * out.k_std, 0.0, 1.0)
+    out.k_high = np.clip(out.k + Z95 * out.k_std, 0.0, 1.0)
+    out.adequacy = {"chi2": fit.chi2, "dof": fit.dof, "chi2_ratio": fit.chi2_ratio,
+                    "p_value": fit.p_value, "fits": len(fits),
+                    "fit_chi2_ratios": [f.chi2_ratio for f in fits]}
+    out.local_evaluations = int(spent)
+    out.local_stop = fit.stop_reason
+    out.spent = float(out.spent) + float(spent)
 
 
 def _map_length(encoding_map: Any) -> int:
@@ -261,3 +334,18 @@ def in_process_models(encoding_map: Any, params: Any = None, manoeuvre: str | No
                              f"the encoding map's {key!r}")
     return [InProcessModel(encoding_map, "lf", params, man),
             InProcessModel(encoding_map, "hf", params, man)]
+
+
+def in_process_local_stage(observation: Any, params: Any = None, workers: int | None = None,
+                           sensor_sd: float | None = None, **settings: Any) -> LocalStage:
+    """A :class:`LocalStage` on :func:`mfdi_core.ema.simulate` (HF) through ``observation``.
+
+    ``observation`` is the encoding map (the local stage then compares the map's values) or a
+    :class:`~mfdi_core.fdi.identifiability.SignalObservation` (full I, or I plus phases).
+    ``sensor_sd`` defaults to the noise model's 0.02 A; ``settings`` go to :class:`LocalStage`.
+    """
+    from mfdi_core.fdi.identifiability import NoiseModel, ObservedModel
+
+    noise = NoiseModel() if sensor_sd is None else NoiseModel(sensor_sd=float(sensor_sd))
+    return LocalStage(model=ObservedModel(observation, "hf", params, workers=workers),
+                      observation=observation, noise=noise, **settings)

@@ -5,7 +5,8 @@ mean over switching realisations, ``spec/identifiability.md`` §1) and ε the su
 reference's own switching realisation, the sensor noise and, when the model prediction is an
 average of R HF runs, the model's residual switching noise. Per observed value [M, spec §1, §7]
 
-    σ² = σ_sw² (1 + 1/R) + σ_sensor²      (R = 0: a noise-free model, the 1/R term vanishes)
+    σ² = (σ_sw² + σ_sensor²) / M + σ_sw² / R   (R = 0: a noise-free model, the 1/R term
+                                                 vanishes; M fused references, their mean)
 
 with σ_sw ≈ 0.066 A for I and ≈ 0.073 A for a phase current at 2 kHz, nearly white. For that
 Gaussian model the Fisher information on the observed values is (Kay, *Fundamentals of
@@ -47,6 +48,8 @@ class NoiseModel:
     ``model_realisations`` R: the prediction is the mean of R HF runs (1 = a single run, as the
     paper's loop; 0 = a noise-free expected signal). ``reference_switching`` False describes a
     reference without its own switching realisation (the paper's same-realisation protocol).
+    ``reference_manoeuvres`` M: the reference is the mean of M independent manoeuvres of one
+    health state (the joint Gaussian likelihood of M references is that of their mean).
     """
 
     switching_sd: float = SWITCHING_SD["current"]
@@ -54,6 +57,7 @@ class NoiseModel:
     sensor_sd: float = SENSOR_SD
     model_realisations: int = 1
     reference_switching: bool = True
+    reference_manoeuvres: int = 1
 
     def value_sd(self, channels: Sequence[str] | int) -> np.ndarray:
         """σ of each observed value; ``channels`` names each value's channel (or a count of I)."""
@@ -61,14 +65,79 @@ class NoiseModel:
         sw = np.array([self.switching_sd if c == "current" else self.phase_switching_sd
                        for c in chans], dtype=float)
         r = int(self.model_realisations)
-        factor = (1.0 if self.reference_switching else 0.0) + (1.0 / r if r > 0 else 0.0)
-        return np.sqrt(sw ** 2 * factor + self.sensor_sd ** 2)
+        m = max(int(self.reference_manoeuvres), 1)
+        ref = (sw ** 2 if self.reference_switching else 0.0) + self.sensor_sd ** 2
+        return np.sqrt(ref / m + (sw ** 2 / r if r > 0 else 0.0))
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON description."""
         return {"switching_sd": self.switching_sd, "phase_switching_sd": self.phase_switching_sd,
                 "sensor_sd": self.sensor_sd, "model_realisations": self.model_realisations,
-                "reference_switching": self.reference_switching}
+                "reference_switching": self.reference_switching,
+                "reference_manoeuvres": self.reference_manoeuvres}
+
+
+#: Channels a full-signal observation can keep: the monitored current I and the phase currents.
+CHANNELS = ("current", "phase_a", "phase_b", "phase_c")
+
+
+@dataclass(frozen=True)
+class SignalObservation:
+    """The full (uncompressed) 2 kHz signal of some channels: I alone, or I plus phase currents.
+
+    Stands where an encoding map stands (``observe``, ``value_channels``, ``n_points``,
+    ``manoeuvre``), so the identifiability tools and the local stage treat both alike. The
+    phases sum to zero (floating neutral), so two of them carry what the three do
+    (``spec/identifiability.md`` §7); the default keeps I, phase A and phase B.
+    """
+
+    channels: tuple[str, ...] = ("current", "phase_a", "phase_b")
+    manoeuvre: str = "default"
+    n_samples: int = 1200
+    map_id: str = "full"
+
+    def __post_init__(self) -> None:
+        bad = [c for c in self.channels if c not in CHANNELS]
+        if bad or not self.channels:
+            raise ValueError(f"unknown channel(s) {bad or '(none)'}; choose from "
+                             f"{', '.join(CHANNELS)}")
+
+    @property
+    def n_points(self) -> int:
+        """Number of observed values (samples × channels)."""
+        return self.n_samples * len(self.channels)
+
+    @property
+    def value_channels(self) -> list[str]:
+        """Channel kind of every value (``current`` or ``phase``, as the noise model needs)."""
+        return [("current" if c == "current" else "phase")
+                for c in self.channels for _ in range(self.n_samples)]
+
+    def observe(self, result: Any) -> np.ndarray:
+        """The chosen channels of a simulation, concatenated (raises for LF without phases)."""
+        parts = []
+        for c in self.channels:
+            if c == "current":
+                parts.append(np.asarray(result.current, float))
+                continue
+            if result.phase_currents is None:
+                raise ValueError(f"channel {c} needs phase currents; the {result.fidelity} "
+                                 "model does not produce them")
+            parts.append(np.asarray(result.phase_currents[:, "abc".index(c[-1])], float))
+        if any(len(p) != self.n_samples for p in parts):
+            raise ValueError(f"signal has {len(parts[0])} samples, observation expects "
+                             f"{self.n_samples}")
+        return np.concatenate(parts)
+
+
+def full_observation(manoeuvre: str = "default", channels: Sequence[str] | None = None
+                     ) -> SignalObservation:
+    """:class:`SignalObservation` of a named manoeuvre (sample count from its definition)."""
+    from mfdi_core.ema import get_manoeuvre
+
+    man = get_manoeuvre(manoeuvre)
+    chans = tuple(channels) if channels is not None else SignalObservation.channels
+    return SignalObservation(channels=chans, manoeuvre=man.key, n_samples=man.n_samples)
 
 
 def value_channels(encoding_map: Any | None, n_full: int | None = None) -> list[str]:
@@ -96,6 +165,36 @@ def observe(result: Any, encoding_map: Any | None = None) -> np.ndarray:
         return np.asarray(custom(result), dtype=float)
     return np.asarray(encoding_map.transform(result.current, manoeuvre=result.manoeuvre),
                       dtype=float)
+
+
+class ObservedModel:
+    """``model(K (m, 7), realisations (m,)) -> (m, n)``: simulate each row, then observe it.
+
+    The model the local stage and the campaigns call: every row its own switching
+    realisation (:func:`mfdi_core.ema.simulate`), observed through a map or a
+    :class:`SignalObservation`. Picklable; ``workers`` as :func:`mfdi_core.ema.simulate_batch`.
+    """
+
+    def __init__(self, observation: Any, fidelity: str = "hf", params: Any = None,
+                 manoeuvre: str | None = None, workers: int | None = None) -> None:
+        self.observation = observation
+        self.fidelity = fidelity
+        self.params = params
+        self.manoeuvre = manoeuvre if manoeuvre is not None else \
+            observation.manoeuvre.split("@")[0]
+        self.workers = workers
+        self.runs = 0
+        self.model_s = 0.0
+
+    def __call__(self, K: np.ndarray, realisations: Sequence[int] | np.ndarray) -> np.ndarray:
+        from mfdi_core.ema import simulate_batch
+
+        K = np.clip(np.atleast_2d(np.asarray(K, float)), 0.0, 1.0)
+        runs = simulate_batch(K, self.fidelity, self.manoeuvre, params=self.params,
+                              workers=self.workers, realisations=np.asarray(realisations))
+        self.runs += len(runs)
+        self.model_s += float(sum(r.wall_time_s for r in runs))
+        return np.array([observe(r, self.observation) for r in runs])
 
 
 def _batch(K: np.ndarray, realisations: Sequence[int], encoding_map: Any | None,

@@ -1,0 +1,300 @@
+"""The local stage: bounded Gauss–Newton on the residual *vector*, with a covariance.
+
+The global stage (EGO / MFEI / NM-MFEI on δ) finds the basin; this stage finds the point. It
+works on the whitened residual of every observed value,
+
+    r(k) = Σ^{-1/2} (y − μ̂(k)),     μ̂(k) = mean of R HF runs at k (independent realisations),
+
+not on δ = ||y − s||, with the Jacobian J of the *expected* signal (central differences, each
+side a realisation average, :func:`mfdi_core.fdi.identifiability.jacobian`'s rule): a single HF
+run is μ plus a switching realisation that changes with any change of k
+(``spec/identifiability.md`` §1), so finite differences of single runs at small steps are noise.
+Each iteration solves the bounded, box-trust-region Gauss–Newton subproblem (Nocedal & Wright,
+*Numerical Optimization*, 2006, §10.3 and §4; bounds by ``scipy.optimize.lsq_linear``)
+
+    Δ = argmin_{c+Δ ∈ [0,1]^7, |Δ|∞ ≤ ρ} || Σ^{-1/2} (y − μ̂(c) − J Δ) ||²,
+
+accepts c + Δ when χ² = ||r||² falls (else ρ ← ρ/4), and stops when every component of the
+step is below ``tol`` times its standard deviation (the scale of the Cramér–Rao bound), or the
+budget is spent. The estimate is the linearised solution k̂ = c + Δ at the last centre. The
+Laplace approximation at k̂ gives its covariance (Kay 1993, eq. 3.30 at the MLE)
+
+    Cov(k̂) ≈ (Jᵀ Σ⁻¹ J)⁻¹ · max(1, χ²/ν),     ν = n − 7,
+
+(the Birge-ratio inflation keeps intervals honest when the models do not fully explain the
+data), and χ² against χ²_ν is the adequacy of the fit: χ²/ν ≫ 1 says the estimate is not where
+the data came from (another basin, or a model-form error).
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import optimize, stats
+
+from mfdi_core.ema.faults import N_FAULTS
+
+#: ``model(K (m, 7), realisations (m,)) -> (m, n)`` observed HF signals (NaN rows: failed runs).
+RealisationModel = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass
+class LocalFit:
+    """Outcome of :func:`local_fit`: k̂, its covariance and the adequacy of the fit."""
+
+    k: np.ndarray
+    cov: np.ndarray
+    k_std: np.ndarray
+    chi2: float
+    dof: int
+    p_value: float
+    evaluations: int
+    iterations: int
+    stop_reason: str
+    start: np.ndarray
+    path: list[list[float]] = field(default_factory=list)
+
+    @property
+    def chi2_ratio(self) -> float:
+        """χ²/ν: ≈ 1 when the noise model explains the residual."""
+        return self.chi2 / max(self.dof, 1)
+
+
+class Realisations:
+    """Hands out switching-realisation numbers no other run of this diagnosis used."""
+
+    def __init__(self, first: int) -> None:
+        self.next = int(first)
+
+    def take(self, n: int) -> np.ndarray:
+        """``n`` fresh realisation numbers."""
+        out = np.arange(self.next, self.next + int(n))
+        self.next += int(n)
+        return out
+
+
+def expected(model: RealisationModel, K: np.ndarray, R: int, reals: Realisations
+             ) -> np.ndarray:
+    """μ̂ of every row of K: the mean of R runs with fresh realisations, shape (m, n)."""
+    K = np.atleast_2d(np.asarray(K, float))
+    rows = np.repeat(K, R, axis=0)
+    S = np.asarray(model(rows, reals.take(len(rows))), float)
+    return S.reshape(len(K), R, -1).mean(axis=1)
+
+
+def central_jacobian(model: RealisationModel, c: np.ndarray, step: float, R: int,
+                     reals: Realisations) -> np.ndarray:
+    """J = ∂μ/∂k at c (n × 7): central differences of R-run means (one-sided at a bound)."""
+    lo = np.clip(c - step, 0.0, 1.0)
+    hi = np.clip(c + step, 0.0, 1.0)
+    plus = np.tile(c, (N_FAULTS, 1))
+    minus = plus.copy()
+    idx = np.arange(N_FAULTS)
+    plus[idx, idx] = hi
+    minus[idx, idx] = lo
+    mu = expected(model, np.vstack([plus, minus]), R, reals)
+    return ((mu[:N_FAULTS] - mu[N_FAULTS:]) / (hi - lo)[:, None]).T
+
+
+def laplace_covariance(J: np.ndarray, sd: np.ndarray, chi2: float, dof: int) -> np.ndarray:
+    """(Jᵀ Σ⁻¹ J)⁻¹ · max(1, χ²/ν) (module doc); pseudo-inverse for unreachable directions."""
+    W = J / sd[:, None]
+    F = W.T @ W
+    try:
+        cov = np.linalg.inv(F)
+    except np.linalg.LinAlgError:
+        cov = np.linalg.pinv(F)
+    return cov * max(1.0, chi2 / max(dof, 1))
+
+
+def _gn_step(J: np.ndarray, r: np.ndarray, sd: np.ndarray, c: np.ndarray, rho: float
+             ) -> np.ndarray:
+    W = J / sd[:, None]
+    lo = np.maximum(-c, -rho)
+    hi = np.minimum(1.0 - c, rho)
+    sol = optimize.lsq_linear(W, r, bounds=(lo, hi + 1e-15), method="bvls")
+    return np.asarray(sol.x, float)
+
+
+def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
+              start: np.ndarray, *, reals: Realisations, model_runs: int = 2,
+              jacobian_runs: int = 2, final_jacobian_runs: int = 4, step: float = 0.03,
+              radius: float = 0.15, max_iter: int = 8, max_evals: int = 400,
+              tol: float = 1.0) -> LocalFit:
+    """Bounded Gauss–Newton from ``start`` on the HF ``model`` (see module doc).
+
+    ``sd`` is the per-value noise of reference minus a ``model_runs``-run mean
+    (``NoiseModel(model_realisations=model_runs).value_sd``). ``max_iter = 0`` only measures
+    the covariance and adequacy at ``start``. Runs per iteration: 14·``jacobian_runs`` for J
+    plus ``model_runs`` per tried centre; the final covariance uses ``final_jacobian_runs``.
+    """
+    y = np.asarray(reference, float).ravel()
+    sd = np.broadcast_to(np.asarray(sd, float), y.shape)
+    c = np.clip(np.asarray(start, float), 0.0, 1.0)
+    evals = 0
+
+    def mean_at(k: np.ndarray) -> np.ndarray:
+        nonlocal evals
+        evals += model_runs
+        return expected(model, k[None], model_runs, reals)[0]
+
+    def jac_at(k: np.ndarray, R: int) -> np.ndarray:
+        nonlocal evals
+        evals += 2 * N_FAULTS * R
+        return central_jacobian(model, k, step, R, reals)
+
+    mu = mean_at(c)
+    chi2 = float(np.sum(((y - mu) / sd) ** 2)) if np.all(np.isfinite(mu)) else np.inf
+    rho = float(radius)
+    path = [c.tolist()]
+    stop = "max_iter" if max_iter > 0 else "covariance_only"
+    J = None
+    it = 0
+    while it < max_iter:
+        if evals + 2 * N_FAULTS * jacobian_runs + model_runs > max_evals:
+            stop = "budget"
+            break
+        J = jac_at(c, jacobian_runs)
+        if not np.all(np.isfinite(J)):
+            stop = "failed_runs"
+            break
+        it += 1
+        cov = laplace_covariance(J, sd, chi2, y.size - N_FAULTS)
+        k_sd = np.sqrt(np.maximum(np.diag(cov), 1e-12))
+        accepted = False
+        while not accepted:
+            delta = _gn_step(J, (y - mu) / sd, sd, c, rho)
+            if np.all(np.abs(delta) <= tol * k_sd):
+                stop = "converged"
+                break
+            trial = np.clip(c + delta, 0.0, 1.0)
+            mu_t = mean_at(trial)
+            chi2_t = float(np.sum(((y - mu_t) / sd) ** 2)) if np.all(np.isfinite(mu_t)) \
+                else np.inf
+            if chi2_t < chi2:
+                accepted = True
+                grow = np.max(np.abs(delta)) >= 0.99 * rho
+                c, mu, chi2 = trial, mu_t, chi2_t
+                path.append(c.tolist())
+                rho = min(2.0 * rho, 0.5) if grow else rho
+            else:
+                rho /= 4.0
+                if rho < 0.5 * float(np.min(k_sd)) or evals + model_runs > max_evals:
+                    stop = "no_descent"
+                    break
+        if not accepted:
+            break
+    # covariance and the linearised estimate at the final centre, with a better J
+    Jf = jac_at(c, final_jacobian_runs) if final_jacobian_runs > 0 else J
+    if Jf is None or not np.all(np.isfinite(Jf)) or not np.all(np.isfinite(mu)):
+        nan = np.full(N_FAULTS, np.nan)
+        return LocalFit(k=c, cov=np.full((N_FAULTS, N_FAULTS), np.nan), k_std=nan,
+                        chi2=float("nan"), dof=y.size - N_FAULTS, p_value=float("nan"),
+                        evaluations=evals, iterations=it, stop_reason="failed_runs",
+                        start=np.asarray(start, float), path=path)
+    dof = y.size - N_FAULTS
+    cov0 = laplace_covariance(Jf, sd, chi2, dof)
+    rho_f = max(4.0 * float(np.max(np.sqrt(np.maximum(np.diag(cov0), 0.0)))), 1e-4)
+    delta = _gn_step(Jf, (y - mu) / sd, sd, c, rho_f)
+    k_hat = np.clip(c + delta, 0.0, 1.0)
+    chi2_hat = float(np.sum(((y - mu - Jf @ delta) / sd) ** 2))
+    cov = laplace_covariance(Jf, sd, chi2_hat, dof)
+    return LocalFit(k=k_hat, cov=cov, k_std=np.sqrt(np.maximum(np.diag(cov), 0.0)),
+                    chi2=chi2_hat, dof=dof, p_value=float(stats.chi2.sf(chi2_hat, dof)),
+                    evaluations=evals, iterations=it, stop_reason=stop,
+                    start=np.asarray(start, float), path=path)
+
+
+def permuted_starts(k: np.ndarray) -> list[np.ndarray]:
+    """k and the other orderings of its short-circuit triple (k3, k4, k5): 6 starts.
+
+    I is nearly symmetric in the three phases, so the global stage often lands in the basin of
+    another phase's short circuit (``spec/identifiability.md`` §5, §7); the permutations are
+    the candidate basins. Duplicates (equal components) are dropped.
+    """
+    from itertools import permutations
+
+    out: list[np.ndarray] = []
+    for perm in permutations((2, 3, 4)):
+        p = np.array(k, float)
+        p[[2, 3, 4]] = np.asarray(k, float)[list(perm)]
+        if not any(np.allclose(p, q) for q in out):
+            out.append(p)
+    return out
+
+
+@dataclass
+class LocalStage:
+    """The local stage of a diagnosis: screened starts, Gauss–Newton fits, a χ² stop rule.
+
+    ``model`` is an HF :data:`RealisationModel` on the ``observation`` the stage compares (a
+    map, or a :class:`~mfdi_core.fdi.identifiability.SignalObservation`); ``noise`` the
+    :class:`~mfdi_core.fdi.identifiability.NoiseModel` of the reference (its
+    ``model_realisations`` is set to ``model_runs``). Every start (the global estimate, its
+    short-circuit permutations, further candidates) is screened by χ² of one ``model_runs``
+    mean; fits run from the best screened start on, and the stage stops at the first fit whose
+    χ²/ν is at most ``accept_ratio`` (the noise level, with a margin [A] for a noise model
+    known to a few percent), after ``max_fits`` fits, or when ``max_evals`` HF runs are spent;
+    the answer is the fit of least χ². A candidate whose residual the test rejects is not the
+    answer (spec §5: search on or restart).
+    """
+
+    model: RealisationModel
+    observation: object
+    noise: object
+    model_runs: int = 2
+    jacobian_runs: int = 3
+    final_jacobian_runs: int = 6
+    step: float = 0.05
+    max_iter: int = 8
+    max_fits: int = 3
+    max_evals: int = 600
+    accept_ratio: float = 1.3
+    first_realisation: int = 1_000
+
+    def sd(self) -> np.ndarray:
+        """Per-value noise sd of reference minus a ``model_runs`` mean."""
+        from dataclasses import replace
+
+        from mfdi_core.fdi.identifiability import value_channels
+
+        noise = replace(self.noise, model_realisations=self.model_runs)
+        return noise.value_sd(value_channels(self.observation))
+
+    def run(self, reference: np.ndarray, candidates: list[np.ndarray], seed: int = 0
+            ) -> tuple[LocalFit, list[LocalFit], int]:
+        """Fits from the candidates (each expanded by :func:`permuted_starts`).
+
+        Returns (best fit, every fit, HF runs spent).
+        """
+        y = np.asarray(reference, float).ravel()
+        sd = self.sd()
+        reals = Realisations(self.first_realisation + 1_000_000 * int(seed))
+        starts: list[np.ndarray] = []
+        for c in candidates:
+            for p in permuted_starts(np.clip(c, 0.0, 1.0)):
+                if not any(np.allclose(p, q) for q in starts):
+                    starts.append(p)
+        mu = expected(self.model, np.array(starts), self.model_runs, reals)
+        spent = len(starts) * self.model_runs
+        chi2 = np.sum(((y - mu) / sd) ** 2, axis=1)
+        chi2 = np.where(np.isfinite(chi2), chi2, np.inf)
+        fits: list[LocalFit] = []
+        for i in np.argsort(chi2)[: self.max_fits]:
+            left = self.max_evals - spent
+            if left < 2 * N_FAULTS * self.final_jacobian_runs + self.model_runs:
+                break
+            fit = local_fit(self.model, y, sd, starts[i], reals=reals,
+                            model_runs=self.model_runs, jacobian_runs=self.jacobian_runs,
+                            final_jacobian_runs=self.final_jacobian_runs, step=self.step,
+                            max_iter=self.max_iter, max_evals=left)
+            spent += fit.evaluations
+            fits.append(fit)
+            if np.isfinite(fit.chi2) and fit.chi2_ratio <= self.accept_ratio:
+                break
+        if not fits:
+            raise ValueError("local stage: no budget for a single fit "
+                             f"(max_evals={self.max_evals})")
+        best = min(fits, key=lambda f: f.chi2 if np.isfinite(f.chi2) else np.inf)
+        return best, fits, spent
