@@ -39,6 +39,7 @@ from rosbags.interfaces import (
 from mfdi_core import interfaces
 from mfdi_core.bags import bagfile
 from mfdi_ros.arguments import add_record_arguments
+from mfdi_ros.node_common import stop_requested
 from mfdi_ros.topics import message_class, qos_profile
 
 NODE_NAME = "mfdi_bag_record"
@@ -180,6 +181,9 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
                 executor.spin_once(timeout_sec=0.05)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
+        except Exception:
+            if not stop_requested():  # else: the context went away under the executor
+                raise
     except bagfile.BagError as exc:
         print(f"mfdi bag record: error: {exc}", file=sys.stderr, flush=True)
         code = 2

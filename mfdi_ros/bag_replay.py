@@ -34,6 +34,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from mfdi_core import interfaces
 from mfdi_core.bags import bagfile
 from mfdi_ros.arguments import add_replay_arguments
+from mfdi_ros.node_common import stop_requested
 from mfdi_ros.topics import message_class, qos_profile
 
 NODE_NAME = "mfdi_bag_replay"
@@ -237,6 +238,9 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
     except bagfile.BagError as exc:
         print(f"mfdi bag replay: error: {exc}", file=sys.stderr, flush=True)
         code = 2
+    except Exception:
+        if not stop_requested():  # else: the context went away under a publish or a wait
+            raise
     finally:
         if node is not None:
             node.close()

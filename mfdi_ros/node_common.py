@@ -8,6 +8,13 @@
   :func:`mfdi_core.bags.stream.chunk_from_message`).
 * :func:`run_node` is the ``main()`` of every node: exit code 0 on SIGINT and SIGTERM, 1 with a
   one-line reason when the node cannot start (e.g. an invalid parameter).
+
+The stop order: rclpy's signal handler shuts the context down on SIGINT/SIGTERM from its own
+thread, while the executor may be building its next wait set on the main thread. That wait set
+then fails (``RCLError: failed to initialize wait set: the given context is not valid``), and a
+timer or publisher may fail likewise. Such errors are part of the stop, not a failure:
+:func:`stop_requested` tells them apart, and :func:`run_node` exits 0 without a ``[FATAL]``
+line. Then the executor is shut down, the node closed and destroyed, and the context last.
 """
 from __future__ import annotations
 
@@ -133,30 +140,80 @@ def chunk_to_msg(chunk: Chunk, msg_type: type | None = None) -> Any:
     return msg
 
 
+def stop_requested(context: Any = None) -> bool:
+    """True once the context is shut down (SIGINT/SIGTERM, or ``rclpy.shutdown``).
+
+    An exception raised by the executor, a timer or a publisher at that point comes from the
+    stop itself (the context went away under it), not from a fault of the node.
+    """
+    return not rclpy.ok(context=context)
+
+
+def _cleanup(executor: Any, node: Node | None) -> str:
+    """Executor first, then the node (``close()`` if it has one, destroy), then the context.
+
+    Returns the first error text, ``""`` when everything went (errors after a stop request
+    are part of the stop and are not returned).
+    """
+    error = ""
+    steps: list[Callable[[], Any]] = []
+    if executor is not None:
+        steps.append(lambda: executor.shutdown(timeout_sec=1.0))
+    if node is not None:
+        close = getattr(node, "close", None)
+        if close is not None:
+            steps.append(close)
+        steps.append(node.destroy_node)
+    for step in steps:
+        stopping = stop_requested()
+        try:
+            step()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except Exception as exc:
+            if not (stopping or stop_requested()) and not error:
+                error = f"{type(exc).__name__}: {exc}"
+    rclpy.try_shutdown()
+    return error
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
              executor_factory: Callable[[], Any] = SingleThreadedExecutor) -> int:
-    """Create the node, spin it until SIGINT/SIGTERM, clean up; return the exit code."""
+    """Create the node, spin it until SIGINT/SIGTERM, clean up; return the exit code.
+
+    0 after SIGINT/SIGTERM (also when the executor, a callback or the clean-up raises because
+    the context was shut down under it: see the module notes); 1 with one ``[FATAL]`` line when
+    the node cannot start or fails while running.
+    """
     rclpy.init(args=args)
     node = None
     executor = None
     code = 0
     try:
-        node = factory()
-        executor = executor_factory()
-        executor.add_node(node)
-        executor.spin()
+        try:
+            node = factory()
+            executor = executor_factory()
+            executor.add_node(node)
+        except Exception as exc:
+            if not stop_requested():  # start-up failure: say why, exit non-zero
+                print(f"[FATAL] {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+                code = 1
+        else:
+            try:
+                executor.spin()
+            except Exception as exc:
+                if not stop_requested():  # a failure while running, not the stop race
+                    print(f"[FATAL] {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+                    code = 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception as exc:  # start-up failure: say why, exit non-zero
-        print(f"[FATAL] {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
-        code = 1
     finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            close = getattr(node, "close", None)
-            if close is not None:
-                close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            error = _cleanup(executor, node)
+        except KeyboardInterrupt:  # a second signal during the clean-up: stop right away
+            error = ""
+            rclpy.try_shutdown()
+    if error and code == 0:
+        print(f"[FATAL] clean-up failed: {error}", file=sys.stderr, flush=True)
+        code = 1
     return code

@@ -1,0 +1,141 @@
+"""A clean stop is clean: every node exits 0 on SIGINT/SIGTERM and logs no ``FATAL``.
+
+``make demo`` once ended with ``[mfdi_compression] [FATAL] RCLError: failed to initialize wait
+set: the given context is not valid`` and exit code 1: rclpy's signal handler shuts the
+context down from its own thread while the executor builds its next wait set. The first test
+provokes exactly that error on purpose (an executor that shuts the context down and then spins
+once); the others stop real node processes, in a graph and one by one, several times over.
+"""
+from __future__ import annotations
+
+import random
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from mfdi_ros import launcher
+
+#: The nodes stopped in the graph test: single- and multi-threaded executors, timers, a map.
+GRAPH = """\
+params_file: ''
+nodes:
+  - {name: mfdi_model_lf, executable: model_server, parameters: {fidelity: lf}}
+  - {name: mfdi_diagnosis, executable: diagnosis}
+  - {name: mfdi_compression, executable: compression}
+  - {name: mfdi_fault_monitor, executable: fault_monitor}
+"""
+ROUNDS = 3
+
+_RACE = textwrap.dedent("""
+    import sys
+    import rclpy
+    from rclpy.executors import {executor}
+    from rclpy.node import Node
+    from mfdi_ros.node_common import run_node
+
+    class Racing({executor}):
+        def spin(self):
+            # what the signal-handler thread does between the executor's ok() check and its
+            # next wait set: the wait set then fails with "the given context is not valid"
+            rclpy.shutdown(context=self.context)
+            self.spin_once()
+
+    def node():
+        n = Node("racer")
+        n.create_timer(0.01, lambda: None)
+        return n
+
+    sys.exit(run_node(node, [], executor_factory=Racing))
+""")
+
+
+def _ended_badly(code: int | None, text: str) -> bool:
+    return code != 0 or "FATAL" in text or "Traceback" in text
+
+
+@pytest.mark.parametrize("executor", ["SingleThreadedExecutor", "MultiThreadedExecutor"])
+def test_context_shut_down_under_the_executor_is_a_clean_stop(executor, ros_env):
+    proc = subprocess.run([sys.executable, "-c", _RACE.format(executor=executor)], env=ros_env,
+                          capture_output=True, text=True, timeout=60)
+    text = proc.stdout + proc.stderr
+    assert proc.returncode == 0, text
+    assert "FATAL" not in text and "Traceback" not in text, text
+
+
+def test_a_real_failure_while_running_is_still_fatal(ros_env):
+    script = textwrap.dedent("""
+        import sys
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from mfdi_ros.node_common import run_node
+
+        class Broken(SingleThreadedExecutor):
+            def spin(self):
+                raise RuntimeError("boom")
+
+        sys.exit(run_node(lambda: Node("broken"), [], executor_factory=Broken))
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], env=ros_env, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 1
+    assert "[FATAL] RuntimeError: boom" in proc.stderr
+
+
+def _up(la: launcher.Launcher, names: set[str], timeout: float = 90.0) -> None:
+    """Wait until every node in ``names`` logged its start-up line."""
+    seen: set[str] = set()
+    la.on_line.append(lambda n, s: seen.add(n) if ("ready" in s or "serving" in s) else None)
+    deadline = time.monotonic() + timeout
+    while not names <= seen:
+        if time.monotonic() > deadline or la.alive() != list(la.procs):
+            pytest.fail(f"graph did not come up: {sorted(seen)} of {sorted(names)}; "
+                        + "; ".join(f"{n}: {list(p.lines)[-3:]}" for n, p in la.procs.items()))
+        time.sleep(0.1)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_graph_stops_cleanly_every_time(tmp_path, ros_env, sig):
+    path = tmp_path / "g.yaml"
+    path.write_text(GRAPH)
+    graph = launcher.load_graph(path)
+    rng = random.Random(0)
+    for rnd in range(ROUNDS):
+        la = launcher.Launcher(graph, env=ros_env, output=None)
+        la.start()
+        try:
+            _up(la, {n.name for n in graph.nodes})
+            time.sleep(rng.uniform(0.0, 1.5))  # stop at a different point of the timers
+            for p in la.procs.values():  # all at once, as the launcher's stop() does
+                p.popen.send_signal(sig)
+        finally:
+            codes = la.stop(timeout_s=15)
+        for name, p in la.procs.items():
+            text = "\n".join(p.lines)
+            assert not _ended_badly(codes[name], text), (
+                f"round {rnd}, {signal.Signals(sig).name}: {name} exited {codes[name]}:\n{text}")
+
+
+def test_bag_record_stops_cleanly_on_sigint(tmp_path, ros_env):
+    for rnd in range(ROUNDS):
+        out = tmp_path / f"bag{rnd}"
+        proc = subprocess.Popen([sys.executable, "-m", "mfdi_ros.bag_record", str(out)],
+                                env=ros_env,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            lines = []
+            while not any("recording to" in x for x in lines) and proc.poll() is None:
+                lines.append(proc.stdout.readline())
+            time.sleep(0.2 + 0.3 * rnd)
+            proc.send_signal(signal.SIGINT)
+            rest, _ = proc.communicate(timeout=20)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        text = "".join(lines) + rest
+        # nothing was published: exit 2 ("nothing recorded"), but no traceback or FATAL
+        assert proc.returncode == 2 and "nothing recorded" in text, text
+        assert "FATAL" not in text and "Traceback" not in text, text
