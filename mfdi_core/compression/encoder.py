@@ -57,6 +57,7 @@ import scipy
 
 from mfdi_core import __version__
 from mfdi_core.compression.baselines import gappy_reconstruct, qdeim_indices, uniform_indices
+from mfdi_core.compression.channels import manoeuvre_key
 from mfdi_core.compression.database import FaultDatabase
 from mfdi_core.compression.dmd import DEFAULT_ENERGY, energy_rank, modal_basis, thin_svd
 from mfdi_core.compression.som import batch_som, grid_shape, select_per_neuron
@@ -315,16 +316,7 @@ class EncodingMap:
 
     def _check_manoeuvre(self, manoeuvre: Any) -> None:
         mine = self.manoeuvre
-        key = getattr(manoeuvre, "key", manoeuvre)
-        if not isinstance(key, str):
-            raise ValueError(f"manoeuvre must be a key string or a Manoeuvre, got {manoeuvre!r}")
-        if "@" not in key:
-            try:
-                from mfdi_core.ema.manoeuvre import get_manoeuvre
-
-                key = get_manoeuvre(key).key
-            except Exception:  # unknown name: compare as given
-                pass
+        key = manoeuvre_key(manoeuvre)
         if key != mine:
             raise ValueError(f"signal is from manoeuvre {key!r}, but encoding map {self._map_id} "
                              f"was built for {mine!r}")
