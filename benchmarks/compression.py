@@ -27,8 +27,10 @@ fisher map of every smaller N; ``fisher_scan`` lists the median ratios against N
 of the same channels for friction and the three short circuits (median over held-out faults).
 
 Caveat: J is estimated from a few realisations, and its noise adds spurious information
-(≈ n σ_J²/σ² on the diagonal of F over n values), more for the 3600-value full signal than for
-a map: ratios are, if anything, pessimistic for the maps.
+(≈ n σ_J²/σ² on the diagonal of F over n values). Measured: with ``--test-realisations 6``
+instead of 3 the full-signal bounds grow by 5–25 % (friction 0.00145 → 0.00154 for I), while
+the ratios move by about ±10 % and the fisher smallest N from 380 to 400 (I) and 990 to 1090
+(I+A+B): the absolute bounds are optimistic, the ratios are stable to that level.
 
 Resumable: Jacobians and databases are cached in ``--cache`` (default
 ``runs/benchmark_compression``), the JSON (``--out``, default
