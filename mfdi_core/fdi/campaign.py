@@ -29,48 +29,167 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mfdi_core.ema.faults import FAULT_NAMES
 from mfdi_core.fdi.discrepancy import relative_error
 from mfdi_core.parallel import default_workers, map_ordered, resolve_scheduler
 from mfdi_core.sampling import scaled_lhs
 
 RUNS_FILE = "runs.jsonl"
 CONFIG_FILE = "campaign.json"
+CRLB_FILE = "crlb.jsonl"
+#: The peer estimator's method name (``references.least_squares_peer``).
+PEER = "least-squares"
+#: e(k_i) only where k_i* exceeds this (below it the ratio measures nothing, spec §4).
+E_K_FLOOR = 0.02
+#: Two-sided 95 % normal quantile.
+Z95 = 1.959963984540054
+
+
+def parse_method(method: str) -> tuple[str, bool]:
+    """``"ego"`` / ``"nm-mfei+local"`` / ``"least-squares"`` → (global method, local stage?)."""
+    from mfdi_core.bayes.loop import METHODS
+
+    if method == PEER:
+        return PEER, False
+    base, _, suffix = method.partition("+")
+    if base not in METHODS or suffix not in ("", "local"):
+        raise ValueError(f"unknown method {method!r}; choose from "
+                         f"{', '.join(list(METHODS) + [m + '+local' for m in METHODS])}, {PEER}")
+    return base, suffix == "local"
+
+
+def _observations(item: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
+    from mfdi_core.compression import EncodingMap, load_default_map
+    from mfdi_core.fdi.identifiability import full_observation
+
+    emap = load_default_map() if item["map_path"] is None else EncodingMap.load(item["map_path"])
+    man = emap.manoeuvre.split("@")[0]
+    return emap, {"map": emap, "full": full_observation(man),
+                  "current": full_observation(man, ("current",))}
+
+
+def _crlb(item: dict[str, Any], signal: str, observation: Any, noise: Any) -> list[float]:
+    """CRLB of the fault for one signal kind, cached in ``crlb.jsonl`` of the campaign."""
+    from mfdi_core.fdi.references import crlb_for
+
+    path = Path(item["runs_path"]).parent / CRLB_FILE if item.get("runs_path") else None
+    key = f"{signal}/R{noise.model_realisations}"
+    if path is not None and path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if rec.get("fault") == item["fault"] and rec.get("signal") == key:
+                return [_num(x) for x in rec["crlb_sd"]]
+    sd = crlb_for(np.asarray(item["k_true"]), observation, noise).tolist()
+    if path is not None:
+        _append_line(str(path), {"fault": item["fault"], "signal": key, "crlb_sd": sd}, False)
+    return sd
 
 
 def _run_one(item: dict[str, Any]) -> dict[str, Any]:
-    from mfdi_core.compression import EncodingMap, load_default_map
-    from mfdi_core.fdi import Diagnoser, in_process_models
+    from mfdi_core.fdi import Diagnoser, in_process_local_stage, in_process_models
+    from mfdi_core.fdi.identifiability import NoiseModel
+    from mfdi_core.fdi.references import least_squares_peer, make_reference
 
-    emap = load_default_map() if item["map_path"] is None else EncodingMap.load(item["map_path"])
-    models = in_process_models(emap)
+    emap, obs = _observations(item)
     k_true = np.asarray(item["k_true"], float)
-    reference = models[-1](k_true[None])[0]
-    diag = Diagnoser(emap, models, method=item["method"], budget=item["budget"],
-                     seed=item["run_seed"], **item["options"])
-    res = diag.diagnose(reference)
-    trace = []
-    best = np.inf
-    for h in res.history:
-        if h["ok"] and h["fidelity"] == len(models) - 1 and h["delta"] < best:
-            best = h["delta"]
-            trace.append([h["elapsed_s"], h["spent"], best]
-                         + relative_error(k_true, h["k"]).tolist())
-    e = None if res.k is None else relative_error(k_true, res.k).tolist()
-    return {"fault": item["fault"], "method": item["method"], "k_true": k_true.tolist(),
-            "k_est": None if res.k is None else res.k.tolist(), "e_k": e,
-            "delta": res.discrepancy, "wall_s": res.elapsed_s, "model_s": res.model_cost_s,
-            "evaluations": res.evaluations, "failed": res.failed_evaluations,
-            "spent": res.spent, "stop_reason": res.stop_reason, "iterations": res.iterations,
-            "costs": res.to_dict()["costs"], "trace": trace, "names": list(res.names),
-            "refined_delta": res.refined_discrepancy,
-            "refined_e_k": None if res.refined_k is None
-            else relative_error(k_true, res.refined_k).tolist()}
+    ref = make_reference(k_true, obs, item.get("reference", "same"),
+                         item.get("sensor_noise", 0.0), item["fault"],
+                         manoeuvre=emap.manoeuvre.split("@")[0])
+    base, local = parse_method(item["method"])
+    local_obs = item.get("local_observation", "full")
+    sensor = ref.sensor_sd
+    indep = ref.kind == "independent"
+    rec: dict[str, Any] = {"fault": item["fault"], "method": item["method"],
+                           "k_true": k_true.tolist(), "reference": ref.kind}
+    if base == PEER:
+        noise = NoiseModel(sensor_sd=sensor, model_realisations=1, reference_switching=indep)
+        from mfdi_core.fdi.identifiability import value_channels
+
+        sd = noise.value_sd(value_channels(obs[local_obs]))
+        t0 = time.perf_counter()
+        peer = least_squares_peer(ref.values[local_obs], obs[local_obs], sd,
+                                  hf_budget=int(item["budget"] + item.get("local_budget", 0)),
+                                  lf_reference=ref.values["current"])
+        k_est, k_std, wall = peer.k, peer.k_std, time.perf_counter() - t0
+        signal, crlb_noise = local_obs, noise
+        rec.update(delta=None, wall_s=wall, model_s=None, evaluations=[peer.lf_runs,
+                   peer.hf_runs], failed=[0, 0], spent=float(peer.hf_runs),
+                   stop_reason="budget", iterations=0, costs=None, trace=[],
+                   adequacy={"chi2_ratio": peer.chi2_ratio})
+        names = list(FAULT_NAMES)
+    else:
+        models = in_process_models(emap)
+        stage = None
+        if local:
+            stage = in_process_local_stage(obs[local_obs], workers=1, sensor_sd=sensor,
+                                           max_evals=int(item.get("local_budget", 600)))
+            stage.noise = replace(stage.noise, reference_switching=indep)
+        diag = Diagnoser(emap, models, method=base, budget=item["budget"],
+                         seed=item["run_seed"], local_stage=stage, **item["options"])
+        res = diag.diagnose(ref.values["map"], ref.values[local_obs] if local else None)
+        trace = []
+        best = np.inf
+        for h in res.history:
+            if h["ok"] and h["fidelity"] == len(models) - 1 and h["delta"] < best:
+                best = h["delta"]
+                trace.append([h["elapsed_s"], h["spent"], best]
+                             + relative_error(k_true, h["k"]).tolist())
+        k_est, k_std = res.k, res.k_std
+        if local:
+            signal = local_obs
+            crlb_noise = NoiseModel(sensor_sd=sensor, model_realisations=stage.model_runs,
+                                    reference_switching=indep)
+        else:
+            signal = "map"
+            crlb_noise = NoiseModel(sensor_sd=sensor, model_realisations=1,
+                                    reference_switching=indep)
+        names = list(res.names)
+        rec.update(delta=res.discrepancy, wall_s=res.elapsed_s, model_s=res.model_cost_s,
+                   evaluations=res.evaluations, failed=res.failed_evaluations, spent=res.spent,
+                   stop_reason=res.stop_reason, iterations=res.iterations,
+                   costs=res.to_dict()["costs"], trace=trace,
+                   global_k=None if res.global_k is None else res.global_k.tolist(),
+                   local_evaluations=res.local_evaluations, local_stop=res.local_stop,
+                   adequacy=res.adequacy, refined_delta=res.refined_discrepancy,
+                   refined_e_k=None if res.refined_k is None
+                   else relative_error(k_true, res.refined_k).tolist())
+    crlb = np.asarray(_crlb(item, signal, obs[signal], crlb_noise), float) if indep else None
+    rec.update(names=names, k_est=None if k_est is None else np.asarray(k_est).tolist(),
+               **error_metrics(k_true, k_est, k_std, crlb))
+    rec["signal"] = signal
+    return rec
+
+
+def error_metrics(k_true: np.ndarray, k_est: np.ndarray | None, k_std: np.ndarray | None,
+                  crlb: np.ndarray | None) -> dict[str, Any]:
+    """|error|, e(k_i) (only where k_i* > ``E_K_FLOOR``), |error|/CRLB, 95 % coverage."""
+    if k_est is None:
+        return {"abs_error": None, "e_k": None, "error_over_crlb": None, "covered": None,
+                "k_std": None, "crlb_sd": None}
+    err = np.abs(np.asarray(k_est, float) - k_true)
+    e = relative_error(k_true, k_est)
+    e = np.where(k_true > E_K_FLOOR, e, np.nan)
+    out: dict[str, Any] = {"abs_error": err.tolist(), "e_k": e.tolist(),
+                           "crlb_sd": None if crlb is None else crlb.tolist(),
+                           "error_over_crlb": None if crlb is None else (err / crlb).tolist(),
+                           "k_std": None, "covered": None}
+    if k_std is not None and np.all(np.isfinite(k_std)):
+        lo = np.clip(k_est - Z95 * k_std, 0.0, 1.0)
+        hi = np.clip(k_est + Z95 * k_std, 0.0, 1.0)
+        out["k_std"] = np.asarray(k_std).tolist()
+        out["covered"] = ((k_true >= lo - 1e-12) & (k_true <= hi + 1e-12)).tolist()
+    return out
 
 
 def _json_safe(obj: Any) -> Any:
@@ -100,26 +219,40 @@ def run_campaign(out_dir: str | os.PathLike, n_faults: int = 50,
                  methods: Sequence[str] = ("ego", "mfei", "nm-mfei"), seed: int = 0,
                  budget: float = 60.0, workers: int | None = None, map_path: str | None = None,
                  options: dict[str, Any] | None = None, max_runs: int | None = None,
-                 progress: bool = False, scheduler: str | None = None) -> list[dict[str, Any]]:
+                 progress: bool = False, scheduler: str | None = None,
+                 reference: str = "independent", sensor_noise: float = 0.02,
+                 local_observation: str = "full", local_budget: int = 600
+                 ) -> list[dict[str, Any]]:
     """Run (or resume) a campaign; return every finished run (see module docstring).
 
     ``scheduler`` (or ``$MFDI_SCHEDULER``) runs the diagnoses on a Dask cluster; every run has
     its own seed, so results do not depend on where it ran. Runs finished on the cluster are
     appended to ``runs.jsonl`` by this process as they arrive."""
-    from mfdi_core.bayes.loop import METHODS
+    from mfdi_core.fdi.references import REFERENCE_KINDS
 
     if n_faults < 1:
         raise ValueError(f"n_faults must be >= 1, got {n_faults}")
     methods = list(methods)
-    bad = [m for m in methods if m not in METHODS]
-    if bad or not methods:
-        raise ValueError(f"unknown method(s) {bad}; choose from {', '.join(METHODS)}")
+    if not methods:
+        raise ValueError("no methods given")
+    for m in methods:
+        parse_method(m)
+    if reference not in REFERENCE_KINDS:
+        raise ValueError(f"reference must be one of {', '.join(REFERENCE_KINDS)}, "
+                         f"got {reference!r}")
+    if not (np.isfinite(sensor_noise) and sensor_noise >= 0):
+        raise ValueError(f"sensor_noise must be >= 0 A, got {sensor_noise}")
+    if local_observation not in ("full", "map", "current"):
+        raise ValueError("local_observation must be full (I + phases), current or map, got "
+                         f"{local_observation!r}")
     if not (np.isfinite(budget) and budget > 0):
         raise ValueError(f"budget must be positive, got {budget}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     config = {"n_faults": int(n_faults), "methods": methods, "seed": int(seed),
-              "budget": float(budget), "map_path": map_path, "options": options or {}}
+              "budget": float(budget), "map_path": map_path, "options": options or {},
+              "reference": reference, "sensor_noise": float(sensor_noise),
+              "local_observation": local_observation, "local_budget": int(local_budget)}
     cfg_path = out / CONFIG_FILE
     if cfg_path.exists():
         old = json.loads(cfg_path.read_text())
@@ -135,7 +268,9 @@ def run_campaign(out_dir: str | os.PathLike, n_faults: int = 50,
     done = {(r["fault"], r["method"]) for r in load_runs(out)}
     todo = [{"fault": j, "method": m, "k_true": faults[j].tolist(), "budget": float(budget),
              "run_seed": int(seed) * 100003 + j, "map_path": map_path,
-             "options": options or {}}
+             "options": options or {}, "reference": reference,
+             "sensor_noise": float(sensor_noise), "local_observation": local_observation,
+             "local_budget": int(local_budget)}
             for j in range(int(n_faults)) for m in methods if (j, m) not in done]
     if max_runs is not None:
         todo = todo[: max(0, int(max_runs))]
@@ -213,11 +348,12 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
             "delta_q25": float(np.nanpercentile(delta, 25)),
             "delta_q75": float(np.nanpercentile(delta, 75)),
             "wall_s_median": float(np.median(wall)),
-            "model_s_median": float(np.median([r["model_s"] for r in rs])),
+            "model_s_median": float(np.nanmedian([_num(r["model_s"]) for r in rs])),
             "hf_evals_median": float(np.median(ev[:, -1])),
             "lf_evals_median": float(np.median(ev[:, 0])) if ev.shape[1] > 1 else 0.0,
             "spent_median": float(np.median([r["spent"] for r in rs])),
         }
+        stats.update(_accuracy(rs, names))
         if ego:
             sp_w, sp_c, reached = [], [], 0
             for f, r in by[m].items():
@@ -238,6 +374,40 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
             stats["reached_ego_accuracy"] = reached / max(1, len(sp_w))
         out["methods"][m] = stats
     out["names"] = names
+    return out
+
+
+def _column(rs: list[dict[str, Any]], key: str, n: int) -> np.ndarray:
+    """(runs, n) array of a per-fault list field; missing → NaN, booleans → 0/1."""
+    rows = []
+    for r in rs:
+        v = r.get(key)
+        rows.append([np.nan] * n if v is None else [_num(x) for x in v])
+    return np.array(rows, dtype=float).reshape(len(rs), n)
+
+
+def _accuracy(rs: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
+    """Medians of |error| and |error|/CRLB, 95 % coverage (k1–k6 pooled and per fault)."""
+    n = len(names)
+    err = _column(rs, "abs_error", n)
+    ratio = _column(rs, "error_over_crlb", n)
+    cov = _column(rs, "covered", n)
+    chi = np.array([_num((r.get("adequacy") or {}).get("chi2_ratio")) for r in rs])
+    with np.errstate(all="ignore"):
+        def med(a: np.ndarray) -> list[float | None]:
+            return [None if not np.any(np.isfinite(c)) else float(np.nanmedian(c))
+                    for c in a.T]
+        out: dict[str, Any] = {
+            "abs_error_median": dict(zip(names, med(err), strict=True)),
+            "error_over_crlb_median": dict(zip(names, med(ratio), strict=True)),
+            "coverage": dict(zip(names, [None if not np.any(np.isfinite(c))
+                                         else float(np.nanmean(c)) for c in cov.T],
+                                 strict=True)),
+            "chi2_ratio_median": None if not np.any(np.isfinite(chi))
+            else float(np.nanmedian(chi)),
+        }
+        c6 = cov[:, :6]
+        out["coverage_k1_k6"] = None if not np.any(np.isfinite(c6)) else float(np.nanmean(c6))
     return out
 
 
@@ -321,4 +491,14 @@ def format_table(summary: dict[str, Any]) -> str:
             f"{s['lf_evals_median']:.0f} | "
             + ("–" if sp is None else f"{sp:.2f}×") + " | "
             + ("–" if sa is None else f"{sa:.2f}× / {sc:.2f}× ({100 * re_:.0f} %)") + " |")
+    lines += ["", "| method | " + " | ".join(f"|err|/CRLB {s} med" for s in short)
+              + " | 95 % coverage k1–k6 | χ²/ν med |", "|" + "---|" * (len(short) + 3)]
+    for m, s in summary["methods"].items():
+        r = s.get("error_over_crlb_median") or {}
+        cells = ["–" if r.get(n) is None else f"{r[n]:.1f}" for n in names]
+        c6 = s.get("coverage_k1_k6")
+        ch = s.get("chi2_ratio_median")
+        lines.append(f"| {m} | " + " | ".join(cells) + " | "
+                     + ("–" if c6 is None else f"{100 * c6:.0f} %") + " | "
+                     + ("–" if ch is None else f"{ch:.2f}") + " |")
     return "\n".join(lines) + "\n"

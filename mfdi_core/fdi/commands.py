@@ -10,11 +10,16 @@ from mfdi_core.bayes.loop import METHODS
 
 
 def _methods(text: str) -> list[str]:
+    from mfdi_core.fdi.campaign import parse_method
+
     ms = [m.strip() for m in text.split(",") if m.strip()]
-    bad = [m for m in ms if m not in METHODS]
-    if bad or not ms:
-        raise argparse.ArgumentTypeError(f"unknown method(s) {bad}; choose from "
-                                         f"{', '.join(METHODS)}")
+    if not ms:
+        raise argparse.ArgumentTypeError("no method given")
+    for m in ms:
+        try:
+            parse_method(m)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
     return ms
 
 
@@ -45,7 +50,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               description="Resumable: one JSON line per finished run in "
                               "OUT/runs.jsonl; rerun the same command to continue.")
     c.add_argument("--faults", type=int, default=50)
-    c.add_argument("--methods", type=_methods, default=list(METHODS))
+    c.add_argument("--methods", type=_methods, default=list(METHODS),
+                   help="comma-separated: ego, mfei, nm-mfei, each optionally +local (the "
+                   "local stage), and least-squares (scipy TRF peer)")
+    c.add_argument("--reference", choices=("independent", "same"), default="independent",
+                   help="independent: another switching realisation plus --sensor-noise "
+                   "(honest, default); same: the model's own run (the paper's protocol)")
+    c.add_argument("--sensor-noise", type=float, default=0.02, metavar="A",
+                   help="sensor noise sd of independent references [A] (0.02)")
+    c.add_argument("--local-observation", choices=("full", "current", "map"), default="full",
+                   help="what the local stage compares: full I + phases (default), full I, "
+                   "or the map's values")
+    c.add_argument("--local-budget", type=int, default=600,
+                   help="HF runs of the local stage (and extra budget of least-squares)")
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--budget", type=_positive, default=60.0)
     c.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
@@ -156,6 +173,9 @@ def run_campaign_cmd(args: argparse.Namespace) -> int:
     runs = run_campaign(args.out, n_faults=args.faults, methods=args.methods, seed=args.seed,
                         budget=args.budget, workers=args.workers, map_path=args.map,
                         max_runs=args.max_runs, progress=True, scheduler=args.scheduler,
+                        reference=args.reference, sensor_noise=args.sensor_noise,
+                        local_observation=args.local_observation,
+                        local_budget=args.local_budget,
                         options={"costs": args.costs} if args.costs else None)
     print(format_table(summarize(runs)))
     return 0

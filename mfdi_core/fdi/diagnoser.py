@@ -230,8 +230,10 @@ class Diagnoser:
             raise ValueError(f"{m} references but {m_local} local references")
         stage = replace(stage, noise=replace(stage.noise, reference_manoeuvres=m))
         cands = [np.asarray(x, float) for x in (res.posterior_x, res.x) if x is not None]
+        model_s0 = float(getattr(stage.model, "model_s", 0.0))
         fit, fits, spent = stage.run(y, cands, seed=self.seed)
         _apply_fit(out, fit, fits, spent)
+        out.model_cost_s += float(getattr(stage.model, "model_s", 0.0)) - model_s0
 
 
 def _references(values: np.ndarray, n: int, what: str) -> tuple[np.ndarray, int]:

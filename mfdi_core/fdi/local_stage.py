@@ -237,7 +237,10 @@ class LocalStage:
     χ²/ν is at most ``accept_ratio`` (the noise level, with a margin [A] for a noise model
     known to a few percent), after ``max_fits`` fits, or when ``max_evals`` HF runs are spent;
     the answer is the fit of least χ². A candidate whose residual the test rejects is not the
-    answer (spec §5: search on or restart).
+    answer (spec §5: search on or restart). After a rejected fit, the restart candidates keep
+    its friction and backlash (the components the residual pins first) and draw the short
+    circuits and the eccentricity from ``screen_points`` scaled-LHS points
+    (:func:`mfdi_core.sampling.scaled_lhs`), screened by χ² of one run each [A].
     """
 
     model: RealisationModel
@@ -251,6 +254,7 @@ class LocalStage:
     max_fits: int = 3
     max_evals: int = 600
     accept_ratio: float = 1.3
+    screen_points: int = 48
     first_realisation: int = 1_000
 
     def sd(self) -> np.ndarray:
@@ -281,11 +285,13 @@ class LocalStage:
         chi2 = np.sum(((y - mu) / sd) ** 2, axis=1)
         chi2 = np.where(np.isfinite(chi2), chi2, np.inf)
         fits: list[LocalFit] = []
-        for i in np.argsort(chi2)[: self.max_fits]:
+        queue = [starts[i] for i in np.argsort(chi2)]
+        screened = False
+        while queue and len(fits) < self.max_fits:
             left = self.max_evals - spent
             if left < 2 * N_FAULTS * self.final_jacobian_runs + self.model_runs:
                 break
-            fit = local_fit(self.model, y, sd, starts[i], reals=reals,
+            fit = local_fit(self.model, y, sd, queue.pop(0), reals=reals,
                             model_runs=self.model_runs, jacobian_runs=self.jacobian_runs,
                             final_jacobian_runs=self.final_jacobian_runs, step=self.step,
                             max_iter=self.max_iter, max_evals=left)
@@ -293,8 +299,26 @@ class LocalStage:
             fits.append(fit)
             if np.isfinite(fit.chi2) and fit.chi2_ratio <= self.accept_ratio:
                 break
+            if not screened and self.screen_points > 0:
+                screened = True
+                cand, used = self._screen(y, sd, fit.k, seed, reals)
+                spent += used
+                queue = cand + queue
         if not fits:
             raise ValueError("local stage: no budget for a single fit "
                              f"(max_evals={self.max_evals})")
         best = min(fits, key=lambda f: f.chi2 if np.isfinite(f.chi2) else np.inf)
         return best, fits, spent
+
+    def _screen(self, y: np.ndarray, sd: np.ndarray, k: np.ndarray, seed: int,
+                reals: Realisations) -> tuple[list[np.ndarray], int]:
+        """Restart candidates: k's friction and backlash, LHS short circuits and eccentricity,
+        ordered by χ² of one run each (the best ``max_fits`` kept)."""
+        from mfdi_core.sampling import scaled_lhs
+
+        pts = scaled_lhs(self.screen_points, seed=10_007 + int(seed))
+        pts[:, :2] = np.clip(k[:2], 0.0, 1.0)
+        S = np.asarray(self.model(pts, reals.take(len(pts))), float)
+        chi2 = np.sum(((y - S) / sd) ** 2, axis=1)
+        chi2 = np.where(np.isfinite(chi2), chi2, np.inf)
+        return [pts[i] for i in np.argsort(chi2)[: self.max_fits]], len(pts)
