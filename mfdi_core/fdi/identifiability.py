@@ -17,7 +17,8 @@ Statistical Signal Processing I*, 1993, eq. 3.31)
 and no unbiased estimator of k_i has a standard deviation below sqrt((F⁻¹)_ii) (the CRLB,
 Kay eq. 3.20); M independent manoeuvres of one health state add their information (sd ∝ 1/√M).
 J must be the derivative of the *expected* signal: central differences with a step large
-against the switching floor, each side the mean of R realisations (:func:`jacobian`).
+against the switching floor, each side the mean of R realisations (:func:`jacobian`); the
+noise such a J still carries is taken out of F (:func:`fisher_information`).
 
 What is observed of a run is set by an *observation*: the full monitored current, or the values
 an encoding map keeps (:func:`observe`; a multi-channel map also keeps phase currents and says
@@ -258,11 +259,46 @@ def jacobian(k: object, step: float = JACOBIAN_STEP, realisations: int = 4,
     return ((obs_p.mean(axis=1) - obs_m.mean(axis=1)) / (hi - lo)[:, None]).T
 
 
-def fisher_information(J: np.ndarray, sd: np.ndarray | float) -> np.ndarray:
-    """F = Jᵀ diag(1/σ²) J (Kay eq. 3.31 for independent Gaussian noise)."""
+def fisher_information(J: np.ndarray, sd: np.ndarray | float,
+                       jacobian_noise_var: np.ndarray | None = None) -> np.ndarray:
+    """F = Jᵀ diag(1/σ²) J (Kay eq. 3.31 for independent Gaussian noise).
+
+    A measured J carries switching noise of its own, which adds E[Nᵀ W N] = diag(Σ_j v_ji/σ_j²)
+    to Jᵀ W J (the errors-in-variables bias, Fuller, *Measurement Error Models*, 1987, §1.2)
+    and so makes the bound look tighter than it is in the weak directions. Given the per-value
+    noise variance ``jacobian_noise_var`` of each column (n × 7, :func:`jacobian_noise_var`),
+    that term is subtracted (eigenvalues kept ≥ 1 % of their measured value).
+    """
     JJ = np.asarray(J, float)
     w = 1.0 / np.broadcast_to(np.asarray(sd, float), (JJ.shape[0],)) ** 2
-    return JJ.T @ (JJ * w[:, None])
+    F = JJ.T @ (JJ * w[:, None])
+    if jacobian_noise_var is None:
+        return F
+    v = np.broadcast_to(np.asarray(jacobian_noise_var, float), JJ.shape)
+    Fc = F - np.diag(np.sum(v * w[:, None], axis=0))
+    lam, V = np.linalg.eigh(0.5 * (Fc + Fc.T))
+    lam0 = np.linalg.eigvalsh(0.5 * (F + F.T))
+    lam = np.maximum(lam, 0.01 * np.maximum(lam0, 0.0))
+    return (V * lam) @ V.T
+
+
+def jacobian_noise_var(channels: Sequence[str], realisations: int, spans: np.ndarray,
+                       noise: NoiseModel | None = None) -> np.ndarray:
+    """Per-value variance of a central-difference J whose sides are R-run means (n × 7).
+
+    Each side averages ``realisations`` independent runs, so one difference has variance
+    2 σ_sw² / R over the squared span (hi − lo) of its column.
+    """
+    nm = NoiseModel() if noise is None else noise
+    sw2 = np.array([nm.switching_sd ** 2 if c == "current" else nm.phase_switching_sd ** 2
+                    for c in channels])
+    return (2.0 * sw2 / int(realisations))[:, None] / np.asarray(spans, float)[None, :] ** 2
+
+
+def difference_spans(k: object, step: float = JACOBIAN_STEP) -> np.ndarray:
+    """hi − lo of every column of :func:`jacobian` at k (2·step, less at a bound)."""
+    kk = validate_fault_vector(k)
+    return np.clip(kk + step, 0.0, 1.0) - np.clip(kk - step, 0.0, 1.0)
 
 
 def crlb_sd(F: np.ndarray, manoeuvres: int = 1) -> np.ndarray:
@@ -317,8 +353,10 @@ def identifiability(k: object, encoding_map: Any | None = None, manoeuvres: int 
     if int(manoeuvres) < 1:
         raise ValueError(f"manoeuvres must be >= 1, got {manoeuvres!r}")
     J = jacobian(kk, step, realisations, encoding_map, params, manoeuvre, workers)
-    sd = noise.value_sd(value_channels(encoding_map, J.shape[0]))
-    F = fisher_information(J, sd)
+    chans = value_channels(encoding_map, J.shape[0])
+    sd = noise.value_sd(chans)
+    F = fisher_information(J, sd, jacobian_noise_var(chans, realisations,
+                                                     difference_spans(kk, step), noise))
     return Identifiability(k=kk, names=tuple(FAULT_NAMES), crlb_sd=crlb_sd(F, manoeuvres),
                            sigma=sd, jacobian=J, fisher=F, manoeuvres=int(manoeuvres),
                            noise=noise, n_values=J.shape[0])

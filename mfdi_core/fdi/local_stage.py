@@ -10,7 +10,9 @@ side a realisation average, :func:`mfdi_core.fdi.identifiability.jacobian`'s rul
 run is μ plus a switching realisation that changes with any change of k
 (``spec/identifiability.md`` §1), so finite differences of single runs at small steps are noise.
 Each iteration solves the bounded, box-trust-region Gauss–Newton subproblem (Nocedal & Wright,
-*Numerical Optimization*, 2006, §10.3 and §4; bounds by ``scipy.optimize.lsq_linear``)
+*Numerical Optimization*, 2006, §10.3 and §4; bounds by ``scipy.optimize.lsq_linear``),
+with J the run-weighted mean of every Jacobian measured within ``pool_radius`` of the centre
+(the problem is ill-conditioned, so J noise would stall the iteration along its valleys)
 
     Δ = argmin_{c+Δ ∈ [0,1]^7, |Δ|∞ ≤ ρ} || Σ^{-1/2} (y − μ̂(c) − J Δ) ||²,
 
@@ -97,10 +99,16 @@ def central_jacobian(model: RealisationModel, c: np.ndarray, step: float, R: int
     return ((mu[:N_FAULTS] - mu[N_FAULTS:]) / (hi - lo)[:, None]).T
 
 
-def laplace_covariance(J: np.ndarray, sd: np.ndarray, chi2: float, dof: int) -> np.ndarray:
-    """(Jᵀ Σ⁻¹ J)⁻¹ · max(1, χ²/ν) (module doc); pseudo-inverse for unreachable directions."""
-    W = J / sd[:, None]
-    F = W.T @ W
+def laplace_covariance(J: np.ndarray, sd: np.ndarray, chi2: float, dof: int,
+                       jacobian_noise_var: np.ndarray | None = None) -> np.ndarray:
+    """(Jᵀ Σ⁻¹ J)⁻¹ · max(1, χ²/ν) (module doc); pseudo-inverse for unreachable directions.
+
+    ``jacobian_noise_var`` (n × 7) removes the bias a measured J adds to Jᵀ Σ⁻¹ J
+    (:func:`mfdi_core.fdi.identifiability.fisher_information`).
+    """
+    from mfdi_core.fdi.identifiability import fisher_information
+
+    F = fisher_information(J, sd, jacobian_noise_var)
     try:
         cov = np.linalg.inv(F)
     except np.linalg.LinAlgError:
@@ -121,13 +129,19 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
               start: np.ndarray, *, reals: Realisations, model_runs: int = 2,
               jacobian_runs: int = 2, final_jacobian_runs: int = 4, step: float = 0.03,
               radius: float = 0.15, max_iter: int = 8, max_evals: int = 400,
-              tol: float = 1.0) -> LocalFit:
+              tol: float = 1.0, jacobian: np.ndarray | None = None,
+              pool_radius: float = 0.02, switching_var: np.ndarray | None = None,
+              jacobian_noise_var: np.ndarray | None = None) -> LocalFit:
     """Bounded Gauss–Newton from ``start`` on the HF ``model`` (see module doc).
 
     ``sd`` is the per-value noise of reference minus a ``model_runs``-run mean
     (``NoiseModel(model_realisations=model_runs).value_sd``). ``max_iter = 0`` only measures
-    the covariance and adequacy at ``start``. Runs per iteration: 14·``jacobian_runs`` for J
-    plus ``model_runs`` per tried centre; the final covariance uses ``final_jacobian_runs``.
+    the covariance and adequacy at ``start`` (and takes the linearised step from it). Runs per
+    iteration: 14·``jacobian_runs`` for J plus ``model_runs`` per tried centre; the final
+    covariance uses ``final_jacobian_runs``, or ``jacobian`` when given (a J already measured
+    at the final centre, e.g. shared by many references of one start; its noise variance
+    ``jacobian_noise_var``, if known). ``switching_var`` (σ_sw² per value) lets the final
+    covariance take the noise of the measured J out (errors-in-variables correction).
     """
     y = np.asarray(reference, float).ravel()
     sd = np.broadcast_to(np.asarray(sd, float), y.shape)
@@ -149,16 +163,36 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
     rho = float(radius)
     path = [c.tolist()]
     stop = "max_iter" if max_iter > 0 else "covariance_only"
+    if max_iter <= 0 and jacobian is None:
+        final_jacobian_runs = max(final_jacobian_runs, jacobian_runs)
     J = None
+    pool: list[tuple[np.ndarray, np.ndarray, int]] = []  # (centre, J, runs per side)
+
+    def pooled(k: np.ndarray) -> np.ndarray:
+        near = [(Jp, r) for cp, Jp, r in pool if np.max(np.abs(cp - k)) <= pool_radius]
+        return sum(Jp * r for Jp, r in near) / sum(r for _, r in near)
+
+    def pooled_runs(k: np.ndarray) -> int:
+        return sum(r for cp, _, r in pool if np.max(np.abs(cp - k)) <= pool_radius)
+
+    def chi2_of(m: np.ndarray) -> float:
+        return float(np.sum(((y - m) / sd) ** 2)) if np.all(np.isfinite(m)) else np.inf
+
+    noise_level = 1.0 + 4.0 * np.sqrt(2.0 / max(y.size - N_FAULTS, 1))
+    h = float(step)
+    refreshed = False
     it = 0
     while it < max_iter:
         if evals + 2 * N_FAULTS * jacobian_runs + model_runs > max_evals:
             stop = "budget"
             break
-        J = jac_at(c, jacobian_runs)
-        if not np.all(np.isfinite(J)):
+        Jn = central_jacobian(model, c, h, jacobian_runs, reals)
+        evals += 2 * N_FAULTS * jacobian_runs
+        if not np.all(np.isfinite(Jn)):
             stop = "failed_runs"
             break
+        pool.append((c.copy(), Jn, jacobian_runs))
+        J = pooled(c)
         it += 1
         cov = laplace_covariance(J, sd, chi2, y.size - N_FAULTS)
         k_sd = np.sqrt(np.maximum(np.diag(cov), 1e-12))
@@ -166,27 +200,47 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
         while not accepted:
             delta = _gn_step(J, (y - mu) / sd, sd, c, rho)
             if np.all(np.abs(delta) <= tol * k_sd):
-                stop = "converged"
                 break
             trial = np.clip(c + delta, 0.0, 1.0)
             mu_t = mean_at(trial)
-            chi2_t = float(np.sum(((y - mu_t) / sd) ** 2)) if np.all(np.isfinite(mu_t)) \
-                else np.inf
+            chi2_t = chi2_of(mu_t)
             if chi2_t < chi2:
                 accepted = True
-                grow = np.max(np.abs(delta)) >= 0.99 * rho
+                # J over-predicts the change along curved valleys: try the doubled step
+                far = np.clip(c + 2.0 * delta, 0.0, 1.0)
+                if evals + model_runs <= max_evals and not np.allclose(far, trial):
+                    mu_f = mean_at(far)
+                    chi2_f = chi2_of(mu_f)
+                    if chi2_f < chi2_t:
+                        trial, mu_t, chi2_t = far, mu_f, chi2_f
+                grow = np.max(np.abs(trial - c)) >= 0.99 * rho
                 c, mu, chi2 = trial, mu_t, chi2_t
                 path.append(c.tolist())
                 rho = min(2.0 * rho, 0.5) if grow else rho
             else:
                 rho /= 4.0
                 if rho < 0.5 * float(np.min(k_sd)) or evals + model_runs > max_evals:
-                    stop = "no_descent"
                     break
         if not accepted:
-            break
+            if chi2 / max(y.size - N_FAULTS, 1) <= noise_level:
+                stop = "converged"
+                break
+            if refreshed:
+                stop = "stalled"
+                break
+            # stalled above the noise level: a local J of half the step, fresh pool
+            refreshed = True
+            h = 0.5 * step
+            pool.clear()
+            rho = max(rho, 4.0 * float(np.max(k_sd)))
     # covariance and the linearised estimate at the final centre, with a better J
-    Jf = jac_at(c, final_jacobian_runs) if final_jacobian_runs > 0 else J
+    if jacobian is not None:
+        Jf = np.asarray(jacobian, float)
+    elif final_jacobian_runs > 0 and evals + 2 * N_FAULTS * final_jacobian_runs <= max_evals:
+        pool.append((c.copy(), jac_at(c, final_jacobian_runs), final_jacobian_runs))
+        Jf = pooled(c)
+    else:
+        Jf = pooled(c) if pool else J
     if Jf is None or not np.all(np.isfinite(Jf)) or not np.all(np.isfinite(mu)):
         nan = np.full(N_FAULTS, np.nan)
         return LocalFit(k=c, cov=np.full((N_FAULTS, N_FAULTS), np.nan), k_std=nan,
@@ -194,12 +248,20 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
                         evaluations=evals, iterations=it, stop_reason="failed_runs",
                         start=np.asarray(start, float), path=path)
     dof = y.size - N_FAULTS
-    cov0 = laplace_covariance(Jf, sd, chi2, dof)
+    jv = jacobian_noise_var
+    if jv is None and switching_var is not None and jacobian is None and pool:
+        span = np.clip(c + step, 0.0, 1.0) - np.clip(c - step, 0.0, 1.0)
+        jv = (2.0 * np.asarray(switching_var, float) / max(pooled_runs(c), 1))[:, None] \
+            / span[None, :] ** 2
+    cov0 = laplace_covariance(Jf, sd, chi2, dof, jv)
     rho_f = max(4.0 * float(np.max(np.sqrt(np.maximum(np.diag(cov0), 0.0)))), 1e-4)
     delta = _gn_step(Jf, (y - mu) / sd, sd, c, rho_f)
     k_hat = np.clip(c + delta, 0.0, 1.0)
-    chi2_hat = float(np.sum(((y - mu - Jf @ delta) / sd) ** 2))
-    cov = laplace_covariance(Jf, sd, chi2_hat, dof)
+    # the reported χ² is measured (a fresh mean at the estimate), never the linear prediction
+    chi2_hat = chi2_of(mean_at(k_hat)) if np.any(delta != 0) else chi2
+    if not chi2_hat <= chi2 + 4.0 * np.sqrt(2.0 * dof):
+        k_hat, chi2_hat = c, chi2
+    cov = laplace_covariance(Jf, sd, chi2_hat, dof, jv)
     return LocalFit(k=k_hat, cov=cov, k_std=np.sqrt(np.maximum(np.diag(cov), 0.0)),
                     chi2=chi2_hat, dof=dof, p_value=float(stats.chi2.sf(chi2_hat, dof)),
                     evaluations=evals, iterations=it, stop_reason=stop,
@@ -266,6 +328,16 @@ class LocalStage:
         noise = replace(self.noise, model_realisations=self.model_runs)
         return noise.value_sd(value_channels(self.observation))
 
+    def switching_var(self) -> np.ndarray | None:
+        """σ_sw² of every value (for the J-noise correction of the covariance)."""
+        from mfdi_core.fdi.identifiability import value_channels
+
+        sw = getattr(self.noise, "switching_sd", None)
+        if sw is None:
+            return None
+        return np.array([sw ** 2 if ch == "current" else self.noise.phase_switching_sd ** 2
+                         for ch in value_channels(self.observation)])
+
     def run(self, reference: np.ndarray, candidates: list[np.ndarray], seed: int = 0
             ) -> tuple[LocalFit, list[LocalFit], int]:
         """Fits from the candidates (each expanded by :func:`permuted_starts`).
@@ -294,7 +366,8 @@ class LocalStage:
             fit = local_fit(self.model, y, sd, queue.pop(0), reals=reals,
                             model_runs=self.model_runs, jacobian_runs=self.jacobian_runs,
                             final_jacobian_runs=self.final_jacobian_runs, step=self.step,
-                            max_iter=self.max_iter, max_evals=left)
+                            max_iter=self.max_iter, max_evals=left,
+                            switching_var=self.switching_var())
             spent += fit.evaluations
             fits.append(fit)
             if np.isfinite(fit.chi2) and fit.chi2_ratio <= self.accept_ratio:

@@ -22,8 +22,10 @@ import numpy as np
 from mfdi_core.ema.faults import N_FAULTS
 from mfdi_core.fdi.identifiability import (
     NoiseModel,
+    difference_spans,
     fisher_information,
     jacobian,
+    jacobian_noise_var,
     observe,
     value_channels,
 )
@@ -71,8 +73,10 @@ def crlb_for(k_true: np.ndarray, observation: Any, noise: NoiseModel,
 
     J = jacobian(k_true, step=step, realisations=realisations, encoding_map=observation,
                  params=params, workers=workers)
-    sd = noise.value_sd(value_channels(observation, J.shape[0]))
-    return crlb_sd(fisher_information(J, sd), max(int(noise.reference_manoeuvres), 1))
+    chans = value_channels(observation, J.shape[0])
+    sd = noise.value_sd(chans)
+    v = jacobian_noise_var(chans, realisations, difference_spans(k_true, step), noise)
+    return crlb_sd(fisher_information(J, sd, v), max(int(noise.reference_manoeuvres), 1))
 
 
 @dataclass

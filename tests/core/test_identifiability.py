@@ -1,0 +1,212 @@
+"""Identifiability tools and the local stage (issue 12): noise model, CRLB, Gauss–Newton, χ².
+
+The synthetic tests use a linear-Gaussian model whose Cramér–Rao bound is known in closed form;
+the physics tests use the HF simulator with independent switching realisations.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mfdi_core.ema import simulate
+from mfdi_core.fdi.identifiability import (
+    NoiseModel,
+    ObservedModel,
+    SignalObservation,
+    crlb_sd,
+    difference_spans,
+    fisher_information,
+    full_observation,
+    jacobian,
+    jacobian_noise_var,
+    observe,
+)
+from mfdi_core.fdi.local_stage import (
+    LocalStage,
+    Realisations,
+    central_jacobian,
+    local_fit,
+    permuted_starts,
+)
+
+K0 = np.array([0.3, 0.1, 0.2, 0.05, 0.05, 0.1, 0.5])
+
+
+# ----------------------------------------------------------------------------- noise model
+
+def test_noise_model_adds_reference_model_and_sensor_variances():
+    nm = NoiseModel(switching_sd=0.066, phase_switching_sd=0.073, sensor_sd=0.02,
+                    model_realisations=2)
+    sd = nm.value_sd(["current", "phase"])
+    assert sd[0] == pytest.approx(np.sqrt(0.066 ** 2 * 1.5 + 0.02 ** 2))
+    assert sd[1] == pytest.approx(np.sqrt(0.073 ** 2 * 1.5 + 0.02 ** 2))
+    # a noise-free model leaves the reference's own noise; M fused references divide it by M
+    free = NoiseModel(model_realisations=0, reference_manoeuvres=4).value_sd(1)[0]
+    assert free == pytest.approx(np.sqrt((0.066 ** 2 + 0.02 ** 2) / 4))
+    same = NoiseModel(reference_switching=False, sensor_sd=0.0, model_realisations=1)
+    assert same.value_sd(3) == pytest.approx(np.full(3, 0.066))
+
+
+# ----------------------------------------------------------------------------- CRLB
+
+def test_crlb_matches_closed_form_and_flags_unreached_directions():
+    rng = np.random.default_rng(0)
+    J = rng.normal(size=(200, 7))
+    sd = np.full(200, 0.5)
+    F = fisher_information(J, sd)
+    np.testing.assert_allclose(F, J.T @ J / 0.25)
+    np.testing.assert_allclose(crlb_sd(F), np.sqrt(np.diag(np.linalg.inv(F))))
+    np.testing.assert_allclose(crlb_sd(F, manoeuvres=4), crlb_sd(F) / 2)
+    # the noise a measured J carries is taken out of F: the bound widens, never narrows
+    v = np.full(J.shape, 0.01)
+    assert np.all(crlb_sd(fisher_information(J, sd, v)) > crlb_sd(F))
+    J[:, 6] = 0.0  # k7 leaves no trace in the signal
+    sd7 = crlb_sd(fisher_information(J, sd))
+    assert np.isinf(sd7[6]) and np.all(np.isfinite(sd7[:6]))
+
+
+def test_signal_observation_keeps_channels_and_refuses_lf_phases():
+    obs = full_observation(channels=("current", "phase_b"))
+    hf = simulate(K0, "hf")
+    vals = observe(hf, obs)
+    assert obs.n_points == vals.size == 2 * hf.current.size
+    np.testing.assert_array_equal(vals[hf.current.size:], hf.phase_currents[:, 1])
+    assert obs.value_channels == ["current"] * 1200 + ["phase"] * 1200
+    with pytest.raises(ValueError, match="phase currents"):
+        observe(simulate(K0, "lf"), obs)
+    with pytest.raises(ValueError, match="unknown channel"):
+        SignalObservation(channels=("current", "torque"))
+
+
+# ----------------------------------------------------------------------------- local stage, synthetic
+
+class LinearModel:
+    """μ(k) = a + J k (+ a mild quadratic term), each run plus white 'switching' noise."""
+
+    def __init__(self, n: int = 300, noise: float = 0.05, curvature: float = 0.0,
+                 seed: int = 1) -> None:
+        rng = np.random.default_rng(seed)
+        self.a = rng.normal(size=n)
+        self.J = rng.normal(size=(n, 7)) * 2.0
+        self.Q = rng.normal(size=(n, 7)) * curvature
+        self.noise = noise
+        self.runs = 0
+
+    def mean(self, K: np.ndarray) -> np.ndarray:
+        K = np.atleast_2d(K)
+        return self.a + K @ self.J.T + (K ** 2) @ self.Q.T
+
+    def __call__(self, K: np.ndarray, realisations: np.ndarray) -> np.ndarray:
+        K = np.atleast_2d(K)
+        self.runs += len(K)
+        eps = np.array([np.random.default_rng((7, int(r))).normal(size=self.a.size)
+                        for r in realisations])
+        return self.mean(K) + self.noise * eps
+
+
+def test_central_jacobian_of_a_linear_model_is_its_matrix():
+    m = LinearModel(noise=0.0)
+    J = central_jacobian(m, np.full(7, 0.5), 0.05, 1, Realisations(1))
+    np.testing.assert_allclose(J, m.J, atol=1e-9)
+    Jb = central_jacobian(m, np.zeros(7), 0.05, 1, Realisations(1))  # one-sided at k = 0
+    np.testing.assert_allclose(Jb, m.J, atol=1e-9)
+
+
+def test_local_fit_reaches_the_bound_with_honest_intervals():
+    """Many references: the estimator's scatter is its reported sd, the intervals cover."""
+    m = LinearModel(curvature=0.3)
+    k_true = np.array([0.4, 0.2, 0.3, 0.1, 0.15, 0.25, 0.6])
+    ref_noise = 0.05
+    R = 2
+    sd = np.full(m.a.size, np.sqrt(ref_noise ** 2 + m.noise ** 2 / R))
+    rng = np.random.default_rng(3)
+    est, std, chi = [], [], []
+    for i in range(30):
+        y = m.mean(k_true)[0] + ref_noise * rng.normal(size=m.a.size)
+        start = np.clip(k_true + rng.uniform(-0.2, 0.2, 7), 0, 1)
+        fit = local_fit(m, y, sd, start, reals=Realisations(1000 * (i + 1)), model_runs=R,
+                        jacobian_runs=1, final_jacobian_runs=2)
+        est.append(fit.k)
+        std.append(fit.k_std)
+        chi.append(fit.chi2_ratio)
+    est, std = np.array(est), np.array(std)
+    bound = crlb_sd(fisher_information(m.J + 2 * k_true * m.Q, sd))
+    emp = est.std(axis=0, ddof=1)
+    assert np.all(emp < 1.5 * bound), (emp, bound)
+    assert np.all(np.abs(est.mean(axis=0) - k_true) < 3 * bound / np.sqrt(30) + 0.2 * bound)
+    np.testing.assert_allclose(np.median(std, axis=0), bound, rtol=0.25)
+    covered = np.abs(est - k_true) <= 1.96 * std
+    assert covered.mean() >= 0.85
+    assert np.median(chi) == pytest.approx(1.0, abs=0.15)
+
+
+def test_local_fit_reports_a_wrong_model_through_chi2():
+    m = LinearModel()
+    sd = np.full(m.a.size, np.sqrt(0.05 ** 2 + m.noise ** 2 / 2))
+    y = m.mean(np.full(7, 0.3))[0] + 0.5 * np.sin(np.arange(m.a.size))  # unmodelled term
+    fit = local_fit(m, y, sd, np.full(7, 0.3), reals=Realisations(5), jacobian_runs=1)
+    assert fit.chi2_ratio > 5 and fit.p_value < 1e-6
+
+
+def test_permuted_starts_cover_the_short_circuit_orderings():
+    starts = permuted_starts(np.array([0.1, 0.2, 0.3, 0.0, 0.0, 0.4, 0.5]))
+    assert len(starts) == 3  # two equal components: 3 distinct orderings
+    triples = {tuple(s[2:5]) for s in starts}
+    assert triples == {(0.3, 0.0, 0.0), (0.0, 0.3, 0.0), (0.0, 0.0, 0.3)}
+    assert all(np.array_equal(s[[0, 1, 5, 6]], [0.1, 0.2, 0.4, 0.5]) for s in starts)
+
+
+def test_local_stage_restarts_from_the_right_phase():
+    """A model symmetric in the SC triple up to a small phase signature: the stage starts
+    from the wrong phase's basin, screens the permutations, and ends in the right one."""
+
+    class PhaseModel(LinearModel):
+        def mean(self, K):
+            K = np.atleast_2d(K)
+            sc = K[:, 2:5]
+            sym = np.sort(sc, axis=1)  # what I alone would see: the triple up to order
+            return (self.a + np.hstack([K[:, :2], sym, K[:, 5:]]) @ self.J.T
+                    + 0.3 * sc @ self.Q[:, :3].T)
+
+    m = PhaseModel(noise=0.02, curvature=1.0)
+    k_true = np.array([0.2, 0.1, 0.4, 0.0, 0.05, 0.1, 0.5])
+    sd = np.full(m.a.size, np.sqrt(0.02 ** 2 + 0.02 ** 2 / 2))
+    y = m.mean(k_true)[0] + 0.02 * np.random.default_rng(0).normal(size=m.a.size)
+    wrong = k_true.copy()
+    wrong[2:5] = [0.0, 0.4, 0.05]
+    stage = LocalStage(model=m, observation=type("Obs", (), {"n_points": m.a.size})(),
+                       noise=NoiseModel(), jacobian_runs=1, final_jacobian_runs=1,
+                       screen_points=0)
+    stage.sd = lambda: sd  # type: ignore[method-assign]
+    stage.switching_var = lambda: None  # type: ignore[method-assign]
+    best, fits, spent = stage.run(y, [wrong])
+    assert np.abs(best.k - k_true).max() < 0.02
+    assert best.chi2_ratio < 1.3 and spent == m.runs
+
+
+# ----------------------------------------------------------------------------- physics (HF)
+
+def test_friction_estimate_scatter_is_its_cramer_rao_bound():
+    """≥ 20 independent noisy references of one fault (HF, another switching realisation each,
+    0.02 A sensor noise): the local stage's estimator, linearised at the fault with a J
+    measured once, has an empirical friction sd within 1.5× the CRLB and no bias beyond 2 sd.
+    """
+    obs = full_observation()
+    model = ObservedModel(obs, workers=2)
+    R = 2
+    sd = NoiseModel(model_realisations=R).value_sd(obs.value_channels)
+    J = jacobian(K0, step=0.05, realisations=12, encoding_map=obs, workers=2)
+    jv = jacobian_noise_var(obs.value_channels, 12, difference_spans(K0, 0.05))
+    bound = crlb_sd(fisher_information(J, sd, jv))
+    est = []
+    for i in range(20):
+        ref = observe(simulate(K0, realisation=900_000_000 + i, noise_std=0.02, seed=i), obs)
+        fit = local_fit(model, ref, sd, K0, reals=Realisations(10_000 * (i + 1)),
+                        model_runs=R, max_iter=0, jacobian=J, jacobian_noise_var=jv)
+        est.append(fit.k[0])
+    est = np.array(est)
+    emp = est.std(ddof=1)
+    print(f"friction: empirical sd {emp:.5f}, CRLB {bound[0]:.5f}, mean error "
+          f"{est.mean() - K0[0]:+.5f}")
+    assert emp < 1.5 * bound[0], (emp, bound[0])
+    assert abs(est.mean() - K0[0]) < 2 * bound[0], (est.mean(), bound[0])
