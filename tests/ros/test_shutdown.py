@@ -111,8 +111,13 @@ def test_graph_stops_cleanly_every_time(tmp_path, ros_env, sig):
             time.sleep(rng.uniform(0.0, 1.5))  # stop at a different point of the timers
             for p in la.procs.values():  # all at once, as the launcher's stop() does
                 p.popen.send_signal(sig)
+            for p in la.procs.values():  # one signal each: a second one is another story
+                try:
+                    p.popen.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    pass
         finally:
-            codes = la.stop(timeout_s=15)
+            codes = la.stop(timeout_s=15)  # a safety net: nothing should be left running
         for name, p in la.procs.items():
             text = "\n".join(p.lines)
             assert not _ended_badly(codes[name], text), (
