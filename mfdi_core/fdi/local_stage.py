@@ -16,10 +16,12 @@ with J the run-weighted mean of every Jacobian measured within ``pool_radius`` o
 
     Δ = argmin_{c+Δ ∈ [0,1]^7, |Δ|∞ ≤ ρ} || Σ^{-1/2} (y − μ̂(c) − J Δ) ||²,
 
-accepts c + Δ when χ² = ||r||² falls (else ρ ← ρ/4), and stops when every component of the
-step is below ``tol`` times its standard deviation (the scale of the Cramér–Rao bound), or the
-budget is spent. The estimate is the linearised solution k̂ = c + Δ at the last centre. The
-Laplace approximation at k̂ gives its covariance (Kay 1993, eq. 3.30 at the MLE)
+accepts c + Δ (or c + 2Δ, when J over-predicts the change along a curved valley) when the
+measured χ² = ||r||² falls (else ρ ← ρ/4). When no step is left (every component below ``tol``
+times its standard deviation, the scale of the Cramér–Rao bound, or no descent), it stops if
+χ² is at the noise level, else refreshes J once at half the step. The estimate is the
+linearised solution k̂ = c + Δ at the last centre, kept only if a fresh χ² there confirms it.
+The Laplace approximation at k̂ gives its covariance (Kay 1993, eq. 3.30 at the MLE)
 
     Cov(k̂) ≈ (Jᵀ Σ⁻¹ J)⁻¹ · max(1, χ²/ν),     ν = n − 7,
 
@@ -170,10 +172,13 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
 
     def pooled(k: np.ndarray) -> np.ndarray:
         near = [(Jp, r) for cp, Jp, r in pool if np.max(np.abs(cp - k)) <= pool_radius]
+        if not near:  # the centre moved on: the latest J is the nearest one
+            return pool[-1][1]
         return sum(Jp * r for Jp, r in near) / sum(r for _, r in near)
 
     def pooled_runs(k: np.ndarray) -> int:
-        return sum(r for cp, _, r in pool if np.max(np.abs(cp - k)) <= pool_radius)
+        n = sum(r for cp, _, r in pool if np.max(np.abs(cp - k)) <= pool_radius)
+        return n if n > 0 else pool[-1][2]
 
     def chi2_of(m: np.ndarray) -> float:
         return float(np.sum(((y - m) / sd) ** 2)) if np.all(np.isfinite(m)) else np.inf
@@ -288,21 +293,27 @@ def permuted_starts(k: np.ndarray) -> list[np.ndarray]:
 
 @dataclass
 class LocalStage:
-    """The local stage of a diagnosis: screened starts, Gauss–Newton fits, a χ² stop rule.
+    """The local stage of a diagnosis: screened starts, coarse fits, fine fits, a χ² rule.
 
     ``model`` is an HF :data:`RealisationModel` on the ``observation`` the stage compares (a
     map, or a :class:`~mfdi_core.fdi.identifiability.SignalObservation`); ``noise`` the
     :class:`~mfdi_core.fdi.identifiability.NoiseModel` of the reference (its
-    ``model_realisations`` is set to ``model_runs``). Every start (the global estimate, its
-    short-circuit permutations, further candidates) is screened by χ² of one ``model_runs``
-    mean; fits run from the best screened start on, and the stage stops at the first fit whose
-    χ²/ν is at most ``accept_ratio`` (the noise level, with a margin [A] for a noise model
-    known to a few percent), after ``max_fits`` fits, or when ``max_evals`` HF runs are spent;
-    the answer is the fit of least χ². A candidate whose residual the test rejects is not the
-    answer (spec §5: search on or restart). After a rejected fit, the restart candidates keep
-    its friction and backlash (the components the residual pins first) and draw the short
-    circuits and the eccentricity from ``screen_points`` scaled-LHS points
-    (:func:`mfdi_core.sampling.scaled_lhs`), screened by χ² of one run each [A].
+    ``model_realisations`` is set to ``model_runs``). [A, measured on the EMA]
+
+    1. Screen: every start (the global estimate and its short-circuit permutations) by χ² of
+       one ``model_runs`` mean.
+    2. Coarse fits from the ``coarse_fits`` best: ``coarse_iter`` Gauss–Newton iterations with
+       a cheap J (one run per side at ``coarse_step``). They pin friction and backlash; if the
+       best is above ``accept_ratio``, ``screen_points`` scaled-LHS short-circuit/eccentricity
+       candidates with its friction and backlash are screened by one run each, and coarse fits
+       run from the best of those too.
+    3. Fine fits (:func:`local_fit`, pooled realisation-averaged J) from the coarse results in
+       order of χ², until one has χ²/ν ≤ ``accept_ratio`` (the noise level, with a margin for
+       a noise model known to a few percent), ``max_fits`` fits, or ``max_evals`` HF runs.
+
+    The answer is the fine fit of least χ². A candidate whose residual the test rejects is not
+    the answer (spec §5: search on or restart); if none passes, the result says so through its
+    adequacy.
     """
 
     model: RealisationModel
@@ -313,7 +324,10 @@ class LocalStage:
     final_jacobian_runs: int = 6
     step: float = 0.05
     max_iter: int = 8
-    max_fits: int = 3
+    max_fits: int = 2
+    coarse_fits: int = 3
+    coarse_step: float = 0.08
+    coarse_iter: int = 4
     max_evals: int = 600
     accept_ratio: float = 1.3
     screen_points: int = 48
@@ -357,8 +371,20 @@ class LocalStage:
         chi2 = np.sum(((y - mu) / sd) ** 2, axis=1)
         chi2 = np.where(np.isfinite(chi2), chi2, np.inf)
         fits: list[LocalFit] = []
-        queue = [starts[i] for i in np.argsort(chi2)]
-        screened = False
+        order = [starts[i] for i in np.argsort(chi2)]
+        # coarse fits (cheap J: one run per side, long step) decide the basin ...
+        coarse = self._coarse(y, sd, order[: self.coarse_fits], reals)
+        spent += sum(f.evaluations for f in coarse)
+        if self.screen_points > 0 and coarse:
+            lead = min(coarse, key=lambda f: f.chi2)
+            if lead.chi2_ratio > self.accept_ratio:
+                cand, used = self._screen(y, sd, lead.k, seed, reals)
+                spent += used
+                more = self._coarse(y, sd, cand, reals)
+                spent += sum(f.evaluations for f in more)
+                coarse += more
+        queue = [f.k for f in sorted(coarse, key=lambda f: f.chi2)] or order
+        # ... fine fits (pooled, realisation-averaged J) find the point, with a χ² stop rule
         while queue and len(fits) < self.max_fits:
             left = self.max_evals - spent
             if left < 2 * N_FAULTS * self.final_jacobian_runs + self.model_runs:
@@ -372,16 +398,23 @@ class LocalStage:
             fits.append(fit)
             if np.isfinite(fit.chi2) and fit.chi2_ratio <= self.accept_ratio:
                 break
-            if not screened and self.screen_points > 0:
-                screened = True
-                cand, used = self._screen(y, sd, fit.k, seed, reals)
-                spent += used
-                queue = cand + queue
         if not fits:
             raise ValueError("local stage: no budget for a single fit "
                              f"(max_evals={self.max_evals})")
         best = min(fits, key=lambda f: f.chi2 if np.isfinite(f.chi2) else np.inf)
         return best, fits, spent
+
+    def _coarse(self, y: np.ndarray, sd: np.ndarray, starts: list[np.ndarray],
+                reals: Realisations) -> list[LocalFit]:
+        """Cheap fits from each start: J from one run per side at a long step, no final J."""
+        out = []
+        for k in starts:
+            out.append(local_fit(self.model, y, sd, k, reals=reals, model_runs=1,
+                                 jacobian_runs=1, final_jacobian_runs=0,
+                                 step=self.coarse_step, max_iter=self.coarse_iter,
+                                 max_evals=self.coarse_iter * (2 * N_FAULTS + 4), tol=2.0,
+                                 pool_radius=0.0))
+        return out
 
     def _screen(self, y: np.ndarray, sd: np.ndarray, k: np.ndarray, seed: int,
                 reals: Realisations) -> tuple[list[np.ndarray], int]:
@@ -394,4 +427,4 @@ class LocalStage:
         S = np.asarray(self.model(pts, reals.take(len(pts))), float)
         chi2 = np.sum(((y - S) / sd) ** 2, axis=1)
         chi2 = np.where(np.isfinite(chi2), chi2, np.inf)
-        return [pts[i] for i in np.argsort(chi2)[: self.max_fits]], len(pts)
+        return [pts[i] for i in np.argsort(chi2)[: self.coarse_fits]], len(pts)
