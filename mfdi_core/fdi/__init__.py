@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 from mfdi_core.fdi.diagnoser import (
+    LOCAL_OBSERVATIONS,
     Diagnoser,
     DiagnosisResult,
     InProcessModel,
@@ -18,7 +19,9 @@ from mfdi_core.fdi.diagnoser import (
     fault_names,
     in_process_local_stage,
     in_process_models,
+    local_observation,
 )
 
 __all__ = ["Diagnoser", "DiagnosisResult", "InProcessModel", "ModelMismatchError",
-           "fault_names", "in_process_local_stage", "in_process_models"]
+           "LOCAL_OBSERVATIONS", "fault_names", "in_process_local_stage", "in_process_models",
+           "local_observation"]

@@ -68,12 +68,10 @@ def parse_method(method: str) -> tuple[str, bool]:
 
 def _observations(item: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
     from mfdi_core.compression import EncodingMap, load_default_map
-    from mfdi_core.fdi.identifiability import full_observation
+    from mfdi_core.fdi.diagnoser import local_observation
 
     emap = load_default_map() if item["map_path"] is None else EncodingMap.load(item["map_path"])
-    man = emap.manoeuvre.split("@")[0]
-    return emap, {"map": emap, "full": full_observation(man),
-                  "current": full_observation(man, ("current",))}
+    return emap, {kind: local_observation(kind, emap) for kind in ("map", "full", "current")}
 
 
 def _crlb(item: dict[str, Any], signal: str, observation: Any, noise: Any) -> list[float]:

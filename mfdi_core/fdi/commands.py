@@ -7,6 +7,7 @@ import json
 import numpy as np
 
 from mfdi_core.bayes.loop import METHODS
+from mfdi_core.fdi.diagnoser import LOCAL_OBSERVATIONS
 
 
 def _methods(text: str) -> list[str]:
@@ -44,6 +45,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--refine", type=int, default=0, help="HF evaluations of a final local "
                    "Nelder–Mead refinement (reported separately)")
     p.add_argument("--history", action="store_true", help="include the full history")
+    p.add_argument("--local", choices=LOCAL_OBSERVATIONS, default="full",
+                   help="local stage on full I + phases (default), full I, the map's values, "
+                   "or none (the paper's scheme alone, no uncertainty)")
+    p.add_argument("--local-budget", type=int, default=600, help="HF runs of the local stage")
+    p.add_argument("--reference", choices=("independent", "same"), default="independent",
+                   help="independent: another switching realisation plus --sensor-noise "
+                   "(default); same: the model's own run (the paper's numerical case)")
+    p.add_argument("--sensor-noise", type=float, default=0.02, metavar="A",
+                   help="sensor noise sd of an independent reference [A] (0.02)")
+    p.add_argument("--workers", type=int, default=None, help="processes of the local stage")
     p.set_defaults(func=run_diagnose)
 
     c = subparsers.add_parser("campaign", help="every method on scaled-LHS faults (paper §V)",
@@ -120,15 +131,39 @@ def parse_costs(text: str) -> list[float]:
 def run_diagnose(args: argparse.Namespace) -> int:
     from mfdi_core.compression import EncodingMap, load_default_map
     from mfdi_core.ema.faults import parse_fault_vector
-    from mfdi_core.fdi import Diagnoser, in_process_models
+    from mfdi_core.fdi import (
+        Diagnoser,
+        in_process_local_stage,
+        in_process_models,
+        local_observation,
+    )
+    from mfdi_core.fdi.references import make_reference
 
+    if not (np.isfinite(args.sensor_noise) and args.sensor_noise >= 0):
+        raise ValueError(f"--sensor-noise must be >= 0 A, got {args.sensor_noise}")
+    if args.local_budget < 1:
+        raise ValueError(f"--local-budget must be >= 1, got {args.local_budget}")
     emap = load_default_map() if args.map is None else EncodingMap.load(args.map)
-    k = parse_fault_vector(args.k)
+    k = np.asarray(parse_fault_vector(args.k), float)
     models = in_process_models(emap)
-    ref = models[-1](np.asarray(k)[None])[0]
+    obs = local_observation(args.local, emap)
+    views = {"map": emap} if obs is None else {"map": emap, "local": obs}
+    ref = make_reference(k, views, args.reference, args.sensor_noise,
+                         manoeuvre=emap.manoeuvre.split("@")[0])
+    stage = None
+    if obs is not None:
+        stage = in_process_local_stage(obs, workers=args.workers, sensor_sd=ref.sensor_sd,
+                                       max_evals=args.local_budget)
+        if ref.kind == "same":
+            from dataclasses import replace
+
+            stage.noise = replace(stage.noise, reference_switching=False)
     res = Diagnoser(emap, models, method=args.method, budget=args.budget, seed=args.seed,
-                    q=args.q, refine_evals=args.refine).diagnose(ref)
+                    q=args.q, refine_evals=args.refine, local_stage=stage).diagnose(
+                        ref.values["map"], ref.values.get("local"))
     d = res.to_dict()
+    d["reference"] = {"kind": ref.kind, "sensor_sd": ref.sensor_sd,
+                      "realisation": ref.realisation, "k_true": k.tolist()}
     if not args.history:
         d.pop("history")
         d.pop("overhead")

@@ -338,6 +338,24 @@ def in_process_models(encoding_map: Any, params: Any = None, manoeuvre: str | No
             InProcessModel(encoding_map, "hf", params, man)]
 
 
+#: What a local stage can compare: I + phases A, B (full 2 kHz), I alone, the map's values;
+#: ``none`` runs the paper's global scheme alone.
+LOCAL_OBSERVATIONS = ("full", "current", "map", "none")
+
+
+def local_observation(kind: str, encoding_map: Any) -> Any | None:
+    """The observation of a local stage of ``kind`` (:data:`LOCAL_OBSERVATIONS`) for a map."""
+    from mfdi_core.fdi.identifiability import full_observation
+
+    if kind not in LOCAL_OBSERVATIONS:
+        raise ValueError(f"local observation must be one of {', '.join(LOCAL_OBSERVATIONS)}, "
+                         f"got {kind!r}")
+    man = encoding_map.manoeuvre.split("@")[0]
+    return {"full": lambda: full_observation(man), "map": lambda: encoding_map,
+            "current": lambda: full_observation(man, ("current",)),
+            "none": lambda: None}[kind]()
+
+
 def in_process_local_stage(observation: Any, params: Any = None, workers: int | None = None,
                            sensor_sd: float | None = None, **settings: Any) -> LocalStage:
     """A :class:`LocalStage` on :func:`mfdi_core.ema.simulate` (HF) through ``observation``.

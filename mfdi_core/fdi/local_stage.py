@@ -306,7 +306,8 @@ class LocalStage:
        a cheap J (one run per side at ``coarse_step``). They pin friction and backlash; if the
        best is above ``accept_ratio``, ``screen_points`` scaled-LHS short-circuit/eccentricity
        candidates with its friction and backlash are screened by one run each, and coarse fits
-       run from the best of those too.
+       run from the best of those too. The coarse stage spends at most ``coarse_share`` of
+       ``max_evals``.
     3. Fine fits (:func:`local_fit`, pooled realisation-averaged J) from the coarse results in
        order of χ², until one has χ²/ν ≤ ``accept_ratio`` (the noise level, with a margin for
        a noise model known to a few percent), ``max_fits`` fits, or ``max_evals`` HF runs.
@@ -328,6 +329,7 @@ class LocalStage:
     coarse_fits: int = 3
     coarse_step: float = 0.08
     coarse_iter: int = 4
+    coarse_share: float = 0.5
     max_evals: int = 600
     accept_ratio: float = 1.3
     screen_points: int = 48
@@ -373,15 +375,18 @@ class LocalStage:
         fits: list[LocalFit] = []
         order = [starts[i] for i in np.argsort(chi2)]
         # coarse fits (cheap J: one run per side, long step) decide the basin ...
-        coarse = self._coarse(y, sd, order[: self.coarse_fits], reals)
-        spent += sum(f.evaluations for f in coarse)
-        if self.screen_points > 0 and coarse:
+        coarse_budget = int(self.coarse_share * self.max_evals) - spent
+        coarse, used = self._coarse(y, sd, order[: self.coarse_fits], reals, coarse_budget)
+        spent += used
+        coarse_budget -= used
+        if self.screen_points > 0 and coarse and coarse_budget > self.screen_points + 20:
             lead = min(coarse, key=lambda f: f.chi2)
             if lead.chi2_ratio > self.accept_ratio:
                 cand, used = self._screen(y, sd, lead.k, seed, reals)
                 spent += used
-                more = self._coarse(y, sd, cand, reals)
-                spent += sum(f.evaluations for f in more)
+                more, used = self._coarse(y, sd, cand, reals,
+                                          coarse_budget - self.screen_points)
+                spent += used
                 coarse += more
         queue = [f.k for f in sorted(coarse, key=lambda f: f.chi2)] or order
         # ... fine fits (pooled, realisation-averaged J) find the point, with a χ² stop rule
@@ -399,22 +404,31 @@ class LocalStage:
             if np.isfinite(fit.chi2) and fit.chi2_ratio <= self.accept_ratio:
                 break
         if not fits:
-            raise ValueError("local stage: no budget for a single fit "
-                             f"(max_evals={self.max_evals})")
+            raise ValueError("local stage: max_evals too small for a fit "
+                             f"(max_evals={self.max_evals}; a fine fit needs at least "
+                             f"{2 * N_FAULTS * self.final_jacobian_runs + self.model_runs} HF "
+                             "runs after the coarse stage's share)")
         best = min(fits, key=lambda f: f.chi2 if np.isfinite(f.chi2) else np.inf)
         return best, fits, spent
 
     def _coarse(self, y: np.ndarray, sd: np.ndarray, starts: list[np.ndarray],
-                reals: Realisations) -> list[LocalFit]:
-        """Cheap fits from each start: J from one run per side at a long step, no final J."""
-        out = []
+                reals: Realisations, budget: int) -> tuple[list[LocalFit], int]:
+        """Cheap fits from each start (J from one run per side at a long step, no final J),
+        within ``budget`` HF runs; returns the fits and the runs spent."""
+        out: list[LocalFit] = []
+        used = 0
         for k in starts:
-            out.append(local_fit(self.model, y, sd, k, reals=reals, model_runs=1,
-                                 jacobian_runs=1, final_jacobian_runs=0,
-                                 step=self.coarse_step, max_iter=self.coarse_iter,
-                                 max_evals=self.coarse_iter * (2 * N_FAULTS + 4), tol=2.0,
-                                 pool_radius=0.0))
-        return out
+            each = min(self.coarse_iter * (2 * N_FAULTS + 4), budget - used)
+            if each < 2 * N_FAULTS + 4:
+                break
+            fit = local_fit(self.model, y, sd, k, reals=reals, model_runs=1,
+                            jacobian_runs=1, final_jacobian_runs=0, step=self.coarse_step,
+                            max_iter=self.coarse_iter, max_evals=each, tol=2.0,
+                            pool_radius=0.0)
+            used += fit.evaluations
+            if np.isfinite(fit.chi2):
+                out.append(fit)
+        return out, used
 
     def _screen(self, y: np.ndarray, sd: np.ndarray, k: np.ndarray, seed: int,
                 reals: Realisations) -> tuple[list[np.ndarray], int]:
