@@ -255,9 +255,15 @@ def _apply_fit(out: DiagnosisResult, fit: LocalFit, fits: list[LocalFit], spent:
     out.k_std = np.asarray(fit.k_std, float)
     out.k_low = np.clip(out.k - Z95 * out.k_std, 0.0, 1.0)
     out.k_high = np.clip(out.k + Z95 * out.k_std, 0.0, 1.0)
-    out.adequacy = {"chi2": fit.chi2, "dof": fit.dof, "chi2_ratio": fit.chi2_ratio,
-                    "p_value": fit.p_value, "fits": len(fits),
-                    "fit_chi2_ratios": [f.chi2_ratio for f in fits]}
+    measured = fit.adequacy or {}
+    out.adequacy = {"chi2": measured.get("chi2", fit.chi2), "dof": fit.dof,
+                    "chi2_ratio": measured.get("chi2_ratio", fit.chi2_ratio),
+                    "p_value": measured.get("p_value", fit.p_value),
+                    "noise": "measured" if measured else "model",
+                    "switching_sd": measured.get("switching_sd"),
+                    "model_chi2_ratio": fit.chi2_ratio, "fits": len(fits),
+                    "fit_chi2_ratios": [(f.adequacy or {}).get("chi2_ratio", f.chi2_ratio)
+                                        for f in fits]}
     out.local_evaluations = int(spent)
     out.local_stop = fit.stop_reason
     out.spent = float(out.spent) + float(spent)

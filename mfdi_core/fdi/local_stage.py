@@ -58,6 +58,7 @@ class LocalFit:
     stop_reason: str
     start: np.ndarray
     path: list[list[float]] = field(default_factory=list)
+    adequacy: dict | None = None
 
     @property
     def chi2_ratio(self) -> float:
@@ -309,10 +310,11 @@ class LocalStage:
        run from the best of those too. The coarse stage spends at most ``coarse_share`` of
        ``max_evals``.
     3. Fine fits (:func:`local_fit`, pooled realisation-averaged J) from the coarse results in
-       order of χ², until one has χ²/ν ≤ ``accept_ratio`` (the noise level, with a margin for
-       a noise model known to a few percent), ``max_fits`` fits, or ``max_evals`` HF runs.
+       order of χ², until one has χ²/ν ≤ ``accept_ratio`` against the noise measured at its
+       estimate (:meth:`adequacy_at`, ``adequacy_runs`` HF runs), ``max_fits`` fits, or
+       ``max_evals`` HF runs.
 
-    The answer is the fine fit of least χ². A candidate whose residual the test rejects is not
+    The answer is the fine fit of least χ²/ν. A candidate whose residual the test rejects is not
     the answer (spec §5: search on or restart); if none passes, the result says so through its
     adequacy.
     """
@@ -331,7 +333,8 @@ class LocalStage:
     coarse_iter: int = 4
     coarse_share: float = 0.5
     max_evals: int = 600
-    accept_ratio: float = 1.3
+    accept_ratio: float = 1.1
+    adequacy_runs: int = 6
     screen_points: int = 48
     first_realisation: int = 1_000
 
@@ -401,15 +404,50 @@ class LocalStage:
                             switching_var=self.switching_var())
             spent += fit.evaluations
             fits.append(fit)
-            if np.isfinite(fit.chi2) and fit.chi2_ratio <= self.accept_ratio:
+            if self.adequacy_runs > 1 and spent + self.adequacy_runs <= self.max_evals \
+                    and np.all(np.isfinite(fit.k)):
+                fit.adequacy = self.adequacy_at(y, fit.k, reals)
+                spent += self.adequacy_runs
+            if _ratio(fit) <= self.accept_ratio:
                 break
         if not fits:
             raise ValueError("local stage: max_evals too small for a fit "
                              f"(max_evals={self.max_evals}; a fine fit needs at least "
                              f"{2 * N_FAULTS * self.final_jacobian_runs + self.model_runs} HF "
                              "runs after the coarse stage's share)")
-        best = min(fits, key=lambda f: f.chi2 if np.isfinite(f.chi2) else np.inf)
+        best = min(fits, key=_ratio)
         return best, fits, spent
+
+    def adequacy_at(self, y: np.ndarray, k: np.ndarray, reals: Realisations) -> dict:
+        """χ² at k against the noise *measured* there: ``adequacy_runs`` HF runs give μ̂ and
+        the switching variance of each channel (their pooled sample variance), so a noise
+        model off by a few percent for this fault does not decide the test.
+
+            σ_j² = σ̂_sw,c(j)² (1/M + 1/R_a) + σ_sensor²/M,   χ² = Σ_j (y_j − μ̂_j)² / σ_j²
+        """
+        from mfdi_core.fdi.identifiability import value_channels
+
+        R = int(self.adequacy_runs)
+        S = np.asarray(self.model(np.repeat(np.asarray(k, float)[None], R, axis=0),
+                                  reals.take(R)), float)
+        mu = S.mean(axis=0)
+        var = S.var(axis=0, ddof=1)
+        chans = np.array(value_channels(self.observation))
+        sw2 = np.empty_like(var)
+        for c in np.unique(chans):
+            sw2[chans == c] = var[chans == c].mean()
+        m = max(int(getattr(self.noise, "reference_manoeuvres", 1)), 1)
+        ref_sw = 1.0 if getattr(self.noise, "reference_switching", True) else 0.0
+        sensor = float(getattr(self.noise, "sensor_sd", 0.0))
+        sd2 = sw2 * (ref_sw / m + 1.0 / R) + sensor ** 2 / m
+        chi2 = float(np.sum((y - mu) ** 2 / sd2))
+        dof = y.size - N_FAULTS
+        return {"chi2": chi2, "dof": dof, "chi2_ratio": chi2 / dof,
+                "p_value": float(stats.chi2.sf(chi2, dof)),
+                "switching_sd": {str(c): float(np.sqrt(sw2[chans == c][0]))
+                                 for c in np.unique(chans)},
+                "runs": R}
+
 
     def _coarse(self, y: np.ndarray, sd: np.ndarray, starts: list[np.ndarray],
                 reals: Realisations, budget: int) -> tuple[list[LocalFit], int]:
@@ -442,3 +480,9 @@ class LocalStage:
         chi2 = np.sum(((y - S) / sd) ** 2, axis=1)
         chi2 = np.where(np.isfinite(chi2), chi2, np.inf)
         return [pts[i] for i in np.argsort(chi2)[: self.coarse_fits]], len(pts)
+
+
+def _ratio(fit: LocalFit) -> float:
+    """The fit's χ²/ν: against the measured noise when known, else the noise model."""
+    r = fit.adequacy["chi2_ratio"] if fit.adequacy else fit.chi2_ratio
+    return float(r) if np.isfinite(r) else np.inf
