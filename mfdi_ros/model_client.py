@@ -8,6 +8,16 @@ server could evaluate come back as NaN, and :class:`ModelUnavailableError` is ra
 nothing could be evaluated (absent service, time-out, ``success: false``). The client keeps
 per-pool and per-server counters that the node reports on ``/diagnostics``.
 
+:class:`RealisationServiceModel` is the same pool as the local stage's HF model
+(:data:`mfdi_core.fdi.local_stage.RealisationModel`): ``model(K (n, 7), realisations (n,))``,
+each row simulated by the server with its own switching realisation (request field
+``realisations``). Its failure handling is the client's (split, retry on another server, NaN
+rows for what no server could evaluate), except that it never raises for an unavailable pool:
+the local stage's contract is NaN rows for failed runs, and a raise would lose the global
+stage's estimate. After ``give_up_after`` consecutive calls with no row evaluated it stops
+sending for the rest of the diagnosis (NaN at once; :meth:`RealisationServiceModel.reset`
+starts the next diagnosis afresh).
+
 The calls block the calling thread (the node's diagnosis worker) while the executor delivers
 the responses: the clients must be in a reentrant callback group of a multi-threaded executor.
 """
@@ -97,13 +107,20 @@ class ServiceModel:
     def available(self) -> bool:
         return any(s.ready() for s in self.servers)
 
-    def __call__(self, K: Any) -> np.ndarray:
+    def __call__(self, K: Any, realisations: Any = None) -> np.ndarray:
+        """Evaluate ``K``; ``realisations`` (one integer >= 0 per row; None = all 0) is sent
+        in the request for the server to simulate each row with its switching realisation."""
         K = np.atleast_2d(np.asarray(K, dtype=np.float64))
         n = K.shape[0]
+        reals = None
+        if realisations is not None:
+            reals = np.asarray(realisations, dtype=np.int64).ravel()
+            if reals.size != n:
+                raise ValueError(f"{reals.size} realisations for {n} fault vectors")
         self.calls += 1
         t0 = time.perf_counter()
         try:
-            Y, errors = self._call(K)
+            Y, errors = self._call(K, reals)
         except Exception as exc:
             self.failures += 1
             self.run_failures += 1
@@ -140,7 +157,8 @@ class ServiceModel:
             ready = self.ready_servers()
         return ready
 
-    def _call(self, K: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    def _call(self, K: np.ndarray, reals: np.ndarray | None = None
+              ) -> tuple[np.ndarray, list[str]]:
         """Evaluate ``K`` over the pool; ``(Y with NaN rows for failures, error texts)``."""
         if self.closing or not self.node.context.ok():
             raise ModelUnavailableError("node is shutting down")
@@ -160,7 +178,7 @@ class ServiceModel:
             sent = [(idx, healthy[i % len(healthy)]) for i, idx in enumerate(shares)]
             failed_servers: set[str] = set()
             shares = []
-            for (idx, srv), reason in zip(sent, self._round(K, sent, Y), strict=True):
+            for (idx, srv), reason in zip(sent, self._round(K, sent, Y, reals), strict=True):
                 if reason:
                     errors.append(f"{srv.name}: {reason}")
                     failed_servers.add(srv.name)
@@ -171,13 +189,15 @@ class ServiceModel:
         return Y, errors
 
     def _round(self, K: np.ndarray, sent: list[tuple[np.ndarray, _Server]],
-               Y: np.ndarray) -> list[str]:
+               Y: np.ndarray, reals: np.ndarray | None = None) -> list[str]:
         """Send each share to its server at once, gather; fill ``Y``; one reason per share."""
         futures = []
         for idx, srv in sent:
             req = self._req_type()
             req.k = as_array("d", K[idx].ravel())
             req.map_id = self.map_id
+            if reals is not None:
+                req.realisations = as_array("q", reals[idx])
             srv.requests += 1
             fut = srv.client.call_async(req)
             fut.add_done_callback(self._notify)
@@ -228,3 +248,55 @@ class ServiceModel:
             return f"returned {values.size} values, expected {idx.size} x {self.n_values}"
         Y[idx] = values.reshape(idx.size, self.n_values)
         return ""
+
+
+class RealisationServiceModel:
+    """The local stage's HF model on a :class:`ServiceModel` pool (module doc).
+
+    ``model(K (m, 7), realisations (m,)) -> (m, n_values)``; failed rows are NaN, never a raise
+    for an unavailable pool (a raise only when the node shuts down, to end the diagnosis).
+    ``model_s`` is the wall time spent in calls (the Diagnoser adds it to ``model_cost_s``).
+    """
+
+    def __init__(self, service: ServiceModel, give_up_after: int = 3) -> None:
+        self.service = service
+        self.give_up_after = int(give_up_after)
+        self.model_s = 0.0
+        self.runs = 0
+        self.failed_runs = 0
+        self._dead_calls = 0
+
+    @property
+    def gave_up(self) -> bool:
+        """True when this diagnosis stopped sending (``give_up_after`` dead calls in a row)."""
+        return self.give_up_after > 0 and self._dead_calls >= self.give_up_after
+
+    def reset(self) -> None:
+        """Start a new diagnosis: counters kept, the give-up state cleared."""
+        self._dead_calls = 0
+
+    def __call__(self, K: Any, realisations: Any) -> np.ndarray:
+        K = np.atleast_2d(np.asarray(K, dtype=np.float64))
+        n = K.shape[0]
+        nan = np.full((n, self.service.n_values), np.nan)
+        self.runs += n
+        if self.gave_up:
+            self.failed_runs += n
+            return nan
+        t0 = time.perf_counter()
+        try:
+            Y = self.service(K, realisations)
+        except ModelUnavailableError:
+            if self.service.closing or not self.service.node.context.ok():
+                raise
+            Y = nan
+        finally:
+            self.model_s += time.perf_counter() - t0
+        ok = np.all(np.isfinite(Y), axis=1)
+        self.failed_runs += int(n - np.count_nonzero(ok))
+        self._dead_calls = 0 if np.any(ok) else self._dead_calls + 1
+        if self.gave_up:
+            self.service.node.get_logger().warning(
+                f"{self.service.fidelity.upper()} model: {self._dead_calls} local-stage calls "
+                f"in a row failed; no more calls in this diagnosis ({self.service.last_error})")
+        return Y

@@ -3,8 +3,12 @@
 Parameter ``fidelity`` (``lf`` | ``hf``) picks the model and the default service name
 (``/mfdi/model/<fidelity>/evaluate``). A request carries ``n`` fault vectors flattened row-major
 (``n × 7``) and the ``map_id`` whose informative samples x̂ the response must hold; the response
-holds ``n × len(x̂)`` values. Bad requests (length not a multiple of 7, values outside [0, 1] or
-non-finite, an unknown ``map_id``, too many vectors) get ``success: false`` and a message; the
+holds ``n × len(x̂)`` values. ``realisations`` (optional) gives each row its switching
+realisation (:func:`mfdi_core.ema.simulate` ``realisation=r``): empty means every row is the
+deterministic run r = 0 (the behaviour before the field existed), else one integer ≥ 0 per row
+(the diagnosis' local stage averages independent realisations). Bad requests (length not a
+multiple of 7, values outside [0, 1] or non-finite, an unknown ``map_id``, too many vectors,
+realisations negative or not one per row) get ``success: false`` and a message; the
 node keeps serving. Any number of instances may run, here or on other hosts; to share the load
 of one fidelity, give each instance its own ``service_name`` (e.g. ``/mfdi/model/hf_1/evaluate``)
 and list the names in the diagnosis node's ``pools.<fidelity>`` (instances on one name all
@@ -27,17 +31,58 @@ from mfdi_ros.topics import MODEL_SERVICE, SERVICE_QOS
 NODE_NAME = "mfdi_model_server"
 
 
-def make_model(encoding_map: Any, fidelity: str) -> Any:
-    """The in-process model callable ``K (n, 7) -> (n, len(x̂))`` of one fidelity."""
-    from mfdi_core.fdi import in_process_models
+class RealisationModel:
+    """The served model: ``model(K (n, 7), realisations=None) -> (n, len(x̂))``.
 
-    models = in_process_models(encoding_map)
-    return models[FIDELITIES.index(fidelity)]
+    A thin adapter over :class:`mfdi_core.fdi.identifiability.ObservedModel` (simulate each
+    row with its own switching realisation, then the map's values); ``realisations=None`` is
+    all 0, the deterministic run (the same values as ``mfdi_core.fdi.in_process_models``).
+    Rows are simulated one after the other in the server's process (``workers=1``).
+    """
+
+    accepts_realisations = True
+
+    def __init__(self, encoding_map: Any, fidelity: str) -> None:
+        from mfdi_core.fdi.identifiability import ObservedModel
+
+        self.fidelity = fidelity
+        self.inner = ObservedModel(encoding_map, fidelity, workers=1)
+
+    def __call__(self, K: Any, realisations: Any = None) -> np.ndarray:
+        K = np.atleast_2d(np.asarray(K, dtype=np.float64))
+        r = np.zeros(K.shape[0], dtype=np.int64) if realisations is None else \
+            np.asarray(realisations, dtype=np.int64)
+        return self.inner(K, r)
+
+
+def make_model(encoding_map: Any, fidelity: str) -> RealisationModel:
+    """The in-process model of one fidelity, ``K (n, 7) [, realisations (n,)] -> (n, len(x̂))``."""
+    if fidelity not in FIDELITIES:
+        raise ValueError(f"fidelity must be one of {', '.join(FIDELITIES)}, got {fidelity!r}")
+    return RealisationModel(encoding_map, fidelity)
+
+
+def check_realisations(realisations: Any, n: int) -> tuple[np.ndarray | None, str]:
+    """``(None, "")`` for an empty list (all rows r = 0), ``(array of n, "")``, or a reason."""
+    r = np.asarray(realisations, dtype=np.int64).ravel()
+    if r.size == 0:
+        return None, ""
+    if r.size != n:
+        return None, (f"realisations must be empty (all 0) or one per fault vector: got "
+                      f"{r.size} for {n} fault vectors")
+    if np.any(r < 0):
+        return None, (f"realisations must be >= 0, got {int(r.min())} (row "
+                      f"{int(np.argmin(r))})")
+    return r, ""
 
 
 def evaluate_request(model: Any, map_id: str, k: Any, request_map_id: str,
-                     max_batch: int) -> tuple[np.ndarray, str]:
-    """Check and evaluate one request; return ``(values, "")`` or ``(empty, reason)``."""
+                     max_batch: int, realisations: Any = ()) -> tuple[np.ndarray, str]:
+    """Check and evaluate one request; return ``(values, "")`` or ``(empty, reason)``.
+
+    ``model(K)`` is called when no realisation is asked for (or all are 0), else
+    ``model(K, realisations)``; a model without ``accepts_realisations`` refuses the latter.
+    """
     from mfdi_core.ema import validate_fault_batch
 
     flat = np.asarray(k, dtype=np.float64)
@@ -49,11 +94,20 @@ def evaluate_request(model: Any, map_id: str, k: Any, request_map_id: str,
     n = flat.size // 7
     if n > max_batch:
         return np.empty(0), f"{n} fault vectors exceed max_batch={max_batch}"
+    reals, reason = check_realisations(realisations, n)
+    if reason:
+        return np.empty(0), reason
     try:
         K = validate_fault_batch(flat.reshape(n, 7))
     except ValueError as exc:
         return np.empty(0), f"invalid fault vector: {exc}"
-    Y = np.asarray(model(K), dtype=np.float64)
+    if reals is None or not np.any(reals):
+        Y = np.asarray(model(K), dtype=np.float64)
+    elif getattr(model, "accepts_realisations", False):
+        Y = np.asarray(model(K, reals), dtype=np.float64)
+    else:
+        return np.empty(0), ("this server's model has no switching realisations (send an "
+                             "empty realisations list)")
     if Y.ndim != 2 or Y.shape[0] != n:
         return np.empty(0), f"model returned shape {Y.shape} for {n} fault vectors"
     if not np.all(np.isfinite(Y)):
@@ -88,7 +142,7 @@ class ModelServerNode(Node):
             t0 = time.perf_counter()
             self.model(np.zeros((1, 7)))
             self.get_logger().info(f"warm-up evaluation took {time.perf_counter() - t0:.2f} s")
-        self.requests = self.failures = self.vectors = 0
+        self.requests = self.failures = self.vectors = self.realisation_vectors = 0
         self.busy_s = 0.0
         self.last_error = ""
         self.last_elapsed_s = 0.0
@@ -104,7 +158,8 @@ class ModelServerNode(Node):
         self.requests += 1
         try:
             values, reason = evaluate_request(self.model, self.map.map_id, req.k, req.map_id,
-                                              int(self.params.value("max_batch")))
+                                              int(self.params.value("max_batch")),
+                                              req.realisations)
         except Exception as exc:  # a model crash is a failed request, not a dead server
             values, reason = np.empty(0), f"model evaluation failed: {type(exc).__name__}: {exc}"
         emulated = float(self.params.value("emulated_cost_s")) * (len(req.k) // 7)
@@ -120,6 +175,7 @@ class ModelServerNode(Node):
             self.get_logger().warning(f"request refused: {reason}")
         else:
             self.vectors += len(req.k) // 7
+            self.realisation_vectors += int(np.count_nonzero(np.asarray(req.realisations)))
             resp.success, resp.message = True, ""
             resp.values = as_array("d", values)
         return resp
@@ -134,6 +190,7 @@ class ModelServerNode(Node):
         st.add("requests", self.requests)
         st.add("refused", self.failures)
         st.add("fault_vectors", self.vectors)
+        st.add("realisation_vectors", self.realisation_vectors)
         st.add("busy_s", f"{self.busy_s:.3f}")
         st.add("last_elapsed_s", f"{self.last_elapsed_s:.4f}")
 

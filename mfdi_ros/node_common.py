@@ -112,13 +112,13 @@ class Params:
                 cb(p.value)
 
 
-_NP_TYPES = {"f": np.float32, "d": np.float64, "I": np.uint32}
+_NP_TYPES = {"f": np.float32, "d": np.float64, "I": np.uint32, "q": np.int64}
 
 
 def as_array(typecode: str, values: Any) -> array.array:
     """``values`` as an ``array.array`` (what rclpy stores in numeric array fields; it passes
     ``ROS_PYTHON_CHECK_FIELDS`` where a numpy array does not): ``f`` float32, ``d`` float64,
-    ``I`` uint32."""
+    ``I`` uint32, ``q`` int64."""
     out = array.array(typecode)
     out.frombytes(np.ascontiguousarray(values, dtype=_NP_TYPES[typecode]).tobytes())
     return out

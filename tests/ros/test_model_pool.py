@@ -3,7 +3,9 @@
 * in process: a batch of fault vectors is split across two ``model_server`` nodes with their
   own service names (both get requests, the rows come back in order); a server that hangs or
   refuses has its share served by the other; when every server fails the call raises; the
-  diagnosis node's ``pools.*`` and ``q`` parameters drive the split.
+  diagnosis node's ``pools.*`` and ``q`` parameters drive the split. With realisations
+  (``RealisationServiceModel``, the local stage's model) each share carries its own rows'
+  realisation numbers, and a pool that fails gives NaN rows (never a raise), then gives up.
 * multi-process: two ``model_server`` processes; one is SIGKILLed while still discovered (its
   participant has not expired yet), and the next batch is completed by the survivor.
 """
@@ -22,7 +24,7 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
 
-from mfdi_ros.model_client import ModelUnavailableError, ServiceModel
+from mfdi_ros.model_client import ModelUnavailableError, RealisationServiceModel, ServiceModel
 from mfdi_ros.testing import Collector, wait_until
 from mfdi_ros.topics import DIAGNOSTICS, DIAGNOSTICS_QOS
 
@@ -50,6 +52,18 @@ class _Counting:
         time.sleep(self.delay)
         self.rows += len(K)
         return self.model(K)
+
+
+class _CountingRealisations(_Counting):
+    """A realisation-aware LF model (``model_server.RealisationModel``), counting rows."""
+
+    accepts_realisations = True
+
+    def __call__(self, K, realisations=None):
+        if self.fail:
+            raise RuntimeError("injected model failure")
+        self.rows += len(K)
+        return self.model(K, realisations)
 
 
 class PoolRig:
@@ -144,6 +158,52 @@ def test_all_servers_failing_raises(pool, core):
     with pytest.raises(ModelUnavailableError, match="refused"):
         r.model(_batch(3))
     assert r.model.failures == 1 and "injected model failure" in r.model.last_error
+
+
+def test_realisations_split_with_their_rows(pool, core):
+    from mfdi_ros.model_server import make_model
+
+    served = make_model(core[0], "lf")
+    a, b = _CountingRealisations(served), _CountingRealisations(served)
+    r = pool([a, b])
+    adapter = RealisationServiceModel(r.model)
+    K = np.tile(_batch(1, 3), (4, 1))
+    reals = np.array([7, 8, 9, 10])
+    Y = adapter(K, reals)
+    np.testing.assert_array_equal(Y, served(K, reals))  # each row with its own realisation
+    assert a.rows == 2 and b.rows == 2
+    assert not np.array_equal(Y[0], Y[1])
+    assert adapter.runs == 4 and adapter.failed_runs == 0 and adapter.model_s > 0
+    with pytest.raises(ValueError, match="realisations"):
+        r.model(K, reals[:2])
+
+
+def test_realisation_adapter_nan_rows_then_gives_up(pool, core):
+    from mfdi_ros.model_server import make_model
+
+    served = make_model(core[0], "lf")
+    bad = [_CountingRealisations(served, fail=True), _CountingRealisations(served, fail=True)]
+    r = pool(bad)
+    adapter = RealisationServiceModel(r.model, give_up_after=2)
+    K = _batch(3, 4)
+    for _ in range(2):
+        Y = adapter(K, [1, 2, 3])  # the local stage's contract: NaN rows, no raise
+        assert Y.shape == (3, len(core[0].sample_indices)) and np.all(np.isnan(Y))
+    assert adapter.gave_up and r.model.failures == 2
+    requests = sum(s.requests for s in r.servers)
+    assert np.all(np.isnan(adapter(K, [4, 5, 6])))
+    assert sum(s.requests for s in r.servers) == requests  # nothing sent after giving up
+    assert adapter.failed_runs == 9
+    adapter.reset()
+    bad[0].fail = bad[1].fail = False
+    assert np.all(np.isfinite(adapter(K, [7, 8, 9])))
+
+
+def test_server_without_realisations_refuses_nonzero(pool, core):
+    r = pool([_Counting(core[1]), _Counting(core[1])])
+    Y = RealisationServiceModel(r.model)(_batch(2, 5), [0, 3])
+    assert np.all(np.isfinite(Y[0]))  # its share is r = 0 only: today's deterministic run
+    assert np.all(np.isnan(Y[1])) and "no switching realisations" in r.model.last_error
 
 
 def test_diagnosis_node_pools_and_q(ros_context, core):

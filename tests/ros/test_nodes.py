@@ -204,10 +204,20 @@ class _Linear:
         return np.asarray(K) @ self.W
 
 
-@pytest.fixture
-def model_server(ros_context, probe):
+class _LinearRealisations(_Linear):
+    """The fake model with switching realisations: realisation r adds r/1000 to every value."""
+
+    accepts_realisations = True
+
+    def __call__(self, K, realisations=None):
+        r = np.zeros(len(K)) if realisations is None else np.asarray(realisations, float)
+        return np.asarray(K) @ self.W + r[:, None] / 1000.0
+
+
+@pytest.fixture(params=[_Linear], ids=["plain"])
+def model_server(ros_context, probe, request):
     m = StandInMap()
-    node = ModelServerNode(encoding_map=m, model=_Linear(len(m.sample_indices)),
+    node = ModelServerNode(encoding_map=m, model=request.param(len(m.sample_indices)),
                            context=ros_context,
                            parameter_overrides=[Parameter("fidelity", value="lf"),
                                                 Parameter("max_batch", value=8)])
@@ -217,8 +227,9 @@ def model_server(ros_context, probe):
     cli = probe.create_client(EvaluateModel, MODEL_SERVICE["lf"])
     assert spin_until(ex, cli.service_is_ready, 5)
 
-    def call(k, map_id="standin-map"):
-        fut = cli.call_async(EvaluateModel.Request(k=list(np.ravel(k)), map_id=map_id))
+    def call(k, map_id="standin-map", realisations=()):
+        fut = cli.call_async(EvaluateModel.Request(k=list(np.ravel(k)), map_id=map_id,
+                                                   realisations=[int(r) for r in realisations]))
         assert spin_until(ex, fut.done, 5)
         return fut.result()
     yield call, node
@@ -248,6 +259,63 @@ def test_model_server_refuses_bad_requests(model_server, k, map_id, reason):
     r = call(k, map_id)
     assert not r.success and reason in r.message and len(r.values) == 0
     assert call([0.0] * 7).success  # still serving
+
+
+@pytest.mark.parametrize("model_server", [_LinearRealisations], ids=["realisations"],
+                         indirect=True)
+def test_model_server_passes_realisations(model_server):
+    call, node = model_server
+    K = np.random.default_rng(1).uniform(size=(3, 7))
+    base = _Linear(24)(K)
+    r = call(K)  # empty = every row the deterministic run r = 0
+    assert r.success
+    np.testing.assert_allclose(np.asarray(r.values).reshape(3, -1), base)
+    r = call(K, realisations=[0, 5, 1000])
+    assert r.success, r.message
+    np.testing.assert_allclose(np.asarray(r.values).reshape(3, -1),
+                               base + np.array([0.0, 0.005, 1.0])[:, None])
+    assert node.realisation_vectors == 2
+
+
+@pytest.mark.parametrize("model_server", [_LinearRealisations], ids=["realisations"],
+                         indirect=True)
+@pytest.mark.parametrize("realisations, reason", [
+    ([1, -2, 3], "must be >= 0"),
+    ([1, 2], "one per fault vector"),
+    ([1, 2, 3, 4], "one per fault vector"),
+])
+def test_model_server_refuses_bad_realisations(model_server, realisations, reason):
+    call, node = model_server
+    r = call(np.full((3, 7), 0.1), realisations=realisations)
+    assert not r.success and reason in r.message and len(r.values) == 0
+    assert node.failures == 1 and reason in node.last_error
+    assert call(np.full((3, 7), 0.1), realisations=[1, 2, 3]).success  # still serving
+
+
+def test_model_server_without_realisations_refuses_them(model_server):
+    call, _ = model_server
+    r = call(np.full((2, 7), 0.1), realisations=[1, 2])
+    assert not r.success and "no switching realisations" in r.message
+    assert call(np.full((2, 7), 0.1), realisations=[0, 0]).success  # r = 0 is today's run
+
+
+def test_model_server_default_model_realisations(ros_context):
+    """The packaged model: r = 0 is the in-process model's deterministic run; r >= 1 differ."""
+    from mfdi_core.compression import load_default_map
+    from mfdi_core.fdi import in_process_models
+    from mfdi_ros.model_server import evaluate_request, make_model
+
+    emap = load_default_map()
+    model = make_model(emap, "lf")
+    K = np.zeros((2, 7))
+    K[:, 0] = 0.3
+    v0, why = evaluate_request(model, emap.map_id, K.ravel(), emap.map_id, 8)
+    assert why == ""
+    np.testing.assert_array_equal(v0.reshape(2, -1), in_process_models(emap)[0](K))
+    v1, why = evaluate_request(model, emap.map_id, K.ravel(), emap.map_id, 8, [1, 2])
+    assert why == "" and not np.array_equal(v0, v1)
+    again, _ = evaluate_request(model, emap.map_id, K.ravel(), emap.map_id, 8, [1, 2])
+    np.testing.assert_array_equal(v1, again)  # a realisation is reproducible
 
 
 def test_model_server_fidelity_is_read_only(model_server):
