@@ -5,7 +5,8 @@
 
 Each sample is one diagnostic manoeuvre (``default@1``: 0.6 s at 2 kHz = 1200 samples) run on
 the HF EMA model with the fault vector below, Gaussian sensor noise of ``NOISE_STD`` A on the
-phase currents and on I (``mfdi_core.ema.simulate(k, "hf", "default", noise_std, seed)``), cut
+phase currents and on I, in a switching realisation of its own (``mfdi_core.ema.simulate(k, "hf",
+"default", noise_std, seed, realisation=REALISATION_BASE + seed)``), cut
 into 50-sample ``StatorCurrents`` chunks (``mfdi_core.bags.stream.chunk_signal``) stamped from
 ``START_NS`` and written by ``mfdi_core.bags.bagfile.write_chunks``. Everything is deterministic:
 the same code gives byte-identical bags. ``samples.json`` records the truth for the tests.
@@ -32,7 +33,11 @@ from mfdi_core.bags.stream import chunk_signal
 from mfdi_core.ema import FAULT_NAMES, MODEL_VERSION, get_manoeuvre, simulate
 
 HERE = Path(__file__).resolve().parent
-NOISE_STD = 0.05          # A, sensor noise on each phase current and on I
+NOISE_STD = 0.02          # A, sensor noise on each phase current and on I (the bench value)
+#: Switching realisation of every sample run: REALISATION_BASE + noise seed, a realisation no
+#: model call of a diagnosis uses (``spec/identifiability.md`` §2: a reference must not share
+#: the model's own switching pattern).
+REALISATION_BASE = 800_000_000
 START_NS = 1_735_689_600 * 10**9   # 2025-01-01T00:00:00Z
 CHUNK = 50
 
@@ -52,21 +57,25 @@ CSV_RATE_HZ = 10_000.0
 def make_bag(out_dir: Path, name: str) -> dict:
     """Simulate and write one sample bag; return its truth record."""
     k, seed, mid = SAMPLES[name]
-    sim = simulate(k, fidelity="hf", manoeuvre="default", noise_std=NOISE_STD, seed=seed)
+    sim = simulate(k, fidelity="hf", manoeuvre="default", noise_std=NOISE_STD, seed=seed,
+                   realisation=REALISATION_BASE + seed)
     chunks = chunk_signal(sim, CHUNK, manoeuvre_id=mid, start_ns=START_NS)
     truth = {"k": k, "fault_names": list(FAULT_NAMES), "seed": seed, "noise_std": NOISE_STD,
+             "realisation": REALISATION_BASE + seed,
              "fidelity": "hf", "manoeuvre": sim.manoeuvre, "manoeuvre_id": mid,
              "model_version": MODEL_VERSION, "samples": int(sim.current.shape[0])}
     bagfile.write_chunks(out_dir / name, chunks, custom_data={
         "mfdi.sample": name, "mfdi.true_k": json.dumps(k), "mfdi.seed": str(seed),
-        "mfdi.noise_std": str(NOISE_STD), "mfdi.model_version": MODEL_VERSION})
+        "mfdi.noise_std": str(NOISE_STD), "mfdi.model_version": MODEL_VERSION,
+        "mfdi.realisation": str(REALISATION_BASE + seed)})
     return truth
 
 
 def make_csv(path: Path) -> dict:
     """Write the example bench CSV (10 kHz rows, torque sign column)."""
     man = dataclasses.replace(get_manoeuvre("default"), output_rate_hz=CSV_RATE_HZ)
-    sim = simulate(CSV_K, fidelity="hf", manoeuvre=man, noise_std=NOISE_STD, seed=CSV_SEED)
+    sim = simulate(CSV_K, fidelity="hf", manoeuvre=man, noise_std=NOISE_STD, seed=CSV_SEED,
+                   realisation=REALISATION_BASE + CSV_SEED)
     t = np.arange(sim.current.shape[0]) / CSV_RATE_HZ  # acquisition time of each row, s
     rows = np.column_stack([t, sim.phase_currents, np.sign(sim.motor_torque),
                             sim.position_command, sim.position])
@@ -78,6 +87,7 @@ def make_csv(path: Path) -> dict:
     np.savetxt(path, rows, delimiter=",", header=header, comments="",
                fmt=["%.5f", "%.5g", "%.5g", "%.5g", "%d", "%.6g", "%.6g"])
     return {"k": CSV_K, "seed": CSV_SEED, "noise_std": NOISE_STD, "rate_hz": CSV_RATE_HZ,
+            "realisation": REALISATION_BASE + CSV_SEED,
             "manoeuvre": "default@1", "rows": int(rows.shape[0])}
 
 

@@ -3,7 +3,8 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data:
     mfdi.model_version: ema-1
-    mfdi.noise_std: '0.05'
+    mfdi.noise_std: '0.02'
+    mfdi.realisation: '800000102'
     mfdi.sample: friction_backlash
     mfdi.seed: '102'
     mfdi.true_k: '[0.5, 0.4, 0.0, 0.0, 0.0, 0.0, 0.0]'

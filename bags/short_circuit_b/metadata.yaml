@@ -3,7 +3,8 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data:
     mfdi.model_version: ema-1
-    mfdi.noise_std: '0.05'
+    mfdi.noise_std: '0.02'
+    mfdi.realisation: '800000103'
     mfdi.sample: short_circuit_b
     mfdi.seed: '103'
     mfdi.true_k: '[0.0, 0.0, 0.0, 0.6, 0.0, 0.0, 0.0]'

@@ -30,6 +30,7 @@ from mfdi_core.bags import bagfile
 from mfdi_core.bags.stream import CompletedManoeuvre, ManoeuvreAssembler, catalogue_total
 from mfdi_core.bayes.loop import METHODS
 from mfdi_core.fdi.commands import parse_costs
+from mfdi_core.fdi.diagnoser import LOCAL_OBSERVATIONS
 from mfdi_core.interfaces import STATOR_CURRENTS
 
 # --------------------------------------------------------------------------------------------
@@ -265,15 +266,17 @@ class BagDiagnosis:
 
 
 def make_diagnoser(encoding_map: Any, *, method: str = "nm-mfei", budget: float | None = None,
-                   seed: int = 0, costs: Sequence[float] | None = None) -> Any:
+                   seed: int = 0, costs: Sequence[float] | None = None,
+                   local_stage: Any = None) -> Any:
     """The :class:`mfdi_core.fdi.Diagnoser` with in-process models for ``encoding_map``.
 
     ``costs`` (seconds per LF, HF evaluation) fixes the cost model; by default the Diagnoser
     measures wall time per call, which makes the run depend on the machine's load.
+    ``local_stage`` (:func:`mfdi_core.fdi.in_process_local_stage`) adds the local stage.
     """
     from mfdi_core.fdi import Diagnoser, in_process_models
 
-    kwargs: dict[str, Any] = {"method": method, "seed": seed}
+    kwargs: dict[str, Any] = {"method": method, "seed": seed, "local_stage": local_stage}
     if budget is not None:
         kwargs["budget"] = budget
     if costs is not None:
@@ -281,19 +284,40 @@ def make_diagnoser(encoding_map: Any, *, method: str = "nm-mfei", budget: float 
     return Diagnoser(encoding_map, in_process_models(encoding_map), **kwargs)
 
 
+def local_values(man: CompletedManoeuvre, observation: Any) -> np.ndarray:
+    """A recorded manoeuvre in the local stage's observation (full signals of its channels).
+
+    Raises ``ValueError`` when the recording does not have the observation's sample count.
+    """
+    columns = {"current": man.equivalent_current, "phase_a": man.phase_currents[:, 0],
+               "phase_b": man.phase_currents[:, 1], "phase_c": man.phase_currents[:, 2]}
+    if man.n_samples != observation.n_samples:
+        raise ValueError(f"the local stage needs {observation.n_samples} samples at the "
+                         f"model's rate, the manoeuvre has {man.n_samples} at "
+                         f"{man.sample_rate_hz:g} Hz (use --local map)")
+    return np.concatenate([np.asarray(columns[c], float) for c in observation.channels])
+
+
 def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | None = None,
                  seed: int = 0, encoding_map: Any = None,
                  diagnoser_factory: Callable[..., Any] | None = None,
                  progress: Callable[[str], None] | None = None,
-                 history: bool = False, costs: Sequence[float] | None = None) -> BagDiagnosis:
+                 history: bool = False, costs: Sequence[float] | None = None,
+                 local: str = "full", local_budget: int = 600, sensor_noise: float = 0.02,
+                 fuse: bool = False) -> BagDiagnosis:
     """Diagnose every manoeuvre of a bag offline (no ROS), one result per good manoeuvre.
 
     Results are ``DiagnosisResult.to_dict()`` plus the manoeuvre's id, key, stamp and sample
     count; the per-evaluation ``history``/``overhead`` are kept only with ``history=True``.
+    ``local`` (:data:`mfdi_core.fdi.LOCAL_OBSERVATIONS`) adds the local stage (estimate with
+    sd, 95 % interval, adequacy); ``fuse`` diagnoses all good manoeuvres of one manoeuvre key
+    together (one health state, joint likelihood: one result listing ``manoeuvre_ids``).
 
-    ``diagnoser_factory(encoding_map, method=, budget=, seed=, costs=)`` defaults to
-    :func:`make_diagnoser`; it is built only if the bag has a complete manoeuvre.
+    ``diagnoser_factory(encoding_map, method=, budget=, seed=, costs=, local_stage=)`` defaults
+    to :func:`make_diagnoser`; it is built only if the bag has a complete manoeuvre.
     """
+    from mfdi_core.fdi import in_process_local_stage, local_observation
+
     found = bag_manoeuvres(path)
     out = BagDiagnosis(bag=str(path), rejected=list(found.bad), problems=list(found.problems))
     if not found.complete:
@@ -302,8 +326,10 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
         from mfdi_core.compression import load_default_map
 
         encoding_map = load_default_map()
+    observation = local_observation(local, encoding_map)
     factory = make_diagnoser if diagnoser_factory is None else diagnoser_factory
     diagnoser = None
+    ready: list[tuple[CompletedManoeuvre, np.ndarray, np.ndarray | None]] = []
     for man in found.complete:
         try:
             values = encoding_map.transform(np.asarray(man.equivalent_current),
@@ -313,16 +339,41 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
             out.rejected.append(BadManoeuvre(man.manoeuvre_id, man.manoeuvre,
                                              f"encoding map refused it: {exc}"))
             continue
+        extra = None
+        if observation is not None and observation is not encoding_map:
+            try:
+                extra = local_values(man, observation)
+            except ValueError as exc:
+                out.rejected.append(BadManoeuvre(man.manoeuvre_id, man.manoeuvre, str(exc)))
+                continue
+        ready.append((man, values, extra))
+    groups: list[list[tuple[CompletedManoeuvre, np.ndarray, np.ndarray | None]]]
+    if fuse:
+        keys = list(dict.fromkeys(m.manoeuvre for m, _, _ in ready))
+        groups = [[g for g in ready if g[0].manoeuvre == key] for key in keys]
+    else:
+        groups = [[g] for g in ready]
+    for group in groups:
+        mans = [g[0] for g in group]
+        ids = ", ".join(str(m.manoeuvre_id) for m in mans)
         if progress is not None:
-            progress(f"diagnosing manoeuvre {man.manoeuvre_id} ({man.manoeuvre}, "
-                     f"{man.n_samples} samples)")
+            progress(f"diagnosing manoeuvre(s) {ids} ({mans[0].manoeuvre}, "
+                     f"{mans[0].n_samples} samples)")
         if diagnoser is None:
+            stage = None if observation is None else in_process_local_stage(
+                observation, sensor_sd=sensor_noise, max_evals=int(local_budget))
             diagnoser = factory(encoding_map, method=method, budget=budget, seed=seed,
-                                costs=costs)
-        result = diagnoser.diagnose(values)
+                                costs=costs, local_stage=stage)
+        values = np.array([g[1] for g in group])
+        extra = None if group[0][2] is None else np.array([g[2] for g in group])
+        result = diagnoser.diagnose(values if fuse else values[0],
+                                    extra if fuse or extra is None else extra[0])
+        man = mans[-1]
         entry = {"manoeuvre_id": man.manoeuvre_id, "manoeuvre": man.manoeuvre,
                  "stamp_ns": man.stamp_ns, "samples": man.n_samples,
                  "map_id": getattr(encoding_map, "map_id", "")}
+        if fuse:
+            entry["manoeuvre_ids"] = [m.manoeuvre_id for m in mans]
         entry.update(result.to_dict())
         if not history:
             entry.pop("history", None)
@@ -343,8 +394,16 @@ def _print_diagnosis(diag: BagDiagnosis, out: TextIO | None = None) -> None:
         w(f"manoeuvre {r['manoeuvre_id']} ({r['manoeuvre']}): method {r.get('method')}, "
           f"discrepancy {float(r.get('discrepancy', float('nan'))):.4g}, evaluations "
           f"{r.get('evaluations')}, elapsed {float(r.get('elapsed_s', 0.0)):.2f} s\n")
-        for name, value in zip(names, k, strict=False):
-            w(f"    {name:<20} {float(value):.3f}\n")
+        sd = r.get("k_std") or [None] * len(k)
+        lo = r.get("k_low") or [None] * len(k)
+        hi = r.get("k_high") or [None] * len(k)
+        for name, value, s_, a, b in zip(names, k, sd, lo, hi, strict=False):
+            extra = "" if s_ is None else f" ± {float(s_):.4f}  95 % [{a:.3f}, {b:.3f}]"
+            w(f"    {name:<20} {float(value):.3f}{extra}\n")
+        adequacy = r.get("adequacy")
+        if adequacy:
+            w(f"    adequacy: chi2/nu {adequacy['chi2_ratio']:.3f} (p = "
+              f"{adequacy['p_value']:.3g}, noise {adequacy.get('noise', 'model')})\n")
     for b in diag.rejected:
         w(f"manoeuvre {b.manoeuvre_id} ({b.manoeuvre or 'no key'}): REJECTED: {b.reason}\n")
     for p in diag.problems:
@@ -355,7 +414,9 @@ def run_diagnose(args: argparse.Namespace) -> int:
     """``mfdi diagnose --bag DIR``."""
     progress = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
     diag = diagnose_bag(args.bag, method=args.method, budget=args.budget, seed=args.seed,
-                        progress=progress, history=args.history, costs=args.costs)
+                        progress=progress, history=args.history, costs=args.costs,
+                        local=args.local, local_budget=args.local_budget,
+                        sensor_noise=args.sensor_noise, fuse=args.fuse)
     if args.json:
         print(json.dumps(diag.to_dict(), indent=2, default=_json_default))
     else:
@@ -403,6 +464,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--costs", type=parse_costs, default=None, metavar="LF,HF",
                    help="fixed seconds per LF and HF evaluation, for runs reproducible on any "
                         "machine (default: measured wall time)")
+    p.add_argument("--local", choices=LOCAL_OBSERVATIONS, default="full",
+                   help="local stage on the full I + phases (default), full I, the map's "
+                   "values, or none (the paper's scheme alone: no sd, no adequacy)")
+    p.add_argument("--local-budget", type=int, default=600, help="HF runs of the local stage")
+    p.add_argument("--sensor-noise", type=float, default=0.02, metavar="A",
+                   help="current-sensor noise sd of the recording [A] (0.02)")
+    p.add_argument("--fuse", action="store_true",
+                   help="diagnose all manoeuvres of one manoeuvre key together (one health "
+                   "state: joint likelihood, one result)")
     p.add_argument("--json", action="store_true", help="print results as JSON")
     p.add_argument("--history", action="store_true",
                    help="include every evaluation (history) in the JSON")

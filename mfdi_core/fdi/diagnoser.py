@@ -214,7 +214,8 @@ class Diagnoser:
         out.manoeuvres = m
         out.global_k = None if res.x is None else np.asarray(res.x, float)
         if self.local_stage is not None and res.x is not None:
-            self._local(out, res, ref if local_reference is None else local_reference, m)
+            self._local(out, res, reference_values if local_reference is None
+                        else local_reference, m)
         out.elapsed_s = time.perf_counter() - t0
         return out
 

@@ -25,9 +25,11 @@ class StubDiagnoser:
     def __init__(self, encoding_map, **kwargs):
         self.kwargs = kwargs
         self.calls: list[np.ndarray] = []
+        self.local_calls: list[np.ndarray | None] = []
 
-    def diagnose(self, values):
+    def diagnose(self, values, local_values=None):
         self.calls.append(np.asarray(values))
+        self.local_calls.append(None if local_values is None else np.asarray(local_values))
         return SimpleNamespace(to_dict=lambda: {
             "names": ["friction"], "k": [0.1 * len(self.calls)], "discrepancy": 0.5,
             "method": self.kwargs["method"].upper(), "evaluations": [3, 1],
@@ -75,8 +77,38 @@ def test_good_manoeuvres_diagnosed_bad_ones_listed(tmp_path):
     assert "encoding map refused" in reasons[4] and "other@2" in reasons[4]
     assert "encoding map refused" in reasons[5]
     (stub,) = made
+    stage = stub.kwargs.pop("local_stage")
     assert len(stub.calls) == 1 and stub.kwargs == {"method": "nm-mfei", "budget": None,
                                                     "seed": 0, "costs": None}
+    # the default local stage compares the full I + phases A, B of the recording
+    assert stage.observation.channels == ("current", "phase_a", "phase_b")
+    assert stub.local_calls[0].shape == (3 * 1200,)
+
+
+def test_fuse_diagnoses_one_health_state_together(tmp_path):
+    """--fuse: the good manoeuvres of one key go to one diagnosis as M reference rows."""
+    from mfdi_core.ema import simulate
+
+    t0 = 1_735_689_600 * 10**9
+    chunks = []
+    for i in range(3):
+        sim = simulate([0.1, 0, 0, 0, 0, 0, 0], realisation=i + 1)
+        chunks += chunk_signal(sim, 50, manoeuvre_id=i + 1, start_ns=t0 + i * 10**9)
+    bagfile.write_chunks(tmp_path / "three", chunks)
+    made: list[StubDiagnoser] = []
+
+    def factory(m, **kw):
+        made.append(StubDiagnoser(m, **kw))
+        return made[-1]
+
+    diag = bag_commands.diagnose_bag(tmp_path / "three", diagnoser_factory=factory, fuse=True)
+    (r,) = diag.results
+    assert r["manoeuvre_ids"] == [1, 2, 3]
+    (stub,) = made
+    assert stub.calls[0].shape[0] == 3 and stub.local_calls[0].shape == (3, 3600)
+    alone = bag_commands.diagnose_bag(tmp_path / "three", diagnoser_factory=factory,
+                                      local="none")
+    assert len(alone.results) == 3 and made[-1].kwargs["local_stage"] is None
 
 
 def test_cli_json_and_exit_codes(tmp_path, capsys, monkeypatch):

@@ -78,7 +78,7 @@ def test_signal_observation_keeps_channels_and_refuses_lf_phases():
         SignalObservation(channels=("current", "torque"))
 
 
-# ----------------------------------------------------------------------------- local stage, synthetic
+# ------------------------------------------------------------------ local stage, synthetic
 
 class LinearModel:
     """μ(k) = a + J k (+ a mild quadratic term), each run plus white 'switching' noise."""
@@ -210,3 +210,49 @@ def test_friction_estimate_scatter_is_its_cramer_rao_bound():
           f"{est.mean() - K0[0]:+.5f}")
     assert emp < 1.5 * bound[0], (emp, bound[0])
     assert abs(est.mean() - K0[0]) < 2 * bound[0], (est.mean(), bound[0])
+
+
+# ----------------------------------------------------------------------------- Diagnoser
+
+class _Obs:
+    """A stand-in observation of n values (channels all 'current')."""
+
+    def __init__(self, n: int) -> None:
+        self.n_points = n
+
+
+def test_diagnoser_local_stage_fuses_manoeuvres_and_reports_intervals():
+    """M references of one health state: one diagnosis whose sd follows the noise of their
+    mean (σ² = σ_ref²/M + σ_model²/R), the 95 % interval and adequacy in the result."""
+    import json
+
+    from mfdi_core.fdi import Diagnoser
+
+    ref_sd = 0.05
+    m = LinearModel(n=200, noise=ref_sd)
+    k_true = np.array([0.3, 0.2, 0.4, 0.1, 0.2, 0.3, 0.5])
+
+    def hf(K):  # the global stage's view: the deterministic model
+        return m.mean(K)
+
+    stage = LocalStage(model=m, observation=_Obs(200),
+                       noise=NoiseModel(switching_sd=ref_sd, sensor_sd=0.0),
+                       jacobian_runs=2, final_jacobian_runs=4, screen_points=0)
+    rng = np.random.default_rng(4)
+    refs = m.mean(k_true)[0] + ref_sd * rng.normal(size=(4, 200))
+    one = Diagnoser(_Obs(200), [hf], method="ego", budget=10, seed=0, local_stage=stage,
+                    costs=[1.0]).diagnose(refs[0])
+    four = Diagnoser(_Obs(200), [hf], method="ego", budget=10, seed=0, local_stage=stage,
+                     costs=[1.0]).diagnose(refs)
+    assert four.manoeuvres == 4 and one.manoeuvres == 1
+    expected = np.sqrt((1 / 4 + 1 / 2) / (1 + 1 / 2))
+    np.testing.assert_allclose(four.k_std / one.k_std, expected, rtol=0.2)
+    for r in (one, four):
+        assert np.all(np.abs(r.k - k_true) <= 4 * r.k_std)
+        assert np.all(r.k_low <= r.k) and np.all(r.k <= r.k_high)
+        assert r.adequacy["chi2_ratio"] < 1.3 and r.local_evaluations > 0
+    d = json.loads(json.dumps(four.to_dict()))
+    assert len(d["k_std"]) == 7 and d["adequacy"]["dof"] == 193
+    with pytest.raises(ValueError, match="informative samples"):
+        Diagnoser(_Obs(200), [hf], method="ego", budget=4, local_stage=stage).diagnose(
+            np.zeros((2, 199)))
