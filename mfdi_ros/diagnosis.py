@@ -14,6 +14,21 @@ late joiners get the latest) and ``/diagnostics``: one status per fault mode
 (``"mfdi: friction"``, …, level from the ``thresholds.*`` parameters) plus its own health and
 one status per model service.
 
+Local stage (``local_stage: map``, the default; ``none`` = the paper's scheme alone): after the
+global stage the Diagnoser fits the map's values with bounded Gauss–Newton on the HF model
+service (:class:`mfdi_core.fdi.local_stage.LocalStage`, at most ``local_budget`` HF runs, each
+row its own switching realisation through ``EvaluateModel.realisations``; noise model:
+switching plus ``sensor_noise`` A). It gives every fault a standard deviation and a 95 %
+interval and the fit its adequacy (χ²/ν and p-value), published in ``FaultEstimate``. The
+fault-mode levels then come from the interval (:meth:`DiagnosisNode.fault_states`): WARN /
+ERROR when the *lower* 95 % bound reaches the threshold, so noise alone never raises an alarm;
+a fault whose interval is wider than ``thresholds.max_interval_width`` (2·1.96·k_std, before
+clipping to [0, 1]) or whose sd is unknown is reported "not identifiable" (level OK unless the
+lower bound still clears a threshold); ``"<prefix>: model adequacy"`` is WARN when the p-value
+is below ``thresholds.adequacy_p_value`` (the residual is not explained by the noise model:
+another basin or a model-form error). Without a local stage the levels are the paper's
+point-estimate rule (k ≥ threshold).
+
 Threading (platform spec §4.4): the subscription, the service clients and the timers are in
 separate callback groups on a ``MultiThreadedExecutor``; the Diagnoser runs in a worker thread,
 so the executor keeps delivering service responses, parameter requests and ``/diagnostics``
@@ -38,7 +53,7 @@ from mfdi_core.ema.faults import N_FAULTS
 from mfdi_core.ema.simulation import FIDELITIES
 from mfdi_ros import diagnostics as diag
 from mfdi_ros.compression import load_map
-from mfdi_ros.model_client import ServiceModel
+from mfdi_ros.model_client import RealisationServiceModel, ServiceModel
 from mfdi_ros.node_common import Params, run_node
 from mfdi_ros.topics import (
     COMPRESSED,
@@ -52,6 +67,13 @@ NODE_NAME = "mfdi_diagnosis"
 #: Default thresholds on k per fault mode; > 1 disables a level (k7 is a phase, not a severity).
 DEFAULT_WARN = [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 2.0]
 DEFAULT_ERROR = [0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 2.0]
+#: What the local stage compares ("none": the paper's global scheme alone). The node sees
+#: the encoding map's values only (CompressedSignal), so "map" is the one observation here.
+LOCAL_STAGES = ("map", "none")
+#: Two-sided 95 % normal quantile (the interval of FaultEstimate.k_low / k_high).
+Z95 = 1.959963984540054
+#: Fewest HF runs a local stage can do its coarse and one fine fit in (LocalStage defaults).
+MIN_LOCAL_BUDGET = 180
 
 
 def _check_thresholds(value: Any) -> None:
@@ -99,8 +121,17 @@ class DiagnosisNode(Node):
         p.declare("q", 1, "candidate fault vectors evaluated together per iteration "
                   "(Kriging believer batch; > 1 keeps several model servers busy)",
                   int_range=(1, 64))
-        p.declare("max_wall_s", 0.0, "stop a diagnosis after this many seconds (0 = no limit)",
+        p.declare("max_wall_s", 0.0, "stop the global stage after this many seconds (0 = no "
+                  "limit; the local stage is bounded by local_budget)",
                   float_range=(0.0, 86400.0))
+        p.declare("local_stage", "map", "local stage after the global one: 'map' (Gauss-Newton "
+                  "on the map's values: k_std, 95 % interval, adequacy) or 'none' (the paper's "
+                  "scheme alone)", choices=LOCAL_STAGES)
+        p.declare("local_budget", 300, "most HF runs of the local stage",
+                  int_range=(MIN_LOCAL_BUDGET, 1_000_000))
+        p.declare("sensor_noise", 0.02, "sd of the current sensor noise of the reference [A] "
+                  "(the local stage's noise model adds the switching noise)",
+                  float_range=(0.0, 10.0))
         for fid in FIDELITIES:
             p.declare(f"services.{fid}", MODEL_SERVICE[fid], f"{fid.upper()} model service",
                       read_only=True)
@@ -118,6 +149,11 @@ class DiagnosisNode(Node):
                   "(> 1 never)", validate=self._check_warn)
         p.declare("thresholds.error", list(DEFAULT_ERROR), "per fault mode: ERROR when k >= "
                   "value (> 1 never)", validate=self._check_error)
+        p.declare("thresholds.max_interval_width", 0.5, "a fault whose 95 % interval "
+                  "(2 x 1.96 x k_std) is wider than this is reported 'not identifiable'",
+                  float_range=(1e-6, 100.0))
+        p.declare("thresholds.adequacy_p_value", 1e-3, "'<prefix>: model adequacy' is WARN when "
+                  "the chi2 p-value of the local fit is below this", float_range=(0.0, 1.0))
         p.declare("status_prefix", "mfdi", "fault-mode status names are '<prefix>: <mode>'")
         p.declare("warn_hold_s", 10.0, "keep health WARN this long after a rejected input",
                   float_range=(0.0, 86400.0))
@@ -131,6 +167,8 @@ class DiagnosisNode(Node):
         self.models = [ServiceModel(self, fid, self.service_names(fid), self.map.map_id,
                                     len(self._indices), self._client_group)
                        for fid in FIDELITIES]
+        #: the local stage's HF model: the HF pool, each row with its switching realisation
+        self.local_model = RealisationServiceModel(self.models[-1])
         self._set_timeouts()
         self._pub = self.create_publisher(FaultEstimate, FAULT_ESTIMATE, FAULT_ESTIMATE_QOS)
         self._sub = self.create_subscription(CompressedSignal, COMPRESSED, self._on_signal,
@@ -151,11 +189,13 @@ class DiagnosisNode(Node):
             self.updater.add(f"model_service_{m.fidelity}",
                              lambda st, m=m: self._diag_model(st, m))
         self.updater.add_extra(self._fault_statuses)
+        self.updater.add_extra(self._adequacy_statuses)
         self._worker = threading.Thread(target=self._work, daemon=True, name="diagnoser")
         self._worker.start()
         FaultEstimate()  # warm up
         self.get_logger().info(f"ready: map {self.map.map_id}, method {p.value('method')}, "
-                               f"budget {p.value('budget')}")
+                               f"budget {p.value('budget')}, local stage "
+                               f"{p.value('local_stage')} (budget {p.value('local_budget')})")
 
     # -- parameters ------------------------------------------------------------------------
     def service_names(self, fidelity: str) -> list[str]:
@@ -267,7 +307,8 @@ class DiagnosisNode(Node):
             options["max_wall_s"] = float(p.value("max_wall_s"))
         try:
             result = Diagnoser(self.map, self.models, method=method, budget=budget,
-                               seed=seed, **options).diagnose(values)
+                               seed=seed, local_stage=self.local_stage(),
+                               **options).diagnose(values)
             if result.k is None or not np.all(np.isfinite(np.asarray(result.k, float))):
                 raise RuntimeError(f"no successful model evaluation (stop reason: "
                                    f"{getattr(result, 'stop_reason', '?')})")
@@ -288,10 +329,28 @@ class DiagnosisNode(Node):
         k = np.asarray(result.k, dtype=float)
         self.get_logger().info(
             f"manoeuvre {manoeuvre_id}: k={np.round(k, 3).tolist()}, "
-            f"delta*={result.discrepancy:.4g}, "
+            + ("" if result.k_std is None else
+               f"k_std={np.round(np.asarray(result.k_std, float), 3).tolist()}, "
+               f"chi2/nu={_finite_or_nan((result.adequacy or {}).get('chi2_ratio')):.3g}, "
+               f"local runs {result.local_evaluations} ({result.local_stop}), ")
+            + f"delta*={result.discrepancy:.4g}, "
             f"evaluations={list(result.evaluations)}, {time.perf_counter() - t0:.1f} s")
         self.updater.force_update()
         return result
+
+    def local_stage(self) -> Any:
+        """The :class:`~mfdi_core.fdi.local_stage.LocalStage` of the next diagnosis (None for
+        ``local_stage: none``): the map's values, the HF service pool, the noise model."""
+        from mfdi_core.fdi.identifiability import NoiseModel
+        from mfdi_core.fdi.local_stage import LocalStage
+
+        p = self.params
+        if p.value("local_stage") == "none":
+            return None
+        self.local_model.reset()
+        return LocalStage(model=self.local_model, observation=self.map,
+                          noise=NoiseModel(sensor_sd=float(p.value("sensor_noise"))),
+                          max_evals=int(p.value("local_budget")))
 
     def _publish(self, manoeuvre_id: int, result: Any) -> None:
         msg = self._estimate_type()
@@ -301,10 +360,19 @@ class DiagnosisNode(Node):
         msg.k = [float(v) for v in result.k]
         msg.discrepancy = float(result.discrepancy)
         msg.method = str(result.method).upper()
-        msg.evaluations = [int(v) for v in result.evaluations]
+        evaluations = [int(v) for v in result.evaluations]
+        if evaluations:  # the local stage's runs are HF evaluations too
+            evaluations[-1] += int(getattr(result, "local_evaluations", 0) or 0)
+        msg.evaluations = evaluations
         msg.model_cost_s = float(result.model_cost_s)
         msg.elapsed_s = float(result.elapsed_s)
         msg.converged = bool(result.converged)
+        for key in ("k_std", "k_low", "k_high"):
+            v = getattr(result, key, None)
+            setattr(msg, key, [] if v is None else [float(x) for x in v])
+        adequacy = getattr(result, "adequacy", None) or {}
+        msg.adequacy = _finite_or_nan(adequacy.get("chi2_ratio"))
+        msg.adequacy_p_value = _finite_or_nan(adequacy.get("p_value"))
         self._pub.publish(msg)
 
     # -- diagnostics -----------------------------------------------------------------------
@@ -329,6 +397,8 @@ class DiagnosisNode(Node):
         st.add("map_id", self.map.map_id)
         st.add("method", self.params.value("method"))
         st.add("budget", self.params.value("budget"))
+        st.add("local_stage", self.params.value("local_stage"))
+        st.add("local_budget", self.params.value("local_budget"))
         st.add("diagnoses", self.diagnoses)
         st.add("failed", self.failed)
         st.add("inputs_rejected", self.rejected)
@@ -340,6 +410,8 @@ class DiagnosisNode(Node):
             st.add("last_elapsed_s", f"{float(r.elapsed_s):.3f}")
             st.add("last_discrepancy", f"{float(r.discrepancy):.6g}")
             st.add("last_evaluations", list(r.evaluations))
+            st.add("last_local_evaluations", getattr(r, "local_evaluations", 0))
+            st.add("last_local_stop", getattr(r, "local_stop", "") or "")
 
     def _diag_model(self, st: diag.Status, m: ServiceModel) -> None:
         ready = m.ready_servers()
@@ -362,12 +434,37 @@ class DiagnosisNode(Node):
         for s in m.servers:
             st.add(f"requests[{s.name}]", f"{s.requests} ({s.failures} failed)")
 
-    def fault_levels(self, k: Any) -> list[bytes]:
-        """The /diagnostics level of each fault mode for the fault vector ``k``."""
+    def fault_states(self, k: Any, k_std: Any = None, k_low: Any = None
+                     ) -> list[tuple[bytes, bool]]:
+        """(``/diagnostics`` level, identifiable) of each fault mode (module doc).
+
+        With an uncertainty (``k_std``, ``k_low``) the level is that of the lower 95 % bound
+        against the thresholds; a fault is not identifiable when its sd is unknown (NaN/inf)
+        or its interval 2·1.96·k_std exceeds ``thresholds.max_interval_width``. Without one
+        (``k_std`` empty: no local stage) the paper's rule: the point estimate ``k``.
+        """
         warn = list(self.params.value("thresholds.warn"))
         err = list(self.params.value("thresholds.error"))
-        return [diag.ERROR if v >= e else diag.WARN if v >= w else diag.OK
-                for v, w, e in zip(k, warn, err, strict=True)]
+        width = float(self.params.value("thresholds.max_interval_width"))
+
+        def level(v: float, w: float, e: float) -> bytes:
+            return diag.ERROR if v >= e else diag.WARN if v >= w else diag.OK
+        k = [float(v) for v in k]
+        if k_std is None or len(k_std) == 0:
+            return [(level(v, w, e), True) for v, w, e in zip(k, warn, err, strict=True)]
+        sd = np.asarray(k_std, dtype=float)
+        low = np.clip(np.asarray(k, float) - Z95 * sd, 0.0, 1.0) if k_low is None or \
+            len(k_low) == 0 else np.asarray(k_low, dtype=float)
+        out = []
+        for i, (w, e) in enumerate(zip(warn, err, strict=True)):
+            known = bool(np.isfinite(sd[i]) and np.isfinite(low[i]))
+            identifiable = known and 2.0 * Z95 * sd[i] <= width
+            out.append((level(low[i], w, e) if known else diag.OK, identifiable))
+        return out
+
+    def fault_levels(self, k: Any, k_std: Any = None, k_low: Any = None) -> list[bytes]:
+        """The /diagnostics level of each fault mode (:meth:`fault_states`)."""
+        return [lvl for lvl, _ in self.fault_states(k, k_std, k_low)]
 
     def _fault_statuses(self) -> list[diag.Status]:
         r = self.last_result
@@ -376,13 +473,35 @@ class DiagnosisNode(Node):
         prefix = self.params.value("status_prefix")
         warn = list(self.params.value("thresholds.warn"))
         err = list(self.params.value("thresholds.error"))
+        width = float(self.params.value("thresholds.max_interval_width"))
+        sd = None if r.k_std is None else np.asarray(r.k_std, float)
+        low = None if r.k_low is None else np.asarray(r.k_low, float)
+        high = None if r.k_high is None else np.asarray(r.k_high, float)
+        states = self.fault_states(r.k, sd, low)
         out = []
-        for name, v, lvl, w, e in zip(r.names, r.k, self.fault_levels(r.k), warn, err,
-                                      strict=True):
+        for i, (name, v, (lvl, ident), w, e) in enumerate(zip(r.names, r.k, states, warn, err,
+                                                             strict=True)):
             st = self.updater.status(f"{prefix}: {name}")
-            st.summary(lvl, f"k={float(v):.3f} ({diag.level_name(lvl)}; WARN >= {w:g}, "
-                       f"ERROR >= {e:g})")
+            rule = f"{diag.level_name(lvl)}; WARN >= {w:g}, ERROR >= {e:g}"
+            if sd is None:
+                st.summary(lvl, f"k={float(v):.3f} ({rule}, point estimate: no local stage)")
+            elif not np.isfinite(sd[i]) or not np.isfinite(low[i]):
+                st.summary(lvl, f"k={float(v):.3f}: not identifiable (no uncertainty: the local "
+                           f"stage could not measure it); {rule} on the 95 % lower bound")
+            else:
+                text = (f"k={float(v):.3f}, 95 % [{low[i]:.3f}, {high[i]:.3f}] ({rule} on the "
+                        "lower bound)")
+                if not ident:
+                    text = (f"k={float(v):.3f}: not identifiable (95 % interval "
+                            f"{2 * Z95 * sd[i]:.2f} wide > {width:g}); 95 % [{low[i]:.3f}, "
+                            f"{high[i]:.3f}] ({rule} on the lower bound)")
+                st.summary(lvl, text)
             st.add("k", f"{float(v):.6g}")
+            if sd is not None:
+                st.add("k_std", f"{sd[i]:.6g}")
+                st.add("k_low", f"{low[i]:.6g}")
+                st.add("k_high", f"{high[i]:.6g}")
+            st.add("identifiable", str(bool(ident)).lower())
             st.add("manoeuvre_id", self.last_manoeuvre_id)
             st.add("discrepancy", f"{float(r.discrepancy):.6g}")
             st.add("method", str(r.method).upper())
@@ -390,6 +509,35 @@ class DiagnosisNode(Node):
             st.add("threshold_error", e)
             out.append(st)
         return out
+
+    def _adequacy_statuses(self) -> list[diag.Status]:
+        """``"<prefix>: model adequacy"``: WARN when the local fit's χ² p-value is too small."""
+        r = self.last_result
+        if r is None:
+            return []
+        st = self.updater.status(f"{self.params.value('status_prefix')}: model adequacy")
+        p_min = float(self.params.value("thresholds.adequacy_p_value"))
+        a = r.adequacy or {}
+        ratio, pv = _finite_or_nan(a.get("chi2_ratio")), _finite_or_nan(a.get("p_value"))
+        if r.k_std is None:
+            st.summary(diag.OK, "unknown: no local stage (the paper's scheme alone)")
+        elif not np.isfinite(pv):
+            st.summary(diag.WARN, f"unknown: the local stage could not measure the residual "
+                       f"(stop: {r.local_stop})")
+        elif pv < p_min:
+            st.summary(diag.WARN, f"residual not explained by the noise model: chi2/nu = "
+                       f"{ratio:.3g}, p = {pv:.2g} < {p_min:g} (another basin or a model "
+                       "error: the intervals are not to be trusted)")
+        else:
+            st.summary(diag.OK, f"chi2/nu = {ratio:.3g}, p = {pv:.2g} (>= {p_min:g})")
+        st.add("chi2_ratio", f"{ratio:.6g}")
+        st.add("p_value", f"{pv:.6g}")
+        st.add("dof", a.get("dof", ""))
+        st.add("threshold_p_value", f"{p_min:g}")
+        st.add("manoeuvre_id", self.last_manoeuvre_id)
+        st.add("local_evaluations", getattr(r, "local_evaluations", 0))
+        st.add("local_stop", getattr(r, "local_stop", "") or "")
+        return [st]
 
     def close(self) -> None:
         """Stop the worker thread (an in-progress diagnosis is abandoned at its next call)."""
@@ -399,6 +547,14 @@ class DiagnosisNode(Node):
         with self._cv:
             self._cv.notify_all()
         self._worker.join(timeout=2.0)
+
+
+def _finite_or_nan(v: Any) -> float:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+    return f if np.isfinite(f) else float("nan")
 
 
 def main(args: list[str] | None = None) -> int:

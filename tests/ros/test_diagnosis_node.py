@@ -1,8 +1,10 @@
 """In-process tests of the diagnosis node with real messages and real EvaluateModel services.
 
 Model servers are real ``ModelServerNode`` instances in the same context; their model is the
-in-process LF model (fast), wrapped to be slow or failing where the test needs it. Accuracy is
-not the point here (see test_graph.py): budgets are small.
+in-process LF model (fast; with switching realisations, so the local stage runs on it), wrapped
+to be slow or failing where the test needs it. Accuracy is not the point here (see
+test_graph.py): budgets are small. The interval-based ``/diagnostics`` rules are tested with a
+stand-in Diagnoser that returns a chosen result (the node, its messages and statuses are real).
 """
 from __future__ import annotations
 
@@ -29,6 +31,7 @@ from mfdi_ros.topics import (
 )
 
 BUDGET = 4.0
+LOCAL_BUDGET = 180
 K_TRUE = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 
@@ -38,8 +41,11 @@ def core():
     from mfdi_core.ema import simulate
     from mfdi_core.fdi import in_process_models
 
+    from mfdi_ros.model_server import make_model
+
     emap = load_default_map()
-    lf = in_process_models(emap)[0]
+    lf = make_model(emap, "lf")
+    assert np.array_equal(lf(K_TRUE[None]), in_process_models(emap)[0](K_TRUE[None]))
     ref = np.asarray(emap.transform(simulate(K_TRUE, fidelity="lf").current,
                                     manoeuvre=emap.manoeuvre,
                                     sample_rate_hz=emap.sample_rate_hz))
@@ -75,6 +81,7 @@ class Rig:
             self.add_server(fid)
         self.node = DiagnosisNode(encoding_map=self.map, context=ctx, parameter_overrides=[
             Parameter("budget", value=BUDGET), Parameter("diagnostic_updater.period", value=0.2),
+            Parameter("local_budget", value=LOCAL_BUDGET),
             Parameter("timeouts.discovery_s", value=0.2), *overrides])
         self.probe = rclpy.create_node("probe", context=ctx)
         self.est, self.diag = Collector(), Collector()
@@ -155,12 +162,21 @@ def test_estimate_and_fault_mode_statuses(rig_factory):
     assert list(e.names)[0] == "friction" and len(e.k) == 7
     assert e.method == "NM-MFEI" and len(e.evaluations) == 2 and e.elapsed_s > 0
     assert all(0.0 <= v <= 1.0 for v in e.k)
+    # the local stage ran on the HF service (realisations): sd, 95 % interval, adequacy
+    assert len(e.k_std) == len(e.k_low) == len(e.k_high) == 7
+    assert all(lo <= v <= hi for lo, v, hi in zip(e.k_low, e.k, e.k_high, strict=True))
+    assert np.isfinite(e.adequacy) and 0.0 <= e.adequacy_p_value <= 1.0
+    assert r.node.last_result.local_evaluations > 0
+    assert e.evaluations[1] >= r.node.last_result.local_evaluations
+    assert r.servers["hf"].realisation_vectors > 0
     assert wait_until(lambda: r.status("mfdi: friction") is not None, 5)
-    levels = r.node.fault_levels(e.k)
+    levels = r.node.fault_levels(e.k, e.k_std, e.k_low)
     for name, lvl in zip(e.names, levels, strict=True):
         assert r.wait_status(f"mfdi: {name}", lvl, "k=")
     st = r.status("mfdi: friction")
-    assert {kv.key for kv in st.values} >= {"k", "manoeuvre_id", "discrepancy"}
+    assert {kv.key for kv in st.values} >= {"k", "k_std", "k_low", "k_high", "identifiable",
+                                            "manoeuvre_id", "discrepancy"}
+    assert r.status("mfdi: model adequacy") is not None
     assert r.wait_status(HEALTH, diag.OK)
     assert r.wait_status("mfdi_diagnosis: model_service_hf", diag.OK, "reachable")
 
