@@ -40,7 +40,6 @@ def core():
     from mfdi_core.compression import load_default_map
     from mfdi_core.ema import simulate
     from mfdi_core.fdi import in_process_models
-
     from mfdi_ros.model_server import make_model
 
     emap = load_default_map()
@@ -256,6 +255,9 @@ def test_hf_refusing_requests(rig_factory):
     ("thresholds.error", [0.05] * 7, "below its WARN"),
     ("services.hf", "/elsewhere", ""),  # read-only
     ("timeouts.hf_per_vector_s", 0.0, ""),
+    ("local_stage", "full", "not one of"),
+    ("local_budget", 10, ""),
+    ("sensor_noise", -0.1, ""),
 ])
 def test_invalid_parameters_rejected_with_reason(rig_factory, name, value, reason):
     r = rig_factory(servers=())
@@ -264,3 +266,132 @@ def test_invalid_parameters_rejected_with_reason(rig_factory, name, value, reaso
     ok = r.node.set_parameters([Parameter("method", value="ego"),
                                 Parameter("thresholds.warn", value=[0.2] * 6 + [2.0])])
     assert all(x.successful for x in ok)
+
+
+# -- interval-based /diagnostics (a stand-in Diagnoser returns the result under test) --------
+Z95 = 1.959963984540054
+
+
+class _StubDiagnoser:
+    """Replaces ``mfdi_core.fdi.Diagnoser``: records its arguments, returns ``result``."""
+
+    result = None
+    calls: list = []
+
+    def __init__(self, encoding_map, models, **kw):
+        type(self).calls.append(kw)
+
+    def diagnose(self, values):
+        return type(self).result
+
+
+def _result(k, k_std=None, p_value=None, chi2_ratio=None):
+    from mfdi_core.fdi.diagnoser import DiagnosisResult, fault_names
+
+    k = np.asarray(k, float)
+    out = DiagnosisResult(k=k, discrepancy=0.5, method="nm-mfei", history=[],
+                          evaluations=[20, 5], failed_evaluations=[0, 0], model_cost_s=1.0,
+                          elapsed_s=2.0, converged=True, stop_reason="target",
+                          names=fault_names(), budget=4.0, spent=4.0, costs=[0.1, 1.0],
+                          iterations=3)
+    if k_std is not None:
+        sd = np.asarray(k_std, float)
+        out.k_std = sd
+        out.k_low = np.clip(k - Z95 * sd, 0.0, 1.0)
+        out.k_high = np.clip(k + Z95 * sd, 0.0, 1.0)
+        out.adequacy = {"chi2": chi2_ratio * 33, "dof": 33, "chi2_ratio": chi2_ratio,
+                        "p_value": p_value}
+        out.local_evaluations, out.local_stop = 170, "converged"
+    return out
+
+
+@pytest.fixture
+def stub(monkeypatch):
+    import mfdi_core.fdi
+
+    _StubDiagnoser.calls = []
+    monkeypatch.setattr(mfdi_core.fdi, "Diagnoser", _StubDiagnoser)
+    return _StubDiagnoser
+
+
+#: friction: lower bound 0.30 - 0.098 above WARN 0.1; backlash: point 0.15 above WARN, lower
+#: bound 0.052 below; sc_a: lower bound 0.60 above ERROR 0.5; sc_b: sd unknown; sc_c: nominal;
+#: eccentricity: interval 0.78 wide (> 0.5); phase: thresholds 2.0 (never), wide.
+K_CASE = [0.30, 0.15, 0.70, 0.40, 0.00, 0.05, 0.5]
+SD_CASE = [0.05, 0.05, 0.05, float("nan"), 0.01, 0.20, 0.4]
+
+
+def test_interval_lower_bound_raises_not_the_point_estimate(rig_factory, stub):
+    stub.result = _result(K_CASE, SD_CASE, p_value=0.3, chi2_ratio=1.1)
+    r = rig_factory(servers=(), overrides=[Parameter("sensor_noise", value=0.05)])
+    r.send(41)
+    assert wait_until(lambda: r.estimates(41), 20)
+    e = r.estimates(41)[0]
+    np.testing.assert_allclose(e.k_std, SD_CASE)
+    np.testing.assert_allclose(e.k_low, stub.result.k_low)
+    np.testing.assert_allclose(e.k_high, stub.result.k_high)
+    assert e.adequacy == pytest.approx(1.1) and e.adequacy_p_value == pytest.approx(0.3)
+    # the node built a local stage on the map with its parameters
+    stage = stub.calls[-1]["local_stage"]
+    assert stage.observation is r.map and stage.max_evals == LOCAL_BUDGET
+    assert stage.noise.sensor_sd == 0.05 and stage.model is r.node.local_model
+    expect = {"friction": (diag.WARN, "95 % ["), "backlash": (diag.OK, "95 % ["),
+              "short_circuit_a": (diag.ERROR, "95 % ["),
+              "short_circuit_b": (diag.OK, "not identifiable (no uncertainty"),
+              "short_circuit_c": (diag.OK, "95 % ["),
+              "eccentricity": (diag.OK, "not identifiable (95 % interval 0.78 wide > 0.5)"),
+              "eccentricity_phase": (diag.OK, "not identifiable")}
+    for name, (level, text) in expect.items():
+        assert r.wait_status(f"mfdi: {name}", level, text), (name, r.status(f"mfdi: {name}"))
+    st = {kv.key: kv.value for kv in r.status("mfdi: friction").values}
+    assert st["identifiable"] == "true" and float(st["k_low"]) == pytest.approx(0.3 - Z95 * 0.05)
+    assert {kv.key: kv.value for kv in r.status("mfdi: eccentricity").values}[
+        "identifiable"] == "false"
+    assert "not identifiable" not in r.status("mfdi: backlash").message
+    assert r.wait_status("mfdi: model adequacy", diag.OK, "chi2/nu = 1.1")
+
+
+def test_wide_interval_with_lower_bound_above_threshold_still_raises(rig_factory, stub):
+    k = [0.9, 0, 0, 0, 0, 0, 0]
+    stub.result = _result(k, [0.2] + [0.01] * 6, p_value=0.5, chi2_ratio=1.0)
+    r = rig_factory(servers=())
+    r.send(45)
+    assert r.wait_status("mfdi: friction", diag.ERROR, "not identifiable (95 % interval 0.78")
+
+
+def test_model_adequacy_warns_on_a_rejected_residual(rig_factory, stub):
+    stub.result = _result([0.3] + [0.0] * 6, [0.01] * 7, p_value=1e-6, chi2_ratio=2.4)
+    r = rig_factory(servers=())
+    r.send(51)
+    assert r.wait_status("mfdi: model adequacy", diag.WARN, "not explained by the noise model")
+    assert r.wait_status("mfdi: friction", diag.WARN, "95 % [")
+    # a stricter threshold off: the same fit is OK; a good fit is OK at the default
+    assert r.node.set_parameters([Parameter("thresholds.adequacy_p_value", value=0.0)])[0] \
+        .successful
+    assert r.wait_status("mfdi: model adequacy", diag.OK, "chi2/nu = 2.4")
+    assert r.node.set_parameters([Parameter("thresholds.adequacy_p_value", value=1e-3)])[0] \
+        .successful
+    stub.result = _result([0.3] + [0.0] * 6, [0.01] * 7, p_value=0.2, chi2_ratio=1.05)
+    r.send(52)
+    assert wait_until(lambda: r.estimates(52), 20)
+    assert r.wait_status("mfdi: model adequacy", diag.OK, "p = 0.2")
+    # adequacy unknown (a local stage whose runs failed) is a WARN too
+    stub.result = _result([0.3] + [0.0] * 6, [float("nan")] * 7, p_value=float("nan"),
+                          chi2_ratio=float("nan"))
+    r.send(53)
+    assert wait_until(lambda: r.estimates(53), 20)
+    assert np.isnan(r.estimates(53)[0].adequacy)
+    assert r.wait_status("mfdi: model adequacy", diag.WARN, "unknown")
+
+
+def test_without_local_stage_the_point_estimate_rule(rig_factory, stub):
+    stub.result = _result(K_CASE)
+    r = rig_factory(servers=(), overrides=[Parameter("local_stage", value="none")])
+    r.send(61)
+    assert wait_until(lambda: r.estimates(61), 20)
+    e = r.estimates(61)[0]
+    assert len(e.k_std) == len(e.k_low) == len(e.k_high) == 0
+    assert np.isnan(e.adequacy) and np.isnan(e.adequacy_p_value)
+    assert stub.calls[-1]["local_stage"] is None
+    assert r.wait_status("mfdi: backlash", diag.WARN, "point estimate")
+    assert r.wait_status("mfdi: model adequacy", diag.OK, "no local stage")
