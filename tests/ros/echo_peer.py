@@ -1,6 +1,7 @@
 """A separate-process peer for the interface test: echoes each mfdi_msgs message from
 ``/echo/in/<Type>`` to ``/echo/out/<Type>`` and serves ``/echo/evaluate`` (EvaluateModel),
-answering ``values = 2·k`` so the caller can check the round trip."""
+answering ``values = 2·k + r`` (r: the row's realisation, 0 when none is given) so the caller
+can check the round trip."""
 from __future__ import annotations
 
 import rclpy
@@ -26,7 +27,9 @@ class EchoPeer(Node):
         self.get_logger().info("echo peer ready")
 
     def _evaluate(self, request: EvaluateModel.Request, response: EvaluateModel.Response):
-        response.values = [2.0 * v for v in request.k]
+        reals = list(request.realisations)
+        response.values = [2.0 * v + (float(reals[i // 7]) if reals else 0.0)
+                           for i, v in enumerate(request.k)]
         response.elapsed_s = 0.0
         response.success = request.map_id == "test-map"
         response.message = "" if response.success else f"unknown map_id {request.map_id!r}"

@@ -184,7 +184,9 @@ def test_record_keeps_values_and_offered_qos(tmp_path, peer_context, ros_env):
         for c in chunks:
             pub.publish(chunk_to_msg(c))
         est = FaultEstimate(manoeuvre_id=3, names=["friction"], k=[0.25], method="NM-MFEI",
-                            evaluations=[10, 2], converged=True)
+                            evaluations=[10, 2], converged=True, k_std=[0.03125],
+                            k_low=[0.1875], k_high=[0.3125], adequacy=1.25,
+                            adequacy_p_value=0.0625)
         pub_est.publish(est)
         rc, out = _finish(proc)
     finally:
@@ -200,6 +202,8 @@ def test_record_keeps_values_and_offered_qos(tmp_path, peer_context, ros_env):
         np.testing.assert_array_equal(m.phase_c, np.asarray(c.phase_c, np.float32))
     (_, e), = data[FAULT_ESTIMATE]
     assert list(e.k) == [0.25] and e.method == "NM-MFEI" and e.converged
+    assert list(e.k_std) == [0.03125] and list(e.k_low) == [0.1875]  # decoded by rosbags
+    assert list(e.k_high) == [0.3125] and (e.adequacy, e.adequacy_p_value) == (1.25, 0.0625)
     with Reader(out_dir) as r:
         qos = {c.topic: c.ext.offered_qos_profiles for c in r.connections}
     (qs,), (qe,) = qos[STATOR_CURRENTS], qos[FAULT_ESTIMATE]

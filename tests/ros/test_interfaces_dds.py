@@ -1,6 +1,11 @@
-"""mfdi_msgs over real DDS between two OS processes, and an EvaluateModel round trip."""
+"""mfdi_msgs over real DDS between two OS processes, and an EvaluateModel round trip.
+
+FaultEstimate carries the uncertainty fields (k_std, 95 % interval, adequacy, and a NaN
+adequacy when unknown); EvaluateModel carries per-row switching realisations (the peer adds
+each row's realisation to its values)."""
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -29,9 +34,17 @@ def _samples():
     cs = CompressedSignal(manoeuvre_id=7, map_id="abc123", sample_indices=[3, 99, 1000],
                           values=[0.5, -1.25, 2.0])
     fe = FaultEstimate(manoeuvre_id=7, names=["friction", "backlash"], k=[0.3, 0.01],
-                       discrepancy=0.02, method="NM-MFEI", evaluations=[40, 6],
-                       model_cost_s=1.5, elapsed_s=3.25, converged=True)
+                       discrepancy=0.02, method="NM-MFEI", evaluations=[40, 306],
+                       model_cost_s=1.5, elapsed_s=3.25, converged=True,
+                       k_std=[0.0125, 0.25], k_low=[0.2755, 0.0], k_high=[0.3245, 0.5],
+                       adequacy=1.0625, adequacy_p_value=0.375)
     return {StatorCurrents: sc, CompressedSignal: cs, FaultEstimate: fe}
+
+
+def _unknown_adequacy():
+    """The paper's scheme alone: empty uncertainty fields, adequacy NaN."""
+    return FaultEstimate(manoeuvre_id=8, names=["friction"], k=[0.5], method="EGO",
+                         adequacy=float("nan"), adequacy_p_value=float("nan"))
 
 
 def _fields(msg):
@@ -87,6 +100,19 @@ def test_each_message_and_service_cross_process(peer_context, echo_peer):
         assert set(received) == set(samples)
         for cls, msg in samples.items():
             assert _fields(received[cls]) == _fields(msg), cls.__name__
+        fe = received[FaultEstimate]
+        assert list(fe.k_std) == [0.0125, 0.25] and list(fe.k_high) == [0.3245, 0.5]
+        assert fe.adequacy == 1.0625 and fe.adequacy_p_value == 0.375
+        # NaN (unknown adequacy) and empty arrays travel too
+        del received[FaultEstimate]
+        blank = _unknown_adequacy()
+        deadline = time.monotonic() + 20.0
+        while FaultEstimate not in received and time.monotonic() < deadline:
+            pubs[FaultEstimate].publish(blank)
+            spin_until(executor, lambda: FaultEstimate in received, 0.5)
+        got = received[FaultEstimate]
+        assert got.manoeuvre_id == 8 and math.isnan(got.adequacy)
+        assert math.isnan(got.adequacy_p_value) and len(got.k_std) == 0 == len(got.k_low)
 
         client = node.create_client(EvaluateModel, "/echo/evaluate")
         assert client.wait_for_service(timeout_sec=20.0)
@@ -100,6 +126,13 @@ def test_each_message_and_service_cross_process(peer_context, echo_peer):
                 assert list(response.values) == pytest.approx([0.2] * 7 + [0.4] * 7)
             else:
                 assert "unknown map_id" in response.message
+        future = client.call_async(EvaluateModel.Request(k=[0.1] * 7 + [0.2] * 7,
+                                                         map_id="test-map",
+                                                         realisations=[3, 2**40]))
+        assert spin_until(executor, future.done, 10.0)
+        response = future.result()
+        assert response.success
+        assert list(response.values) == pytest.approx([3.2] * 7 + [0.4 + 2**40] * 7)
     finally:
         executor.shutdown()
         node.destroy_node()
