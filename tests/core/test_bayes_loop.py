@@ -125,3 +125,30 @@ def test_refinement_is_reported_separately():
     assert r.refine_evaluations == 15
     assert r.refined_value <= r.value
     assert sum(h["phase"] == "refine" for h in r.history) == 15
+
+
+def test_noisy_objective_reports_the_posterior_mean_minimiser():
+    """Plug-in rule (Picheny et al. 2013): on a noisy objective the final estimate is the
+    sampled point of least posterior mean, which is nearer the optimum on average than the
+    luckiest observation."""
+    from mfdi_core.bayes.loop import EvalOutcome
+
+    def noisy(seed):
+        rng = np.random.default_rng(seed)
+
+        def f(X):
+            X = np.atleast_2d(X)
+            return EvalOutcome((X[:, 0] - 0.3) ** 2 * 10 + 0.5 * rng.normal(size=len(X)),
+                               [None] * len(X))
+        return f
+
+    d_post, d_best = [], []
+    for seed in range(6):
+        r = MFBO([noisy(seed)], np.array([[0.0, 1.0]]), method="ego", budget=25, seed=seed,
+                 fit_noise=True, n_random=200).run()
+        assert r.posterior_x is not None and r.posterior_value is not None
+        top = [h["x"] for h in r.history if h["ok"]]
+        assert any(np.allclose(r.posterior_x, x) for x in top)  # a sampled point
+        d_post.append(abs(r.posterior_x[0] - 0.3))
+        d_best.append(abs(r.x[0] - 0.3))
+    assert np.median(d_post) <= np.median(d_best)
