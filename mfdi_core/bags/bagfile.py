@@ -16,6 +16,12 @@ this module adds what mfdi needs on top:
   :class:`mfdi_core.bags.stream.Chunk` (the core mirror of ``mfdi_msgs/StatorCurrents``;
   messages become chunks with :func:`mfdi_core.bags.stream.chunk_from_message`, the one
   conversion the nodes use too).
+* Bags of the published contract (``StatorCurrents`` without the mfdi additions ``manoeuvre``
+  and ``total_samples``) are first-class: their chunks get the manoeuvre profile the bag names
+  (``custom_data`` ``mfdi.manoeuvre``), else the one the user names (``--manoeuvre``), else the
+  default manoeuvre (:func:`bag_profile`); the assembler then completes a manoeuvre at that
+  profile's length at the bag's rate. :class:`StatorConverter` re-encodes such messages as the
+  installed (current) type for replay.
 
 Topic names, types and QoS come from :mod:`mfdi_core.interfaces` (:func:`bag_qos` turns its
 plain-data QoS into rosbags records).
@@ -50,7 +56,7 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from mfdi_core.bags.stream import chunk_from_message
+from mfdi_core.bags.stream import chunk_from_message, with_profile
 from mfdi_core.interfaces import (
     STATOR_CURRENTS,
     STATOR_CURRENTS_QOS,
@@ -59,6 +65,15 @@ from mfdi_core.interfaces import (
 )
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+#: ``custom_data`` key of a bag that names the manoeuvre profile of its recordings.
+PROFILE_KEY = "mfdi.manoeuvre"
+
+#: The StatorCurrents fields of the published contract (``spec/ros_interfaces.md``), without
+#: the mfdi additions ``manoeuvre`` and ``total_samples``.
+CONTRACT_FIELDS: tuple[str, ...] = ("header", "manoeuvre_id", "first_sample", "sample_rate_hz",
+                                    "phase_a", "phase_b", "phase_c", "equivalent_current",
+                                    "position_command", "position")
 
 _ZERO = QosTime(sec=0, nsec=0)
 
@@ -422,6 +437,18 @@ class BagReader:
         """Messages in the bag."""
         return self.reader.message_count
 
+    @property
+    def custom_data(self) -> dict[str, str]:
+        """``custom_data`` of ``metadata.yaml`` (empty for a bare ``.mcap`` or none stored)."""
+        meta = getattr(self.reader.storage, "metadata", None)
+        return {str(k): str(v) for k, v in (getattr(meta, "custom", None) or {}).items()}
+
+    def field_names(self, msgtype: str) -> list[str]:
+        """Field names of ``msgtype`` as the bag defines it (empty when it cannot be decoded)."""
+        if msgtype in self._undecodable or msgtype not in self.ts.fielddefs:
+            return []
+        return [name for name, _ in self.ts.fielddefs[msgtype][1]]
+
     def topics(self) -> list[TopicInfo]:
         """Every topic, with type, count, offered QoS and whether mfdi can decode it."""
         out: dict[str, TopicInfo] = {}
@@ -508,17 +535,68 @@ def write_chunks(path: str | os.PathLike[str], chunks: Iterable[Any], *,
     return Path(path)
 
 
+def manoeuvre_option(text: str) -> str:
+    """``argparse`` type of ``--manoeuvre NAME``: the catalogue key of ``NAME`` (or its error)."""
+    import argparse
+
+    from mfdi_core.ema.manoeuvre import get_manoeuvre
+
+    try:
+        return get_manoeuvre(text).key
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def bag_profile(bag: BagReader, manoeuvre: str | None = None) -> tuple[str, str]:
+    """``(key, source)``: the manoeuvre profile for chunks of ``bag`` that name none.
+
+    The bag's ``custom_data`` ``mfdi.manoeuvre`` when present (the bag says), else
+    ``manoeuvre`` (``--manoeuvre NAME``), else the default manoeuvre of the EMA model (the one
+    the packaged encoding map is built for). A name is resolved to its catalogue key; an
+    unknown ``manoeuvre`` raises :class:`BagError`, an unknown key stored in the bag is kept as
+    it is (its manoeuvres then cannot be completed at a length and the encoding map refuses
+    them, with the reason).
+    """
+    from mfdi_core.ema.manoeuvre import get_manoeuvre
+
+    stored = bag.custom_data.get(PROFILE_KEY, "").strip()
+    if stored:
+        try:
+            return get_manoeuvre(stored).key, f"bag custom_data {PROFILE_KEY}"
+        except ValueError:
+            return stored, f"bag custom_data {PROFILE_KEY} (not in the catalogue)"
+    if manoeuvre:
+        try:
+            return get_manoeuvre(manoeuvre).key, "--manoeuvre"
+        except ValueError as exc:
+            raise BagError(f"--manoeuvre {manoeuvre}: {exc}") from None
+    return get_manoeuvre("default").key, "default manoeuvre"
+
+
 @dataclass
 class StatorRead:
-    """What :func:`read_stator_chunks` found: good chunks and per-message problems."""
+    """What :func:`read_stator_chunks` found: good chunks and per-message problems.
+
+    ``profile`` is the manoeuvre key given to chunks that named none (``profile_source``: where
+    it came from, :func:`bag_profile`); ``contract`` is ``"mfdi"`` when the bag's definition has
+    the mfdi additions, ``"published"`` when it is the published contract without them.
+    """
 
     chunks: list[Any] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
+    profile: str = ""
+    profile_source: str = ""
+    contract: str = "mfdi"
 
 
-def read_stator_chunks(path: str | os.PathLike[str], topic: str = STATOR_CURRENTS
-                       ) -> StatorRead:
+def read_stator_chunks(path: str | os.PathLike[str], topic: str = STATOR_CURRENTS,
+                       manoeuvre: str | None = None) -> StatorRead:
     """All ``StatorCurrents`` chunks of a bag in log-time order.
+
+    Chunks whose message names no manoeuvre (the published contract has no ``manoeuvre``
+    field) get the profile of :func:`bag_profile` (``manoeuvre`` = ``--manoeuvre NAME``);
+    ``total_samples`` stays as recorded (0 = unknown: the assembler resolves it from that
+    profile at the bag's rate).
 
     Raises :class:`BagError` if the bag cannot be opened, has no ``topic``, or the topic's type
     is not ``StatorCurrents``/undecodable. A message that fails to deserialize is skipped and
@@ -537,9 +615,50 @@ def read_stator_chunks(path: str | os.PathLike[str], topic: str = STATOR_CURRENT
         if info.msgtype != STATOR_CURRENTS_TYPE:
             raise BagError(f"{bag.path}: topic {topic} has type {info.msgtype}, expected "
                            f"{STATOR_CURRENTS_TYPE}")
+        names = set(bag.field_names(info.msgtype))
+        if names and not {"manoeuvre", "total_samples"} & names:
+            out.contract = "published"
+        out.profile, out.profile_source = bag_profile(bag, manoeuvre)
         for index, (conn, _t, data) in enumerate(bag.raw_messages([topic])):
             try:
-                out.chunks.append(chunk_from_message(bag.decode(conn, data)))
+                chunk = chunk_from_message(bag.decode(conn, data))
             except BagError as exc:
                 out.problems.append(f"message {index}: {exc}")
+                continue
+            out.chunks.append(with_profile(chunk, out.profile))
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# published contract -> installed type (replay)
+
+
+class StatorConverter:
+    """Re-encode ``StatorCurrents`` messages of a bag's own definition as the installed type.
+
+    For bags of the published contract (no ``manoeuvre``/``total_samples``): each message is
+    decoded with the bag's stored definition, ``manoeuvre`` is filled with ``profile`` and
+    ``total_samples`` with that profile's length at the message's rate
+    (:func:`mfdi_core.bags.stream.with_profile`), and the message is serialized with
+    ``installed`` (a :func:`typestore`). Stamps, ids, frame id and samples are unchanged
+    (float32 round trip). :meth:`usable` says whether a bag definition can be converted.
+    """
+
+    def __init__(self, bag: BagReader, installed: Typestore, profile: str) -> None:
+        self.bag = bag
+        self.installed = installed
+        self.profile = profile
+
+    @staticmethod
+    def missing_fields(bag: BagReader, msgtype: str) -> list[str]:
+        """Fields of the published contract absent from the bag's ``msgtype`` definition."""
+        have = set(bag.field_names(msgtype))
+        return [name for name in CONTRACT_FIELDS if name not in have]
+
+    def __call__(self, conn: Connection, data: bytes | memoryview) -> bytes:
+        """CDR bytes of the installed type for one raw message of ``conn``."""
+        msg = self.bag.decode(conn, bytes(data))
+        chunk = with_profile(chunk_from_message(msg), self.profile, fill_total=True)
+        out = message_from_chunk(self.installed, chunk,
+                                 frame_id=str(getattr(msg.header, "frame_id", "")))
+        return bytes(self.installed.serialize_cdr(out, STATOR_CURRENTS_TYPE))

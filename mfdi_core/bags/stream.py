@@ -10,9 +10,12 @@ manoeuvre. A manoeuvre whose chunks stop arriving is dropped after ``timeout_s``
 a :class:`DroppedManoeuvre` with the reason.
 
 Completion: a manoeuvre is complete once its samples ``0 .. total_samples-1`` are all covered.
-If a chunk carries ``total_samples == 0`` (unknown), the assembler asks ``resolve_total`` (e.g.
-the manoeuvre catalogue) and, failing that, completes a gap-free manoeuvre when a chunk of a
-newer manoeuvre arrives.
+If a chunk carries ``total_samples == 0`` (unknown: producers of the published contract, which
+has no ``total_samples``), the assembler asks ``resolve_total`` (:func:`catalogue_total`: the
+length of the chunk's manoeuvre profile at the chunk's sample rate) and, failing that,
+completes a gap-free manoeuvre when a chunk of a newer manoeuvre arrives. Chunks without a
+manoeuvre key get one from :func:`with_profile` (the bag's profile, ``--manoeuvre`` or the
+default manoeuvre) before they reach the assembler.
 """
 from __future__ import annotations
 
@@ -20,7 +23,7 @@ import math
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -216,17 +219,46 @@ class _Pending:
 
 
 def catalogue_total(key: str, sample_rate_hz: float) -> int | None:
-    """Samples of catalogue manoeuvre ``key`` at ``sample_rate_hz`` (``None``: other rate).
+    """Samples of catalogue manoeuvre ``key`` at ``sample_rate_hz``: its duration × the rate.
 
     The standard ``resolve_total`` of :class:`ManoeuvreAssembler`, for chunks with
-    ``total_samples == 0``; an unknown key raises ``ValueError``.
+    ``total_samples == 0``. ``None`` when duration × rate is not a whole number of samples (no
+    length to complete at); an unknown key (or ``""``) raises ``ValueError``.
     """
     from mfdi_core.ema.manoeuvre import get_manoeuvre
 
     man = get_manoeuvre(key)
-    if abs(man.output_rate_hz - sample_rate_hz) > 1e-9 * sample_rate_hz:
+    rate = float(sample_rate_hz)
+    if not (math.isfinite(rate) and rate > 0):
         return None
-    return man.n_samples
+    n = man.duration_s * rate
+    if n < 1 or abs(n - round(n)) > 1e-6 * n:
+        return None
+    return int(round(n))
+
+
+def with_profile(chunk: Chunk, key: str, *, fill_total: bool = False) -> Chunk:
+    """``chunk`` with manoeuvre key ``key`` where the producer gave none (``""``).
+
+    Producers of the published contract (no ``manoeuvre``, no ``total_samples`` field) give
+    chunks with ``manoeuvre == ""`` and ``total_samples == 0``. A chunk that names its
+    manoeuvre keeps it. With ``fill_total``, an unknown ``total_samples`` becomes
+    :func:`catalogue_total` of the (filled) key at the chunk's rate (left 0 when that cannot be
+    resolved), as a message of the current type must carry it. Returns a new chunk (arrays
+    shared) or ``chunk`` itself when nothing changes.
+    """
+    changes: dict[str, Any] = {}
+    name = str(chunk.manoeuvre) or str(key)
+    if name != chunk.manoeuvre:
+        changes["manoeuvre"] = name
+    if fill_total and int(chunk.total_samples) == 0 and name:
+        try:
+            total = catalogue_total(name, float(chunk.sample_rate_hz))
+        except (KeyError, ValueError):
+            total = None
+        if total:
+            changes["total_samples"] = int(total)
+    return replace(chunk, **changes) if changes else chunk
 
 
 def _covered(chunks: Mapping[int, Chunk]) -> int:

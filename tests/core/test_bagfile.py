@@ -167,7 +167,10 @@ def test_older_interface_without_mfdi_additions_is_read(tmp_path):
             w.write(conn, 10**9 + c.first_sample, ts.serialize_cdr(m, conn.msgtype))
     read = bagfile.read_stator_chunks(tmp_path / "old")
     assert len(read.chunks) == N // 50
-    assert read.chunks[0].manoeuvre == "" and read.chunks[0].total_samples == 0
+    # the published contract names no manoeuvre: the default profile is filled in, the length
+    # stays unknown in the chunk (the assembler resolves it from the profile at the bag's rate)
+    assert read.chunks[0].manoeuvre == "default@1" and read.chunks[0].total_samples == 0
+    assert read.contract == "published" and read.profile_source == "default manoeuvre"
 
 
 # -- the rosbag2 v9 layout (spec §5.1) -----------------------------------------------------
