@@ -56,9 +56,13 @@ class BagManoeuvres:
     n_chunks: int = 0
 
 
-def bag_manoeuvres(path: str | Path, topic: str = STATOR_CURRENTS) -> BagManoeuvres:
-    """Reassemble the manoeuvres of a bag (raises :class:`bagfile.BagError` for an unusable bag)."""
-    read = bagfile.read_stator_chunks(path, topic)
+def bag_manoeuvres(path: str | Path, topic: str = STATOR_CURRENTS,
+                   manoeuvre: str | None = None) -> BagManoeuvres:
+    """Reassemble the manoeuvres of a bag (raises :class:`bagfile.BagError` for an unusable bag).
+
+    ``manoeuvre``: profile of chunks that name none, unless the bag does
+    (:func:`bagfile.bag_profile`)."""
+    read = bagfile.read_stator_chunks(path, topic, manoeuvre=manoeuvre)
     out = BagManoeuvres(problems=list(read.problems), n_chunks=len(read.chunks))
     asm = ManoeuvreAssembler(timeout_s=1e12, max_pending=1 << 20,
                              resolve_total=catalogue_total)
@@ -107,7 +111,7 @@ def _qos_text(q: Any) -> str:
     return f"{q.reliability.name.lower()}/{q.durability.name.lower()}/{history}{depth}"
 
 
-def bag_info(path: str | Path) -> dict[str, Any]:
+def bag_info(path: str | Path, manoeuvre: str | None = None) -> dict[str, Any]:
     """Summary of a bag: files, duration, topics (type, count, QoS) and manoeuvres found."""
     with bagfile.BagReader(path) as bag:
         topics = bag.topics()
@@ -130,7 +134,7 @@ def bag_info(path: str | Path) -> dict[str, Any]:
         info["manoeuvres_note"] = f"no {STATOR_CURRENTS} topic"
         return info
     try:
-        found = bag_manoeuvres(path)
+        found = bag_manoeuvres(path, manoeuvre=manoeuvre)
     except bagfile.BagError as exc:
         info["manoeuvres"] = None
         info["manoeuvres_note"] = str(exc)
@@ -183,11 +187,14 @@ def add_info_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``mfdi bag info``."""
     p.add_argument("bag", metavar="DIR", help="bag directory (or a bare .mcap file)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--manoeuvre", type=bagfile.manoeuvre_option, default=None, metavar="NAME",
+                   help="manoeuvre profile of chunks that name none, unless the bag does "
+                   "(default: the default manoeuvre)")
 
 
 def run_info(args: argparse.Namespace) -> int:
     """``mfdi bag info``."""
-    info = bag_info(args.bag)
+    info = bag_info(args.bag, manoeuvre=args.manoeuvre)
     if args.json:
         print(json.dumps(info, indent=2))
     else:
@@ -304,7 +311,7 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
                  progress: Callable[[str], None] | None = None,
                  history: bool = False, costs: Sequence[float] | None = None,
                  local: str = "full", local_budget: int = 600, sensor_noise: float = 0.02,
-                 fuse: bool = False) -> BagDiagnosis:
+                 fuse: bool = False, manoeuvre: str | None = None) -> BagDiagnosis:
     """Diagnose every manoeuvre of a bag offline (no ROS), one result per good manoeuvre.
 
     Results are ``DiagnosisResult.to_dict()`` plus the manoeuvre's id, key, stamp and sample
@@ -318,7 +325,7 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
     """
     from mfdi_core.fdi import in_process_local_stage, local_observation
 
-    found = bag_manoeuvres(path)
+    found = bag_manoeuvres(path, manoeuvre=manoeuvre)
     out = BagDiagnosis(bag=str(path), rejected=list(found.bad), problems=list(found.problems))
     if not found.complete:
         return out
@@ -416,7 +423,8 @@ def run_diagnose(args: argparse.Namespace) -> int:
     diag = diagnose_bag(args.bag, method=args.method, budget=args.budget, seed=args.seed,
                         progress=progress, history=args.history, costs=args.costs,
                         local=args.local, local_budget=args.local_budget,
-                        sensor_noise=args.sensor_noise, fuse=args.fuse)
+                        sensor_noise=args.sensor_noise, fuse=args.fuse,
+                        manoeuvre=args.manoeuvre)
     if args.json:
         print(json.dumps(diag.to_dict(), indent=2, default=_json_default))
     else:
@@ -473,6 +481,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--fuse", action="store_true",
                    help="diagnose all manoeuvres of one manoeuvre key together (one health "
                    "state: joint likelihood, one result)")
+    p.add_argument("--manoeuvre", type=bagfile.manoeuvre_option, default=None, metavar="NAME",
+                   help="manoeuvre profile of chunks that name none, unless the bag does "
+                   "(default: the default manoeuvre)")
     p.add_argument("--json", action="store_true", help="print results as JSON")
     p.add_argument("--history", action="store_true",
                    help="include every evaluation (history) in the JSON")
