@@ -120,6 +120,7 @@ def _run_one(item: dict[str, Any]) -> dict[str, Any]:
                                   hf_budget=int(item["budget"] + item.get("local_budget", 0)),
                                   lf_reference=ref.values["current"])
         k_est, k_std, wall = peer.k, peer.k_std, time.perf_counter() - t0
+        interval = (None, None)
         signal, crlb_noise = local_obs, noise
         rec.update(delta=None, wall_s=wall, model_s=None, evaluations=[peer.lf_runs,
                    peer.hf_runs], failed=[0, 0], spent=float(peer.hf_runs),
@@ -144,6 +145,7 @@ def _run_one(item: dict[str, Any]) -> dict[str, Any]:
                 trace.append([h["elapsed_s"], h["spent"], best]
                              + relative_error(k_true, h["k"]).tolist())
         k_est, k_std = res.k, res.k_std
+        interval = (res.k_low, res.k_high)
         if local:
             signal = local_obs
             crlb_noise = NoiseModel(sensor_sd=sensor, model_realisations=stage.model_runs,
@@ -164,14 +166,18 @@ def _run_one(item: dict[str, Any]) -> dict[str, Any]:
                    else relative_error(k_true, res.refined_k).tolist())
     crlb = np.asarray(_crlb(item, signal, obs[signal], crlb_noise), float) if indep else None
     rec.update(names=names, k_est=None if k_est is None else np.asarray(k_est).tolist(),
-               **error_metrics(k_true, k_est, k_std, crlb))
+               **error_metrics(k_true, k_est, k_std, crlb, *interval))
     rec["signal"] = signal
     return rec
 
 
 def error_metrics(k_true: np.ndarray, k_est: np.ndarray | None, k_std: np.ndarray | None,
-                  crlb: np.ndarray | None) -> dict[str, Any]:
-    """|error|, e(k_i) (only where k_i* > ``E_K_FLOOR``), |error|/CRLB, 95 % coverage."""
+                  crlb: np.ndarray | None, k_low: np.ndarray | None = None,
+                  k_high: np.ndarray | None = None) -> dict[str, Any]:
+    """|error|, e(k_i) (only where k_i* > ``E_K_FLOOR``), |error|/CRLB, 95 % coverage.
+
+    Coverage is of the reported interval ``k_low … k_high`` when given, else k ± 1.96 sd.
+    """
     if k_est is None:
         return {"abs_error": None, "e_k": None, "error_over_crlb": None, "covered": None,
                 "k_std": None, "crlb_sd": None}
@@ -183,8 +189,8 @@ def error_metrics(k_true: np.ndarray, k_est: np.ndarray | None, k_std: np.ndarra
                            "error_over_crlb": None if crlb is None else (err / crlb).tolist(),
                            "k_std": None, "covered": None}
     if k_std is not None and np.all(np.isfinite(k_std)):
-        lo = np.clip(k_est - Z95 * k_std, 0.0, 1.0)
-        hi = np.clip(k_est + Z95 * k_std, 0.0, 1.0)
+        lo = np.clip(k_est - Z95 * k_std, 0.0, 1.0) if k_low is None else np.asarray(k_low)
+        hi = np.clip(k_est + Z95 * k_std, 0.0, 1.0) if k_high is None else np.asarray(k_high)
         out["k_std"] = np.asarray(k_std).tolist()
         out["covered"] = ((k_true >= lo - 1e-12) & (k_true <= hi + 1e-12)).tolist()
     return out

@@ -255,6 +255,7 @@ def _apply_fit(out: DiagnosisResult, fit: LocalFit, fits: list[LocalFit], spent:
     out.k = np.asarray(fit.k, float)
     out.k_std = np.asarray(fit.k_std, float)
     out.k_low = np.clip(out.k - Z95 * out.k_std, 0.0, 1.0)
+    out.k_low[list(fit.zero_compatible)] = 0.0  # the data do not reject "absent"
     out.k_high = np.clip(out.k + Z95 * out.k_std, 0.0, 1.0)
     measured = fit.adequacy or {}
     out.adequacy = {"chi2": measured.get("chi2", fit.chi2), "dof": fit.dof,
@@ -263,6 +264,7 @@ def _apply_fit(out: DiagnosisResult, fit: LocalFit, fits: list[LocalFit], spent:
                     "noise": "measured" if measured else "model",
                     "switching_sd": measured.get("switching_sd"),
                     "model_chi2_ratio": fit.chi2_ratio, "fits": len(fits),
+                    "zero_compatible": [out.names[i] for i in fit.zero_compatible],
                     "fit_chi2_ratios": [(f.adequacy or {}).get("chi2_ratio", f.chi2_ratio)
                                         for f in fits]}
     out.local_evaluations = int(spent)

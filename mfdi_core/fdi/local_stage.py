@@ -59,6 +59,8 @@ class LocalFit:
     start: np.ndarray
     path: list[list[float]] = field(default_factory=list)
     adequacy: dict | None = None
+    #: Faults whose "absent" hypothesis (k_i = 0) the data do not reject (lower bound 0).
+    zero_compatible: list[int] = field(default_factory=list)
 
     @property
     def chi2_ratio(self) -> float:
@@ -335,6 +337,7 @@ class LocalStage:
     max_evals: int = 600
     accept_ratio: float = 1.1
     adequacy_runs: int = 6
+    boundary_runs: int = 4
     screen_points: int = 48
     first_realisation: int = 1_000
 
@@ -416,7 +419,44 @@ class LocalStage:
                              f"{2 * N_FAULTS * self.final_jacobian_runs + self.model_runs} HF "
                              "runs after the coarse stage's share)")
         best = min(fits, key=_ratio)
+        if self.boundary_runs > 0:
+            spent += self._boundary_check(y, sd, best, reals)
         return best, fits, spent
+
+    def _boundary_check(self, y: np.ndarray, sd: np.ndarray, fit: LocalFit,
+                        reals: Realisations) -> int:
+        """Which faults the data cannot tell from absent: the Laplace interval of a fault
+        near 0 is not to be trusted where J vanishes at the bound (a one-sided, non-Gaussian
+        likelihood). For each fault whose 95 % lower bound is above 0, χ² at k̂ with k_i = 0
+        (the other components as they are) is compared with χ² at k̂, both means of
+        ``boundary_runs`` fresh runs; the absent hypothesis stands if
+
+            χ²(k_i = 0) − χ²(k̂) < 3.84·max(1, χ²/ν) + 2√2·σ_Δ,
+            σ_Δ² = 4 Σ_j r_j² σ_sw,j² / (R σ_j⁴)     (the runs' own noise in the difference)
+
+        and then the fault's lower bound is 0. Returns the HF runs spent.
+        """
+        R = int(self.boundary_runs)
+        lo = fit.k - 1.959963984540054 * fit.k_std
+        todo = [i for i in range(N_FAULTS) if np.isfinite(lo[i]) and lo[i] > 0.0]
+        if not todo:
+            return 0
+        pts = [fit.k.copy()]
+        for i in todo:
+            p = fit.k.copy()
+            p[i] = 0.0
+            pts.append(p)
+        mu = expected(self.model, np.array(pts), R, reals)
+        chi2 = np.sum(((y - mu) / sd) ** 2, axis=1)
+        sw = self.switching_var()
+        sw = np.full(y.size, float(np.mean(sd ** 2)) / 2) if sw is None else sw
+        r = y - mu[0]
+        sigma = 2.0 * np.sqrt(np.sum(r ** 2 * sw / R / sd ** 4))
+        ratio = max(1.0, chi2[0] / max(y.size - N_FAULTS, 1))
+        limit = 3.84 * ratio + 2.0 * np.sqrt(2.0) * sigma
+        fit.zero_compatible = [i for i, c in zip(todo, chi2[1:], strict=True)
+                               if not c - chi2[0] >= limit]
+        return len(pts) * R
 
     def adequacy_at(self, y: np.ndarray, k: np.ndarray, reals: Realisations) -> dict:
         """χ² at k against the noise *measured* there: ``adequacy_runs`` HF runs give μ̂ and

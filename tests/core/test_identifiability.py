@@ -256,3 +256,31 @@ def test_diagnoser_local_stage_fuses_manoeuvres_and_reports_intervals():
     with pytest.raises(ValueError, match="informative samples"):
         Diagnoser(_Obs(200), [hf], method="ego", budget=4, local_stage=stage).diagnose(
             np.zeros((2, 199)))
+
+
+def test_boundary_check_keeps_absent_faults_possible():
+    """A fault whose effect vanishes at 0 (here quadratic, tiny) gets lower bound 0 even when
+    its Laplace interval sits above 0; a clearly present fault keeps its interval."""
+    from mfdi_core.fdi.local_stage import LocalFit
+
+    class Quadratic(LinearModel):
+        def mean(self, K):
+            K = np.atleast_2d(K)
+            lin = K.copy()
+            lin[:, 5] = 0.0
+            return self.a + lin @ self.J.T + 0.05 * (K[:, 5:6] ** 2) * self.Q[:, 5]
+
+    m = Quadratic(noise=0.02, curvature=1.0)
+    k_true = np.array([0.3, 0.1, 0.2, 0.0, 0.0, 0.0, 0.5])
+    sd = np.full(m.a.size, np.sqrt(0.02 ** 2 * 1.5))
+    y = m.mean(k_true)[0] + 0.02 * np.random.default_rng(1).normal(size=m.a.size)
+    k_hat = k_true.copy()
+    k_hat[5] = 0.1
+    fit = LocalFit(k=k_hat, cov=np.eye(7) * 1e-6, k_std=np.full(7, 1e-3), chi2=300.0,
+                   dof=293, p_value=0.4, evaluations=0, iterations=0, stop_reason="test",
+                   start=k_hat)
+    stage = LocalStage(model=m, observation=_Obs(m.a.size), noise=NoiseModel(switching_sd=0.02))
+    spent = stage._boundary_check(y, sd, fit, Realisations(77))
+    assert 5 in fit.zero_compatible
+    assert not {0, 1, 2, 6} & set(fit.zero_compatible)
+    assert spent == 6 * stage.boundary_runs  # k̂ and the five faults with k_low > 0
