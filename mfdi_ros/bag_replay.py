@@ -14,7 +14,12 @@ to rclpy (remaps, domain, node name). Keep it in its own process: it is a timing
 ``spec/ros2_platform.md`` §4.4).
 
 A bag whose stored definition of a type differs from the installed one (type hash) is refused:
-its raw bytes would not decode on the live graph.
+its raw bytes would not decode on the live graph. The exception is ``StatorCurrents`` of the
+published contract (no ``manoeuvre``/``total_samples``, e.g. a bench logger's bag): its messages
+are converted on the fly (:class:`mfdi_core.bags.bagfile.StatorConverter`: decoded with the
+bag's definition, ``manoeuvre`` = the bag's profile (``custom_data`` ``mfdi.manoeuvre``), else
+``manoeuvre=``, else the default manoeuvre, ``total_samples`` = its length at the bag's rate)
+and published as the installed type.
 """
 from __future__ import annotations
 
@@ -72,7 +77,8 @@ class BagReplayNode(Node):
 
     def __init__(self, bag: str, *, rate: float = 1.0, loop: bool = False,
                  clock: bool = False, topics: Sequence[str] | None = None,
-                 wait_for_subscribers_s: float = 5.0, **kwargs: Any) -> None:
+                 wait_for_subscribers_s: float = 5.0, manoeuvre: str | None = None,
+                 **kwargs: Any) -> None:
         super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
         if not rate > 0:
             raise ValueError(f"--rate must be > 0, got {rate}")
@@ -81,6 +87,8 @@ class BagReplayNode(Node):
         self.clock = bool(clock)
         self.wait_s = float(wait_for_subscribers_s)
         self.stats = ReplayStats()
+        self.manoeuvre = manoeuvre
+        self._convert: dict[str, bagfile.StatorConverter] = {}
         self._bag = bagfile.BagReader(bag)
         self._bag.open()
         try:
@@ -109,7 +117,8 @@ class BagReplayNode(Node):
                 cls = message_class(info.msgtype)
             except LookupError as exc:
                 raise bagfile.BagError(f"{self._bag.path}: topic {name}: {exc}") from None
-            self._check_hash(installed, info)
+            if self._check_hash(installed, info):
+                self._convert[name] = self._converter(installed, info)
             self._pubs[name] = self.create_publisher(cls, name,
                                                      replay_qos(name, info.offered_qos))
         self._topics = list(infos)
@@ -124,21 +133,41 @@ class BagReplayNode(Node):
             f"{', '.join(self._topics)} at rate {self.rate:g}"
             + (" (loop)" if self.loop else "") + (" with /clock" if self.clock else ""))
 
-    def _check_hash(self, installed: Any, info: bagfile.TopicInfo) -> None:
+    def _check_hash(self, installed: Any, info: bagfile.TopicInfo) -> bool:
+        """True when the bag's definition differs from the installed one and the topic's
+        messages must be converted; raise :class:`BagError` when they cannot be."""
         try:
             bagfile.resolve_type(installed, info.msgtype)
             want = installed.hash_rihs01(info.msgtype)
         except Exception:  # noqa: BLE001 - no installed definition to compare with
-            return
+            return False
         try:
             have = info.type_hash or self._bag.ts.hash_rihs01(info.msgtype)
         except Exception:  # noqa: BLE001
-            return
-        if have and have != want:
+            return False
+        if not have or have == want:
+            return False
+        if info.msgtype == interfaces.STATOR_CURRENTS_TYPE:
+            missing = bagfile.StatorConverter.missing_fields(self._bag, info.msgtype)
+            if not missing:
+                return True
             raise bagfile.BagError(
                 f"{self._bag.path}: topic {info.name}: the bag's {info.msgtype} definition "
-                f"differs from the installed one (type hash {have[:20]}… vs {want[:20]}…); "
-                "its raw messages would not decode on the live graph")
+                "differs from the installed one and lacks field(s) of the published contract "
+                f"({', '.join(missing)}); it cannot be converted for the live graph")
+        raise bagfile.BagError(
+            f"{self._bag.path}: topic {info.name}: the bag's {info.msgtype} definition "
+            f"differs from the installed one (type hash {have[:20]}… vs {want[:20]}…); "
+            "its raw messages would not decode on the live graph")
+
+    def _converter(self, installed: Any, info: bagfile.TopicInfo) -> bagfile.StatorConverter:
+        key, source = bagfile.bag_profile(self._bag, self.manoeuvre)
+        self.get_logger().info(
+            f"{info.name}: the bag's {info.msgtype} definition differs from the installed one "
+            "(e.g. the published contract, without the mfdi additions); converting each "
+            f"message to the installed type with manoeuvre {key} ({source}) and "
+            "total_samples = its length at the bag's rate")
+        return bagfile.StatorConverter(self._bag, installed, key)
 
     # -- playing -----------------------------------------------------------------------------
     def wait_for_subscribers(self) -> bool:
@@ -192,6 +221,13 @@ class BagReplayNode(Node):
                 time.sleep(min(target - now, CLOCK_PERIOD_S))
             self.stats.max_lag_s = max(self.stats.max_lag_s, time.monotonic() - target)
             self._publish_clock(t_ns)
+            convert = self._convert.get(conn.topic)
+            if convert is not None:
+                try:
+                    raw = convert(conn, raw)
+                except bagfile.BagError as exc:  # one bad message: skip it, keep playing
+                    self.get_logger().warning(f"message at {t_ns} ns not replayed: {exc}")
+                    continue
             self._pubs[conn.topic].publish(bytes(raw))
             self.stats.published += 1
             self.stats.bag_span_s = (t_ns - t0) / 1e9
@@ -228,7 +264,8 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
     code = 0
     try:
         node = BagReplayNode(args.bag, rate=args.rate, loop=args.loop, clock=args.clock,
-                             topics=args.topics, wait_for_subscribers_s=args.wait_for_subscribers)
+                             topics=args.topics, wait_for_subscribers_s=args.wait_for_subscribers,
+                             manoeuvre=getattr(args, "manoeuvre", None))
         stats = node.play()
         print(f"replayed {stats.published} messages ({stats.loops} pass(es)) in "
               f"{stats.wall_s:.3f} s wall, bag span {stats.bag_span_s:.3f} s, max lag "

@@ -348,10 +348,12 @@ def test_replay_bad_input(tmp_path, capsys):
     lines = [x for x in err.splitlines() if x.strip() and "mfdi bag replay" in x]
     assert code == 2 and len(lines) == 1
     assert "acme_msgs/msg/Foo" in lines[0] and "not installed" in lines[0]
-    # a StatorCurrents from the original interface (no mfdi additions): its bytes would not
-    # decode on the live graph, so replay refuses it (diagnose --bag still reads it)
+    # a StatorCurrents definition without a field of the published contract (here position):
+    # neither raw replay nor conversion is possible, one line says so (bags of the published
+    # contract itself are converted: tests/ros/test_bench_replay.py)
     text = "\n".join(x for x in (REPO / "msg_defs/msg/StatorCurrents.msg").read_text().splitlines()
-                     if not x.startswith(("string manoeuvre", "uint32 total_samples")))
+                     if not x.startswith(("string manoeuvre", "uint32 total_samples",
+                                          "float32[] position ")))
     ts = get_typestore(Stores.ROS2_JAZZY)
     ts.register(get_types_from_msg(text, "mfdi_msgs/msg/StatorCurrents"))
     with bagfile.BagWriter(tmp_path / "old", ts=ts) as w:
@@ -361,12 +363,12 @@ def test_replay_bad_input(tmp_path, capsys):
                 stamp=ts.types["builtin_interfaces/msg/Time"](sec=0, nanosec=5), frame_id=""),
             manoeuvre_id=1, first_sample=0, sample_rate_hz=RATE,
             **{k: np.zeros(2, np.float32) for k in ("phase_a", "phase_b", "phase_c",
-                                                    "equivalent_current", "position_command",
-                                                    "position")}))
+                                                    "equivalent_current", "position_command")}))
     code = cli_main(["bag", "replay", str(tmp_path / "old"), "--wait-for-subscribers", "0"])
     err = capsys.readouterr().err
     lines = [x for x in err.splitlines() if x.strip() and "mfdi bag replay" in x]
     assert code == 2 and len(lines) == 1 and "differs from the installed one" in lines[0]
+    assert "cannot be converted" in lines[0] and "position" in lines[0]
 
 
 def test_record_to_existing_directory_fails(tmp_path, ros_env):
