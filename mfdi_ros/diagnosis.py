@@ -475,8 +475,13 @@ class DiagnosisNode(Node):
         err = list(self.params.value("thresholds.error"))
         width = float(self.params.value("thresholds.max_interval_width"))
         sd = None if r.k_std is None else np.asarray(r.k_std, float)
-        low = None if r.k_low is None else np.asarray(r.k_low, float)
-        high = None if r.k_high is None else np.asarray(r.k_high, float)
+        kk = np.asarray(r.k, float)
+        low = high = None
+        if sd is not None:
+            low = np.clip(kk - Z95 * sd, 0.0, 1.0) if r.k_low is None else \
+                np.asarray(r.k_low, float)
+            high = np.clip(kk + Z95 * sd, 0.0, 1.0) if r.k_high is None else \
+                np.asarray(r.k_high, float)
         states = self.fault_states(r.k, sd, low)
         out = []
         for i, (name, v, (lvl, ident), w, e) in enumerate(zip(r.names, r.k, states, warn, err,

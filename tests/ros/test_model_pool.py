@@ -210,9 +210,10 @@ def test_diagnosis_node_pools_and_q(ros_context, core):
     """``pools.hf`` with two names and ``q = 2``: the diagnosis uses both HF servers."""
     from mfdi_core.ema import simulate
     from mfdi_ros.diagnosis import DiagnosisNode
-    from mfdi_ros.model_server import ModelServerNode
+    from mfdi_ros.model_server import ModelServerNode, make_model
 
-    emap, lf = core
+    emap = core[0]
+    lf = make_model(emap, "lf")  # with switching realisations: the local stage runs on it
     ex = MultiThreadedExecutor(num_threads=4, context=ros_context)
     nodes = []
     for i, (fid, name) in enumerate([("lf", "/mfdi/model/lf/evaluate"), ("hf", NAMES[0]),
@@ -224,7 +225,8 @@ def test_diagnosis_node_pools_and_q(ros_context, core):
                                          Parameter("warm_up", value=False)]))
     dn = DiagnosisNode(encoding_map=emap, context=ros_context, parameter_overrides=[
         Parameter("budget", value=4.0), Parameter("q", value=2),
-        Parameter("costs", value=[0.1, 1.0]), Parameter("pools.hf", value=NAMES)])
+        Parameter("costs", value=[0.1, 1.0]), Parameter("pools.hf", value=NAMES),
+        Parameter("local_budget", value=180)])
     nodes.append(dn)
     for n in nodes:
         ex.add_node(n)
@@ -242,6 +244,8 @@ def test_diagnosis_node_pools_and_q(ros_context, core):
         assert res is not None and res.evaluations[1] > 0
         assert all(n.requests > 0 for n in nodes[1:3])
         assert dn.models[1].failures == 0
+        assert res.local_evaluations > 0 and res.k_std is not None  # the local stage too
+        assert all(n.realisation_vectors > 0 for n in nodes[1:3])  # ... split over the pool
         bad = dn.set_parameters([Parameter("q", value=0)])[0]
         assert not bad.successful
     finally:
