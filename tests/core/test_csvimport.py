@@ -81,10 +81,22 @@ def test_example_csv_to_bag_matches_model(tmp_path, capsys):
     assert "1200 samples" in out
     (man,) = bag_manoeuvres(tmp_path / "bench").complete
     assert man.manoeuvre == "default@1" and man.n_samples == 1200
-    ref = simulate(truth["k"], fidelity="hf", manoeuvre="default")
-    rms = float(np.sqrt(np.mean((man.equivalent_current - ref.current) ** 2)))
-    assert rms < 0.1 * float(np.sqrt(np.mean(ref.current ** 2)))
-    assert rms < 3 * truth["noise_std"]
+    # the same run as the CSV (its 10 kHz grid, its switching realisation), box-averaged to
+    # 2 kHz as the importer does: agreement to the sensor noise
+    import dataclasses
+
+    from mfdi_core.ema import get_manoeuvre
+
+    grid = dataclasses.replace(get_manoeuvre("default"), output_rate_hz=truth["rate_hz"])
+    ref = simulate(truth["k"], fidelity="hf", manoeuvre=grid,
+                   realisation=truth.get("realisation", 0))
+    ref_i = ref.current.reshape(1200, -1).mean(axis=1)
+    rms = float(np.sqrt(np.mean((man.equivalent_current - ref_i) ** 2)))
+    assert rms < 0.1 * float(np.sqrt(np.mean(ref_i ** 2)))
+    # I from 10 kHz samples of the phases (½Σ|i|·sign Tm, then box-averaged) differs from the
+    # model's I averaged over 1 µs steps where the ripple crosses zero: ≈ 0.065 A measured,
+    # so the bound is 0.1 A (3× the sensor noise was the bound when the samples had 0.05 A)
+    assert rms < 0.1, rms
 
 
 def _assert_failed(capsys, tmp_path, csv: Path, *needles: str) -> None:
