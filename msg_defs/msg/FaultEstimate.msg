@@ -10,7 +10,7 @@ float64 model_cost_s            # wall time spent inside model evaluations
 float64 elapsed_s               # wall time of the whole diagnosis
 bool converged
 float64[] k_std                 # one standard deviation per fault, same order as names; empty = no local stage
-float64[] k_low                 # lower end of the 95 % interval of k, clipped to [0, 1]; empty = no local stage
+float64[] k_low                 # lower end of the 95 % interval of k in [0, 1] (0 where k_i = 0 is not rejected); empty = no local stage
 float64[] k_high                # upper end of the 95 % interval of k, clipped to [0, 1]; empty = no local stage
 float64 adequacy                # chi2/nu of the residual at k against the noise model (about 1 = explained); NaN = unknown
 float64 adequacy_p_value        # P(chi2_nu >= chi2) of that residual; NaN = unknown
