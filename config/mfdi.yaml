@@ -17,6 +17,7 @@ mfdi_ema_simulator:
     rate_factor: 1.0                      # 1 = real time, 10 = ten times faster, 0 = unpaced
     noise_std: 0.0                        # A, sensor noise on the currents
     seed: -1                              # -1 = fresh noise every manoeuvre
+    realisation: -1                       # -1 = an independent switching realisation per manoeuvre
     chunk_size: 50                        # samples per StatorCurrents message
     wait_for_subscriber_s: 5.0
 

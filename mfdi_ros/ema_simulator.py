@@ -25,6 +25,8 @@ from mfdi_ros.node_common import Params, chunk_to_msg, run_node
 from mfdi_ros.topics import STATOR_CURRENTS, STATOR_CURRENTS_QOS
 
 NODE_NAME = "mfdi_ema_simulator"
+#: Base of the per-manoeuvre switching realisations (far from the model calls' numbers).
+SIMULATOR_REALISATION = 700_000_000
 
 
 def _check_fault(value: Any) -> None:
@@ -70,6 +72,10 @@ class EmaSimulatorNode(Node):
         p.declare("noise_std", 0.0, "sensor noise standard deviation on the currents [A]",
                   float_range=(0.0, 100.0))
         p.declare("seed", -1, "noise seed (-1 = fresh entropy each manoeuvre)",
+                  int_range=(-1, 2**31 - 1))
+        p.declare("realisation", -1, "switching realisation (mfdi_core.ema.simulate): -1 = an "
+                  "independent one per manoeuvre (a real actuator never repeats the model's "
+                  "switching pattern), 0 = the models' deterministic run, r >= 1 fixed",
                   int_range=(-1, 2**31 - 1))
         p.declare("chunk_size", 50, "samples per StatorCurrents message",
                   int_range=(1, 1_000_000))
@@ -158,11 +164,14 @@ class EmaSimulatorNode(Node):
         p = self.params
         k = np.asarray(list(p.value("fault")), dtype=float)
         seed = int(p.value("seed"))
+        real = int(p.value("realisation"))
+        if real < 0:  # independent of every model call (those use 0 or small numbers)
+            real = SIMULATOR_REALISATION + (mid % 100_000_000)
         try:
             t0 = time.monotonic()
             sim = simulate(k, fidelity=p.value("fidelity"), manoeuvre=p.value("manoeuvre"),
                            noise_std=float(p.value("noise_std")),
-                           seed=None if seed < 0 else seed + self.count)
+                           seed=None if seed < 0 else seed + self.count, realisation=real)
             sim_s = time.monotonic() - t0
             chunks = chunk_signal(sim, int(p.value("chunk_size")), manoeuvre_id=mid,
                                   sample_rate_hz=get_manoeuvre(sim.manoeuvre).output_rate_hz,
@@ -175,7 +184,8 @@ class EmaSimulatorNode(Node):
             self.updater.force_update()
             return
         self.last_error = ""
-        self.last = {"manoeuvre_id": mid, "k": k.tolist(), "samples": chunks[-1].total_samples,
+        self.last = {"manoeuvre_id": mid, "k": k.tolist(), "realisation": real,
+                     "samples": chunks[-1].total_samples,
                      "chunks": len(chunks), "simulation_s": round(sim_s, 3),
                      "publish_s": round(pub_s, 3)}
         self.get_logger().info(

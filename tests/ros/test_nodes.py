@@ -363,6 +363,17 @@ def test_ema_simulator_publishes_manoeuvres_on_request(ros_context, probe):
         assert all(m.total_samples == N and m.manoeuvre == "default@1"
                    and m.sample_rate_hz == RATE for m in first)
         assert node.last["k"][0] == pytest.approx(0.2)
+        # default realisation -1: each manoeuvre its own switching realisation, derived from
+        # its id (reproducible from the id, never a model call's number)
+        from mfdi_core.ema import simulate
+        from mfdi_ros.ema_simulator import SIMULATOR_REALISATION
+
+        assert node.last["realisation"] == SIMULATOR_REALISATION + ids[1] % 100_000_000
+        second = [m for m in got.msgs if m.manoeuvre_id == ids[1]]
+        mine = simulate([0.2, 0, 0, 0, 0, 0, 0], fidelity="lf",
+                        realisation=node.last["realisation"])
+        i_pub = np.concatenate([np.asarray(m.equivalent_current) for m in second])
+        assert np.sqrt(np.mean((i_pub - mine.current) ** 2)) < 0.1  # the noise 0.05 A only
     finally:
         node.close()
         ex.shutdown()
