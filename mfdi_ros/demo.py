@@ -163,6 +163,10 @@ def _plot(path: Path, probe: _Probe, est: Any, k_true: np.ndarray, levels: list[
     plt.close(fig)
 
 
+#: The demo actuator's switching realisation (independent of every model call, reproducible).
+DEMO_REALISATION = 700_000_001
+
+
 def run_demo(fault: list[float], method: str | None = None, budget: float | None = None,
              noise: float | None = None, timeout_s: float = 170.0,
              png: str = "results/demo_summary.png", json_path: str = "results/demo_summary.json",
@@ -177,6 +181,8 @@ def run_demo(fault: list[float], method: str | None = None, budget: float | None
     graph = launch_mod.load_graph(graph_path)
     graph.set_parameter(SIM, "fault", [float(v) for v in k_true])
     graph.set_parameter(SIM, "period_s", 0.0)
+    # a switching realisation of its own, as a real actuator, but the same on every demo run
+    graph.set_parameter(SIM, "realisation", DEMO_REALISATION)
     if noise is not None:
         graph.set_parameter(SIM, "noise_std", float(noise))
     if method is not None:
