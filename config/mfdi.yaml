@@ -54,12 +54,20 @@ mfdi_diagnosis:
     pools.lf: [""]
     pools.hf: [""]
     q: 1                                  # candidates per iteration (1 = the paper; 2-4 with a pool)
+    local_stage: map                      # Gauss-Newton on the map's values after the global stage
+                                          # (k_std, 95 % interval, adequacy); none = the paper alone
+    local_budget: 300                     # HF runs of the local stage
+    sensor_noise: 0.02                    # A, current-sensor noise of the actuator
+    fuse_manoeuvres: 1                    # diagnose the latest M manoeuvres together (1 = alone)
     timeouts.base_s: 2.0                  # model call timeout = base + n_vectors * per_vector
     timeouts.lf_per_vector_s: 5.0
     timeouts.hf_per_vector_s: 30.0
     timeouts.discovery_s: 1.0             # wait this long for an undiscovered model service
-    # /diagnostics level per fault mode: WARN when k >= warn, ERROR when k >= error (> 1 = never;
-    # the eccentricity phase is not a severity)
+    # /diagnostics level per fault mode: WARN when the 95 % lower bound >= warn, ERROR when it is
+    # >= error (> 1 = never; the eccentricity phase is not a severity); with local_stage none the
+    # point estimate decides
+    thresholds.max_interval_width: 0.5    # wider 95 % interval: "not identifiable"
+    thresholds.adequacy_p_value: 0.001    # "<prefix>: model adequacy" WARN below this p-value
     thresholds.warn: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 2.0]
     thresholds.error: [0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 2.0]
     status_prefix: mfdi

@@ -154,6 +154,10 @@ class DiagnosisNode(Node):
                   float_range=(1e-6, 100.0))
         p.declare("thresholds.adequacy_p_value", 1e-3, "'<prefix>: model adequacy' is WARN when "
                   "the chi2 p-value of the local fit is below this", float_range=(0.0, 1.0))
+        p.declare("fuse_manoeuvres", 1, "diagnose the latest M accepted manoeuvres together "
+                  "(a sliding window over one health state: joint likelihood, sd ~ 1/sqrt(M) "
+                  "for the reference's noise); 1 = each manoeuvre alone",
+                  int_range=(1, 64))
         p.declare("status_prefix", "mfdi", "fault-mode status names are '<prefix>: <mode>'")
         p.declare("warn_hold_s", 10.0, "keep health WARN this long after a rejected input",
                   float_range=(0.0, 86400.0))
@@ -175,6 +179,8 @@ class DiagnosisNode(Node):
                                              COMPRESSED_QOS, callback_group=self._sub_group)
         self._cv = threading.Condition()
         self._pending: tuple[int, np.ndarray] | None = None
+        #: the latest accepted signals, newest last (the fusion window)
+        self._window: list[np.ndarray] = []
         self._busy: int | None = None
         self._stop = threading.Event()
         self.diagnoses = self.failed = self.rejected = self.superseded = 0
@@ -259,7 +265,10 @@ class DiagnosisNode(Node):
                 self.superseded += 1
                 self.get_logger().warning(f"manoeuvre {self._pending[0]} superseded by "
                                           f"{msg.manoeuvre_id} before its diagnosis started")
-            self._pending = (int(msg.manoeuvre_id), values)
+            m = int(self.params.value("fuse_manoeuvres"))
+            self._window = (self._window + [values])[-m:]
+            job = values if m == 1 else np.array(self._window)
+            self._pending = (int(msg.manoeuvre_id), job)
             self._cv.notify()
 
     # -- the worker ------------------------------------------------------------------------
@@ -289,8 +298,10 @@ class DiagnosisNode(Node):
         method, budget, seed = p.value("method"), float(p.value("budget")), int(p.value("seed"))
         for m in self.models:
             m.run_failures = 0
+        fused = 1 if np.ndim(values) == 1 else int(np.shape(values)[0])
         self.get_logger().info(f"diagnosing manoeuvre {manoeuvre_id} ({method}, budget "
-                               f"{budget:g})")
+                               f"{budget:g}" + (f", fused with the {fused - 1} before it"
+                                                if fused > 1 else "") + ")")
         t0 = time.perf_counter()
         options: dict[str, Any] = {}
         costs = [float(c) for c in p.value("costs")]

@@ -277,11 +277,13 @@ class _StubDiagnoser:
 
     result = None
     calls: list = []
+    values: list = []
 
     def __init__(self, encoding_map, models, **kw):
         type(self).calls.append(kw)
 
     def diagnose(self, values):
+        type(self).values.append(np.asarray(values))
         return type(self).result
 
 
@@ -310,6 +312,7 @@ def stub(monkeypatch):
     import mfdi_core.fdi
 
     _StubDiagnoser.calls = []
+    _StubDiagnoser.values = []
     monkeypatch.setattr(mfdi_core.fdi, "Diagnoser", _StubDiagnoser)
     return _StubDiagnoser
 
@@ -395,3 +398,18 @@ def test_without_local_stage_the_point_estimate_rule(rig_factory, stub):
     assert stub.calls[-1]["local_stage"] is None
     assert r.wait_status("mfdi: backlash", diag.WARN, "point estimate")
     assert r.wait_status("mfdi: model adequacy", diag.OK, "no local stage")
+
+
+def test_fuse_manoeuvres_diagnoses_a_sliding_window(rig_factory, stub):
+    """fuse_manoeuvres M: each diagnosis gets the latest (up to) M accepted signals as rows."""
+    stub.result = _result([0.3] + [0.0] * 6, [0.01] * 7, p_value=0.5, chi2_ratio=1.0)
+    r = rig_factory(servers=(), overrides=[Parameter("fuse_manoeuvres", value=3)])
+    for i, mid in enumerate((71, 72, 73, 74)):
+        r.send(mid)
+        assert wait_until(lambda mid=mid: r.estimates(mid), 20)
+        assert stub.values[-1].shape == (min(i + 1, 3), len(r.map.sample_indices))
+    assert not r.node.set_parameters([Parameter("fuse_manoeuvres", value=0)])[0].successful
+    assert r.node.set_parameters([Parameter("fuse_manoeuvres", value=1)])[0].successful
+    r.send(75)
+    assert wait_until(lambda: r.estimates(75), 20)
+    assert stub.values[-1].ndim == 1
