@@ -23,11 +23,15 @@ times its standard deviation, the scale of the Cramér–Rao bound, or no descen
 linearised solution k̂ = c + Δ at the last centre, kept only if a fresh χ² there confirms it.
 The Laplace approximation at k̂ gives its covariance (Kay 1993, eq. 3.30 at the MLE)
 
-    Cov(k̂) ≈ (Jᵀ Σ⁻¹ J)⁻¹ · max(1, χ²/ν),     ν = n − 7,
+    Cov(k̂) ≈ (Jᵀ Σ⁻¹ J)⁻¹ · (1 + E / 3.84),   E = max(0, χ² − ν − 3√(2ν)),   ν = n − 7.
 
-(the Birge-ratio inflation keeps intervals honest when the models do not fully explain the
-data), and χ² against χ²_ν is the adequacy of the fit: χ²/ν ≫ 1 says the estimate is not where
-the data came from (another basin, or a model-form error).
+E is the residual energy the noise does not explain (beyond 3 sd of χ²_ν). A point where the
+models explain the data has E = 0 and the Laplace interval; a fit in another basin, or with a
+model-form error, leaves E > 0, and the truth may then lie wherever the fitted model's χ² stays
+within that excess: the 95 % half-width grows from 1.96 sd to sqrt(3.84 + E) sd [A, a
+conservative model-error rule; measured on the campaign, the Birge ratio max(1, χ²/ν) kept
+22 % coverage where fits were off by 20–30 sd]. χ² against χ²_ν is the adequacy of the fit:
+χ²/ν ≫ 1 says the estimate is not where the data came from.
 """
 from __future__ import annotations
 
@@ -106,7 +110,8 @@ def central_jacobian(model: RealisationModel, c: np.ndarray, step: float, R: int
 
 def laplace_covariance(J: np.ndarray, sd: np.ndarray, chi2: float, dof: int,
                        jacobian_noise_var: np.ndarray | None = None) -> np.ndarray:
-    """(Jᵀ Σ⁻¹ J)⁻¹ · max(1, χ²/ν) (module doc); pseudo-inverse for unreachable directions.
+    """(Jᵀ Σ⁻¹ J)⁻¹ · :func:`model_error_inflation` (module doc); pseudo-inverse for unreachable
+    directions.
 
     ``jacobian_noise_var`` (n × 7) removes the bias a measured J adds to Jᵀ Σ⁻¹ J
     (:func:`mfdi_core.fdi.identifiability.fisher_information`).
@@ -118,7 +123,16 @@ def laplace_covariance(J: np.ndarray, sd: np.ndarray, chi2: float, dof: int,
         cov = np.linalg.inv(F)
     except np.linalg.LinAlgError:
         cov = np.linalg.pinv(F)
-    return cov * max(1.0, chi2 / max(dof, 1))
+    return cov * model_error_inflation(chi2, dof)
+
+
+def model_error_inflation(chi2: float, dof: int) -> float:
+    """1 + E/3.84 with E = max(0, χ² − ν − 3√(2ν)), the unexplained residual energy (module
+    doc); 1 at the noise level; ∞ for a non-finite χ²."""
+    if not np.isfinite(chi2):
+        return float("inf")
+    nu = max(int(dof), 1)
+    return 1.0 + max(0.0, float(chi2) - nu - 3.0 * np.sqrt(2.0 * nu)) / 3.84
 
 
 def _gn_step(J: np.ndarray, r: np.ndarray, sd: np.ndarray, c: np.ndarray, rho: float
@@ -202,7 +216,7 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
         pool.append((c.copy(), Jn, jacobian_runs))
         J = pooled(c)
         it += 1
-        cov = laplace_covariance(J, sd, chi2, y.size - N_FAULTS)
+        cov = laplace_covariance(J, sd, 0.0, y.size - N_FAULTS)  # the bound's scale
         k_sd = np.sqrt(np.maximum(np.diag(cov), 1e-12))
         accepted = False
         while not accepted:
@@ -261,7 +275,7 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
         span = np.clip(c + step, 0.0, 1.0) - np.clip(c - step, 0.0, 1.0)
         jv = (2.0 * np.asarray(switching_var, float) / max(pooled_runs(c), 1))[:, None] \
             / span[None, :] ** 2
-    cov0 = laplace_covariance(Jf, sd, chi2, dof, jv)
+    cov0 = laplace_covariance(Jf, sd, 0.0, dof, jv)
     rho_f = max(4.0 * float(np.max(np.sqrt(np.maximum(np.diag(cov0), 0.0)))), 1e-4)
     delta = _gn_step(Jf, (y - mu) / sd, sd, c, rho_f)
     k_hat = np.clip(c + delta, 0.0, 1.0)
@@ -419,6 +433,12 @@ class LocalStage:
                              f"{2 * N_FAULTS * self.final_jacobian_runs + self.model_runs} HF "
                              "runs after the coarse stage's share)")
         best = min(fits, key=_ratio)
+        if best.adequacy and np.isfinite(best.adequacy["chi2"]):
+            # the covariance's inflation from the χ² against the noise measured at k̂
+            scale = model_error_inflation(best.adequacy["chi2"], best.dof) \
+                / model_error_inflation(best.chi2, best.dof)
+            best.cov = best.cov * scale
+            best.k_std = np.sqrt(np.maximum(np.diag(best.cov), 0.0))
         if self.boundary_runs > 0:
             spent += self._boundary_check(y, sd, best, reals)
         return best, fits, spent
@@ -431,7 +451,7 @@ class LocalStage:
         (the other components as they are) is compared with χ² at k̂, both means of
         ``boundary_runs`` fresh runs; the absent hypothesis stands if
 
-            χ²(k_i = 0) − χ²(k̂) < 3.84·max(1, χ²/ν) + 2√2·σ_Δ,
+            χ²(k_i = 0) − χ²(k̂) < 3.84 + E + 2√2·σ_Δ      (E: module doc),
             σ_Δ² = 4 Σ_j r_j² σ_sw,j² / (R σ_j⁴)     (the runs' own noise in the difference)
 
         and then the fault's lower bound is 0. Returns the HF runs spent.
@@ -452,8 +472,8 @@ class LocalStage:
         sw = np.full(y.size, float(np.mean(sd ** 2)) / 2) if sw is None else sw
         r = y - mu[0]
         sigma = 2.0 * np.sqrt(np.sum(r ** 2 * sw / R / sd ** 4))
-        ratio = max(1.0, chi2[0] / max(y.size - N_FAULTS, 1))
-        limit = 3.84 * ratio + 2.0 * np.sqrt(2.0) * sigma
+        limit = 3.84 * model_error_inflation(chi2[0], y.size - N_FAULTS) \
+            + 2.0 * np.sqrt(2.0) * sigma
         fit.zero_compatible = [i for i, c in zip(todo, chi2[1:], strict=True)
                                if not c - chi2[0] >= limit]
         return len(pts) * R
