@@ -111,12 +111,15 @@ def _wait(cond: Any, timeout: float, what: str) -> None:
 
 
 def _table(names: list[str], k_true: np.ndarray, k_hat: np.ndarray,
-           levels: list[str]) -> list[str]:
-    rows = [f"  {'fault mode':<20}{'injected':>9}{'identified':>12}{'|error|':>9}"
-            f"{'e(k_i) %':>10}  /diagnostics"]
-    for name, t, h, lvl in zip(names, k_true, k_hat, levels, strict=True):
+           levels: list[str], k_low: Any = (), k_high: Any = ()) -> list[str]:
+    low = list(k_low) if len(k_low) == len(names) else [np.nan] * len(names)
+    high = list(k_high) if len(k_high) == len(names) else [np.nan] * len(names)
+    rows = [f"  {'fault mode':<20}{'injected':>9}{'identified':>12}{'95 % interval':>17}"
+            f"{'|error|':>9}{'e(k_i) %':>10}  /diagnostics"]
+    for name, t, h, lo, hi, lvl in zip(names, k_true, k_hat, low, high, levels, strict=True):
         rel = f"{abs(h - t) / t * 100:8.1f}" if t > 0 else "     n/a"
-        rows.append(f"  {name:<20}{t:9.3f}{h:12.3f}{abs(h - t):9.3f}  {rel}  {lvl}")
+        iv = f"[{lo:.3f}, {hi:.3f}]" if np.isfinite(lo) and np.isfinite(hi) else "-"
+        rows.append(f"  {name:<20}{t:9.3f}{h:12.3f}{iv:>17}{abs(h - t):9.3f}  {rel}  {lvl}")
     return rows
 
 
@@ -244,12 +247,14 @@ def run_demo(fault: list[float], method: str | None = None, budget: float | None
             health = probe.status.get(f"{DIAG}: health")
             tm = probe.times
             lines = ["", "=" * 78, f"mfdi demo — manoeuvre {mid}, method {est.method}", "=" * 78]
-            lines += _table(names, k_true, k_hat, levels)
+            lines += _table(names, k_true, k_hat, levels, est.k_low, est.k_high)
             ev = list(est.evaluations)
             ev_txt = ", ".join(f"{f}={v}" for f, v in zip(("LF", "HF"), ev, strict=False))
             lines += [
                 "",
                 f"  delta* (discrepancy at k)  {est.discrepancy:.4g}",
+                f"  adequacy (chi2/nu, p)      {est.adequacy:.3g}, {est.adequacy_p_value:.2g}"
+                "  (about 1 when the models explain the manoeuvre)",
                 f"  model evaluations          {ev_txt}  (converged: {est.converged})",
                 f"  time in model services     {est.model_cost_s:.2f} s",
                 f"  diagnosis wall time        {est.elapsed_s:.2f} s",

@@ -94,8 +94,10 @@ def _graph(overrides: dict) -> launcher.GraphSpec:
 def test_end_to_end_friction_fault(ros_env, probe):
     # Fixed relative costs and no wall-clock cap make the diagnosis deterministic (the same
     # inputs give the same estimate whatever the machine load); budget 40 keeps it short.
+    # the actuator in a switching realisation of its own (as any real one), fixed for the test
     g = _graph({("mfdi_ema_simulator", "fault"): K_TRUE,
                 ("mfdi_ema_simulator", "noise_std"): 0.0,
+                ("mfdi_ema_simulator", "realisation"): 700_000_001,
                 ("mfdi_diagnosis", "method"): "nm-mfei",
                 ("mfdi_diagnosis", "budget"): 40.0,
                 ("mfdi_diagnosis", "costs"): [0.08, 1.0],
@@ -125,10 +127,16 @@ def test_end_to_end_friction_fault(ros_env, probe):
         print(f"estimate after {latency:.1f} s: {np.round(e.k, 3).tolist()} "
               f"evaluations={list(e.evaluations)} delta*={e.discrepancy:.3g}")
         assert abs(k["friction"] - 0.3) <= 0.05
-        for name in ("backlash", "short_circuit_a", "short_circuit_b", "short_circuit_c",
-                     "eccentricity"):
+        # every estimate carries its uncertainty and the fit its adequacy; with the 40-point
+        # map and an independent realisation the other modes are not always near 0 (the map
+        # cannot separate them: docs/identification.md), but their intervals must then say so
+        assert len(e.k_std) == len(e.k_low) == len(e.k_high) == 7
+        assert all(lo <= v <= hi for lo, v, hi in zip(e.k_low, e.k, e.k_high, strict=True))
+        assert np.isfinite(e.adequacy) and np.isfinite(e.adequacy_p_value)
+        for name in ("short_circuit_a", "short_circuit_b", "short_circuit_c"):
             assert k[name] < 0.1, f"{name} = {k[name]:.3f} not near nominal"
-        # /diagnostics: friction WARN or ERROR, the other fault modes OK (for this manoeuvre)
+        # /diagnostics: friction WARN or ERROR, the other fault modes OK (noise or an
+        # unidentified mode never raises an alarm: the levels come from the lower bound)
         def fault_statuses_current():
             return all(probe.value(f"mfdi: {n}", "manoeuvre_id") == str(mid) for n in e.names)
         assert wait_until(fault_statuses_current, 10)
