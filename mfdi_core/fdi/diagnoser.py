@@ -232,7 +232,11 @@ class Diagnoser:
         stage = replace(stage, noise=replace(stage.noise, reference_manoeuvres=m))
         cands = [np.asarray(x, float) for x in (res.posterior_x, res.x) if x is not None]
         model_s0 = float(getattr(stage.model, "model_s", 0.0))
-        fit, fits, spent = stage.run(y, cands, seed=self.seed)
+        try:
+            fit, fits, spent = stage.run(y, cands, seed=self.seed)
+        except ValueError as exc:  # e.g. a budget too small for a fit: keep the global result
+            out.local_stop = f"not run: {exc}"
+            return
         _apply_fit(out, fit, fits, spent)
         out.model_cost_s += float(getattr(stage.model, "model_s", 0.0)) - model_s0
 

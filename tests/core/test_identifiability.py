@@ -284,3 +284,15 @@ def test_boundary_check_keeps_absent_faults_possible():
     assert 5 in fit.zero_compatible
     assert not {0, 1, 2, 6} & set(fit.zero_compatible)
     assert spent == 6 * stage.boundary_runs  # k̂ and the five faults with k_low > 0
+
+
+def test_local_stage_too_small_a_budget_keeps_the_global_result():
+    from mfdi_core.fdi import Diagnoser
+
+    m = LinearModel(n=50, noise=0.01)
+    stage = LocalStage(model=m, observation=_Obs(50), noise=NoiseModel(switching_sd=0.01),
+                       max_evals=20)
+    r = Diagnoser(_Obs(50), [lambda K: m.mean(K)], method="ego", budget=6, seed=0,
+                  local_stage=stage, costs=[1.0]).diagnose(m.mean(np.full(7, 0.2))[0])
+    assert r.k is not None and r.k_std is None and r.local_stop.startswith("not run")
+    assert "max_evals" in r.local_stop
