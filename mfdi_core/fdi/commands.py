@@ -105,9 +105,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="sensor noise sd per sample [A] (0.02)")
     ic.add_argument("--model-realisations", type=int, default=1, metavar="R",
                     help="HF runs the model prediction averages (0 = noise-free; 1)")
-    ic.add_argument("--realisations", type=int, default=4,
-                    help="realisations per side of each central difference (4)")
-    ic.add_argument("--step", type=float, default=0.03, help="central-difference step (0.03)")
+    ic.add_argument("--realisations", type=int, default=8,
+                    help="realisations per side of each central difference (8; the bound's "
+                    "J-noise correction needs many where the information is small: for the "
+                    "40-point map use 16+, its friction bound measured 0.027 with 8 and "
+                    "0.0098 with 16)")
+    ic.add_argument("--step", type=float, default=0.05, help="central-difference step (0.05)")
     ic.add_argument("--workers", type=int, default=None)
     ic.add_argument("--json", action="store_true", help="print JSON (names, crlb_sd, sigma)")
     ic.set_defaults(func=run_identifiability)

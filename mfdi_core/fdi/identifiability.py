@@ -26,7 +26,7 @@ which channel each value comes from through ``value_channels``).
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,8 +38,11 @@ from mfdi_core.ema.faults import FAULT_NAMES, N_FAULTS, validate_fault_vector
 SWITCHING_SD = {"current": 0.066, "phase": 0.073}
 #: Sensor noise of the bench's current sensors [A, spec §4: 0.02 A].
 SENSOR_SD = 0.02
-#: Central-difference step for J: large against the switching floor (spec §3 used 0.03).
-JACOBIAN_STEP = 0.03
+#: Central-difference step for J: large against the switching floor (spec §3 used 0.03). The
+#: J-noise correction of F needs many realisations where the information is small: for the
+#: 40-point map the friction bound at k0 measured 0.025 (4 per side, step 0.03), 0.027 (8,
+#: 0.05), 0.0098 (16, 0.05) — use 16+ there; the full signal is stable from 6.
+JACOBIAN_STEP = 0.05
 
 
 @dataclass(frozen=True)
@@ -233,6 +236,46 @@ def switching_sd(k: object, realisations: int = 6, encoding_map: Any | None = No
     return float(np.sqrt(np.mean(np.var(obs, axis=0, ddof=1))))
 
 
+#: ``model(K (m, 7), realisations (m,)) -> (m, n)`` observed HF signals (NaN rows: failed runs).
+RealisationModel = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+class Realisations:
+    """Hands out switching-realisation numbers no other run of this diagnosis used."""
+
+    def __init__(self, first: int) -> None:
+        self.next = int(first)
+
+    def take(self, n: int) -> np.ndarray:
+        """``n`` fresh realisation numbers."""
+        out = np.arange(self.next, self.next + int(n))
+        self.next += int(n)
+        return out
+
+
+def expected(model: RealisationModel, K: np.ndarray, R: int, reals: Realisations
+             ) -> np.ndarray:
+    """μ̂ of every row of K: the mean of R runs with fresh realisations, shape (m, n)."""
+    K = np.atleast_2d(np.asarray(K, float))
+    rows = np.repeat(K, R, axis=0)
+    S = np.asarray(model(rows, reals.take(len(rows))), float)
+    return S.reshape(len(K), R, -1).mean(axis=1)
+
+
+def central_jacobian(model: RealisationModel, c: np.ndarray, step: float, R: int,
+                     reals: Realisations) -> np.ndarray:
+    """J = ∂μ/∂k at c (n × 7): central differences of R-run means (one-sided at a bound)."""
+    lo = np.clip(c - step, 0.0, 1.0)
+    hi = np.clip(c + step, 0.0, 1.0)
+    plus = np.tile(c, (N_FAULTS, 1))
+    minus = plus.copy()
+    idx = np.arange(N_FAULTS)
+    plus[idx, idx] = hi
+    minus[idx, idx] = lo
+    mu = expected(model, np.vstack([plus, minus]), R, reals)
+    return ((mu[:N_FAULTS] - mu[N_FAULTS:]) / (hi - lo)[:, None]).T
+
+
 def jacobian(k: object, step: float = JACOBIAN_STEP, realisations: int = 4,
              encoding_map: Any | None = None, params: Any = None,
              manoeuvre: str | None = None, workers: int | None = None) -> np.ndarray:
@@ -246,17 +289,12 @@ def jacobian(k: object, step: float = JACOBIAN_STEP, realisations: int = 4,
     h = float(step)
     if not 0.0 < h <= 0.25:
         raise ValueError(f"step must be in (0, 0.25], got {step!r}")
-    lo = np.clip(kk - h, 0.0, 1.0)
-    hi = np.clip(kk + h, 0.0, 1.0)
-    plus = np.tile(kk, (N_FAULTS, 1))
-    minus = plus.copy()
-    idx = np.arange(N_FAULTS)
-    plus[idx, idx] = hi
-    minus[idx, idx] = lo
-    r = int(realisations)
-    obs_p = _batch(plus, range(1, r + 1), encoding_map, params, manoeuvre, workers)
-    obs_m = _batch(minus, range(r + 1, 2 * r + 1), encoding_map, params, manoeuvre, workers)
-    return ((obs_p.mean(axis=1) - obs_m.mean(axis=1)) / (hi - lo)[:, None]).T
+    if encoding_map is None:
+        obs: Any = full_observation(manoeuvre or "default", ("current",))
+    else:
+        obs = encoding_map
+    model = ObservedModel(obs, "hf", params, manoeuvre=manoeuvre, workers=workers)
+    return central_jacobian(model, kk, h, int(realisations), Realisations(1))
 
 
 def fisher_information(J: np.ndarray, sd: np.ndarray | float,
@@ -345,7 +383,7 @@ class Identifiability:
 
 def identifiability(k: object, encoding_map: Any | None = None, manoeuvres: int = 1,
                     noise: NoiseModel | None = None, step: float = JACOBIAN_STEP,
-                    realisations: int = 4, params: Any = None, manoeuvre: str | None = None,
+                    realisations: int = 8, params: Any = None, manoeuvre: str | None = None,
                     workers: int | None = None) -> Identifiability:
     """Cramér–Rao bound per fault at ``k`` for the map's values (or the full current)."""
     kk = validate_fault_vector(k)

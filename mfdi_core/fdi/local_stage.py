@@ -35,16 +35,20 @@ conservative model-error rule; measured on the campaign, the Birge ratio max(1, 
 """
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import optimize, stats
 
 from mfdi_core.ema.faults import N_FAULTS
-
-#: ``model(K (m, 7), realisations (m,)) -> (m, n)`` observed HF signals (NaN rows: failed runs).
-RealisationModel = Callable[[np.ndarray, np.ndarray], np.ndarray]
+from mfdi_core.fdi.identifiability import (  # noqa: F401 - Realisations, expected re-exported
+    RealisationModel,
+    Realisations,
+    central_jacobian,
+    expected,
+    fisher_information,
+    value_channels,
+)
 
 
 @dataclass
@@ -72,42 +76,6 @@ class LocalFit:
         return self.chi2 / max(self.dof, 1)
 
 
-class Realisations:
-    """Hands out switching-realisation numbers no other run of this diagnosis used."""
-
-    def __init__(self, first: int) -> None:
-        self.next = int(first)
-
-    def take(self, n: int) -> np.ndarray:
-        """``n`` fresh realisation numbers."""
-        out = np.arange(self.next, self.next + int(n))
-        self.next += int(n)
-        return out
-
-
-def expected(model: RealisationModel, K: np.ndarray, R: int, reals: Realisations
-             ) -> np.ndarray:
-    """μ̂ of every row of K: the mean of R runs with fresh realisations, shape (m, n)."""
-    K = np.atleast_2d(np.asarray(K, float))
-    rows = np.repeat(K, R, axis=0)
-    S = np.asarray(model(rows, reals.take(len(rows))), float)
-    return S.reshape(len(K), R, -1).mean(axis=1)
-
-
-def central_jacobian(model: RealisationModel, c: np.ndarray, step: float, R: int,
-                     reals: Realisations) -> np.ndarray:
-    """J = ∂μ/∂k at c (n × 7): central differences of R-run means (one-sided at a bound)."""
-    lo = np.clip(c - step, 0.0, 1.0)
-    hi = np.clip(c + step, 0.0, 1.0)
-    plus = np.tile(c, (N_FAULTS, 1))
-    minus = plus.copy()
-    idx = np.arange(N_FAULTS)
-    plus[idx, idx] = hi
-    minus[idx, idx] = lo
-    mu = expected(model, np.vstack([plus, minus]), R, reals)
-    return ((mu[:N_FAULTS] - mu[N_FAULTS:]) / (hi - lo)[:, None]).T
-
-
 def laplace_covariance(J: np.ndarray, sd: np.ndarray, chi2: float, dof: int,
                        jacobian_noise_var: np.ndarray | None = None) -> np.ndarray:
     """(Jᵀ Σ⁻¹ J)⁻¹ · :func:`model_error_inflation` (module doc); pseudo-inverse for unreachable
@@ -116,8 +84,6 @@ def laplace_covariance(J: np.ndarray, sd: np.ndarray, chi2: float, dof: int,
     ``jacobian_noise_var`` (n × 7) removes the bias a measured J adds to Jᵀ Σ⁻¹ J
     (:func:`mfdi_core.fdi.identifiability.fisher_information`).
     """
-    from mfdi_core.fdi.identifiability import fisher_information
-
     F = fisher_information(J, sd, jacobian_noise_var)
     try:
         cov = np.linalg.inv(F)
@@ -359,15 +325,11 @@ class LocalStage:
         """Per-value noise sd of reference minus a ``model_runs`` mean."""
         from dataclasses import replace
 
-        from mfdi_core.fdi.identifiability import value_channels
-
         noise = replace(self.noise, model_realisations=self.model_runs)
         return noise.value_sd(value_channels(self.observation))
 
     def switching_var(self) -> np.ndarray | None:
         """σ_sw² of every value (for the J-noise correction of the covariance)."""
-        from mfdi_core.fdi.identifiability import value_channels
-
         sw = getattr(self.noise, "switching_sd", None)
         if sw is None:
             return None
@@ -485,8 +447,6 @@ class LocalStage:
 
             σ_j² = σ̂_sw,c(j)² (1/M + 1/R_a) + σ_sensor²/M,   χ² = Σ_j (y_j − μ̂_j)² / σ_j²
         """
-        from mfdi_core.fdi.identifiability import value_channels
-
         R = int(self.adequacy_runs)
         S = np.asarray(self.model(np.repeat(np.asarray(k, float)[None], R, axis=0),
                                   reals.take(R)), float)
