@@ -19,8 +19,9 @@ The estimate [spec identifiability.md §5]: the global stage ends with the plug-
 sampled point of least posterior mean, Picheny et al. 2013), not the luckiest observation; a
 :class:`~mfdi_core.fdi.local_stage.LocalStage`, when given, then fits the residual vector from
 that point and its short-circuit permutations with a χ² stop rule, and gives every fault a
-standard deviation and a 95 % interval (Laplace approximation) and the fit its adequacy (χ²/ν
-and p-value against the noise model). M references of one health state (rows of a 2-D
+standard deviation and a 95 % interval (Laplace approximation, widened by the residual the
+noise does not explain) and the fit its adequacy (χ²/ν and p-value against the switching noise
+measured at the estimate). M references of one health state (rows of a 2-D
 reference) are fused by their mean, whose noise the local stage divides by M.
 
 Defaults [A] for the EMA problem: the simulator output chatters (hysteresis switching), so δ
@@ -200,6 +201,12 @@ class Diagnoser:
         map values, when the stage observes through the map); rows again mean M manoeuvres.
         """
         ref, m = _references(reference_values, self.n_values, "reference")
+        local_ref = reference_values if local_reference is None else local_reference
+        if self.local_stage is not None:  # refuse a bad local reference before any work
+            _, m_local = _references(local_ref, _map_length(self.local_stage.observation),
+                                     "local reference")
+            if m_local != m:
+                raise ValueError(f"{m} references but {m_local} local references")
         objectives = [_Objective(mdl, ref, i) for i, mdl in enumerate(self.models)]
         opt = MFBO(objectives, np.tile([[0.0, 1.0]], (N_FAULTS, 1)), method=self.method,
                    budget=self.budget, costs=self.costs, seed=self.seed,
@@ -214,8 +221,7 @@ class Diagnoser:
         out.manoeuvres = m
         out.global_k = None if res.x is None else np.asarray(res.x, float)
         if self.local_stage is not None and res.x is not None:
-            self._local(out, res, reference_values if local_reference is None
-                        else local_reference, m)
+            self._local(out, res, local_ref, m)
         out.elapsed_s = time.perf_counter() - t0
         return out
 

@@ -256,6 +256,20 @@ def test_diagnoser_local_stage_fuses_manoeuvres_and_reports_intervals():
     with pytest.raises(ValueError, match="informative samples"):
         Diagnoser(_Obs(200), [hf], method="ego", budget=4, local_stage=stage).diagnose(
             np.zeros((2, 199)))
+    # a bad local reference is refused before the global stage runs
+    calls = []
+
+    def counted(K):
+        calls.append(len(K))
+        return hf(K)
+
+    with pytest.raises(ValueError, match="local reference"):
+        Diagnoser(_Obs(200), [counted], method="ego", budget=4, local_stage=stage).diagnose(
+            refs[0], np.zeros(150))
+    with pytest.raises(ValueError, match="4 references but 1 local"):
+        Diagnoser(_Obs(200), [counted], method="ego", budget=4, local_stage=stage).diagnose(
+            refs, refs[0])
+    assert calls == []
 
 
 def test_boundary_check_keeps_absent_faults_possible():
