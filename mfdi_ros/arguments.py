@@ -13,6 +13,8 @@ import argparse
 
 import yaml
 
+from mfdi_core.bags import bagfile
+
 
 def add_record_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``mfdi bag record`` (also of ``python -m mfdi_ros.bag_record``)."""
@@ -39,6 +41,9 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--topics", nargs="+", metavar="TOPIC", help="replay only these topics")
     p.add_argument("--wait-for-subscribers", type=float, default=5.0, metavar="S",
                    help="wait up to S seconds for every topic to have a subscriber (5)")
+    p.add_argument("--manoeuvre", type=bagfile.manoeuvre_option, default=None, metavar="NAME",
+                   help="manoeuvre profile of published-contract StatorCurrents that name "
+                   "none, unless the bag does (default: the default manoeuvre)")
 
 
 def parse_set(items: list[str]) -> list[tuple[str, str, object]]:

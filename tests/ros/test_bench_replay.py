@@ -117,3 +117,22 @@ def test_profile_named_by_the_bag_is_used(tmp_path, peer_context, ros_env):
     assert rc == 0, out
     assert len(got) == len(sent) == 20, (out, time.monotonic() - t0)
     assert {(m.manoeuvre, m.total_samples) for m in got} == {("chirp@1", 2000)}
+
+
+def test_replay_takes_a_manoeuvre_profile_option(capsys):
+    """``mfdi bag replay --manoeuvre NAME``: the profile for published-contract messages; an
+    unknown name is refused by the parser with the known ones listed."""
+    import argparse
+
+    import pytest
+
+    from mfdi_ros.arguments import add_replay_arguments
+
+    p = argparse.ArgumentParser(prog="replay")
+    add_replay_arguments(p)
+    args = p.parse_args(["bags/bench_unit", "--manoeuvre", "default"])
+    assert args.manoeuvre and args.manoeuvre.startswith("default")
+    assert p.parse_args(["bags/bench_unit"]).manoeuvre is None
+    with pytest.raises(SystemExit):
+        p.parse_args(["bags/bench_unit", "--manoeuvre", "no_such_profile"])
+    assert "no_such_profile" in capsys.readouterr().err
