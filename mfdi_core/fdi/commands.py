@@ -176,8 +176,9 @@ def run_diagnose(args: argparse.Namespace) -> int:
 
 def run_identifiability(args: argparse.Namespace) -> int:
     from mfdi_core.compression import EncodingMap, load_default_map
+    from mfdi_core.compression.channels import FullSignal
     from mfdi_core.ema.faults import parse_fault_vector
-    from mfdi_core.fdi.identifiability import NoiseModel, full_observation, identifiability
+    from mfdi_core.fdi.identifiability import NoiseModel, identifiability
 
     if args.manoeuvres < 1:
         raise ValueError(f"--manoeuvres must be >= 1, got {args.manoeuvres}")
@@ -185,7 +186,7 @@ def run_identifiability(args: argparse.Namespace) -> int:
         raise ValueError(f"--sensor-noise must be >= 0 A, got {args.sensor_noise}")
     if args.model_realisations < 0 or args.realisations < 1:
         raise ValueError("--model-realisations must be >= 0 and --realisations >= 1")
-    emap = full_observation(channels=[c.strip() for c in args.channels.split(",")]) \
+    emap = FullSignal.of(channels=args.channels) \
         if args.full else (load_default_map() if args.map is None
                            else EncodingMap.load(args.map))
     noise = NoiseModel(sensor_sd=args.sensor_noise, model_realisations=args.model_realisations)

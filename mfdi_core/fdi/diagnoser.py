@@ -364,14 +364,14 @@ LOCAL_OBSERVATIONS = ("full", "current", "map", "none")
 
 def local_observation(kind: str, encoding_map: Any) -> Any | None:
     """The observation of a local stage of ``kind`` (:data:`LOCAL_OBSERVATIONS`) for a map."""
-    from mfdi_core.fdi.identifiability import full_observation
+    from mfdi_core.compression.channels import FullSignal
 
     if kind not in LOCAL_OBSERVATIONS:
         raise ValueError(f"local observation must be one of {', '.join(LOCAL_OBSERVATIONS)}, "
                          f"got {kind!r}")
     man = encoding_map.manoeuvre.split("@")[0]
-    return {"full": lambda: full_observation(man), "map": lambda: encoding_map,
-            "current": lambda: full_observation(man, ("current",)),
+    return {"full": lambda: FullSignal.of(man), "map": lambda: encoding_map,
+            "current": lambda: FullSignal.of(man, ("current",)),
             "none": lambda: None}[kind]()
 
 
@@ -380,7 +380,7 @@ def in_process_local_stage(observation: Any, params: Any = None, workers: int | 
     """A :class:`LocalStage` on :func:`mfdi_core.ema.simulate` (HF) through ``observation``.
 
     ``observation`` is the encoding map (the local stage then compares the map's values) or a
-    :class:`~mfdi_core.fdi.identifiability.SignalObservation` (full I, or I plus phases).
+    :class:`~mfdi_core.compression.channels.FullSignal` (full I, or I plus phases).
     ``sensor_sd`` defaults to the noise model's 0.02 A; ``settings`` go to :class:`LocalStage`.
     """
     from mfdi_core.fdi.identifiability import NoiseModel, ObservedModel

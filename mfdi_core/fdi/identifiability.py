@@ -21,8 +21,9 @@ against the switching floor, each side the mean of R realisations (:func:`jacobi
 noise such a J still carries is taken out of F (:func:`fisher_information`).
 
 What is observed of a run is set by an *observation*: the full monitored current, or the values
-an encoding map keeps (:func:`observe`; a multi-channel map also keeps phase currents and says
-which channel each value comes from through ``value_channels``).
+an encoding map keeps (:func:`observe`; a multi-channel map, or the full signal of some
+channels, :class:`mfdi_core.compression.channels.FullSignal`, says which channel each value
+comes from through ``value_channels``).
 """
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from mfdi_core.compression.channels import FullSignal
 from mfdi_core.ema.faults import FAULT_NAMES, N_FAULTS, validate_fault_vector
 
 #: Switching noise per 2 kHz sample of one HF realisation [M, spec §1 and §7], by channel.
@@ -81,69 +83,6 @@ class NoiseModel:
                 "reference_manoeuvres": self.reference_manoeuvres}
 
 
-#: Channels a full-signal observation can keep: the monitored current I and the phase currents.
-CHANNELS = ("current", "phase_a", "phase_b", "phase_c")
-
-
-@dataclass(frozen=True)
-class SignalObservation:
-    """The full (uncompressed) 2 kHz signal of some channels: I alone, or I plus phase currents.
-
-    Stands where an encoding map stands (``observe``, ``value_channels``, ``n_points``,
-    ``manoeuvre``), so the identifiability tools and the local stage treat both alike. The
-    phases sum to zero (floating neutral), so two of them carry what the three do
-    (``spec/identifiability.md`` §7); the default keeps I, phase A and phase B.
-    """
-
-    channels: tuple[str, ...] = ("current", "phase_a", "phase_b")
-    manoeuvre: str = "default"
-    n_samples: int = 1200
-    map_id: str = "full"
-
-    def __post_init__(self) -> None:
-        bad = [c for c in self.channels if c not in CHANNELS]
-        if bad or not self.channels:
-            raise ValueError(f"unknown channel(s) {bad or '(none)'}; choose from "
-                             f"{', '.join(CHANNELS)}")
-
-    @property
-    def n_points(self) -> int:
-        """Number of observed values (samples × channels)."""
-        return self.n_samples * len(self.channels)
-
-    @property
-    def value_channels(self) -> list[str]:
-        """Channel kind of every value (``current`` or ``phase``, as the noise model needs)."""
-        return [("current" if c == "current" else "phase")
-                for c in self.channels for _ in range(self.n_samples)]
-
-    def observe(self, result: Any) -> np.ndarray:
-        """The chosen channels of a simulation, concatenated (raises for LF without phases)."""
-        parts = []
-        for c in self.channels:
-            if c == "current":
-                parts.append(np.asarray(result.current, float))
-                continue
-            if result.phase_currents is None:
-                raise ValueError(f"channel {c} needs phase currents; the {result.fidelity} "
-                                 "model does not produce them")
-            parts.append(np.asarray(result.phase_currents[:, "abc".index(c[-1])], float))
-        if any(len(p) != self.n_samples for p in parts):
-            raise ValueError(f"signal has {len(parts[0])} samples, observation expects "
-                             f"{self.n_samples}")
-        return np.concatenate(parts)
-
-
-def full_observation(manoeuvre: str = "default", channels: Sequence[str] | None = None
-                     ) -> SignalObservation:
-    """:class:`SignalObservation` of a named manoeuvre (sample count from its definition)."""
-    from mfdi_core.ema import get_manoeuvre
-
-    man = get_manoeuvre(manoeuvre)
-    chans = tuple(channels) if channels is not None else SignalObservation.channels
-    return SignalObservation(channels=chans, manoeuvre=man.key, n_samples=man.n_samples)
-
-
 def value_channels(encoding_map: Any | None, n_full: int | None = None) -> list[str]:
     """The channel of every observed value: the map's ``value_channels``, else all ``current``."""
     if encoding_map is None:
@@ -176,7 +115,8 @@ class ObservedModel:
 
     The model the local stage and the campaigns call: every row its own switching
     realisation (:func:`mfdi_core.ema.simulate`), observed through a map or a
-    :class:`SignalObservation`. Picklable; ``workers`` as :func:`mfdi_core.ema.simulate_batch`.
+    :class:`~mfdi_core.compression.channels.FullSignal`. Picklable; ``workers`` as
+    :func:`mfdi_core.ema.simulate_batch`.
     """
 
     def __init__(self, observation: Any, fidelity: str = "hf", params: Any = None,
@@ -290,7 +230,7 @@ def jacobian(k: object, step: float = JACOBIAN_STEP, realisations: int = 4,
     if not 0.0 < h <= 0.25:
         raise ValueError(f"step must be in (0, 0.25], got {step!r}")
     if encoding_map is None:
-        obs: Any = full_observation(manoeuvre or "default", ("current",))
+        obs: Any = FullSignal.of(manoeuvre or "default", ("current",))
     else:
         obs = encoding_map
     model = ObservedModel(obs, "hf", params, manoeuvre=manoeuvre, workers=workers)

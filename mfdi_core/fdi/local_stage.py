@@ -279,7 +279,7 @@ class LocalStage:
     """The local stage of a diagnosis: screened starts, coarse fits, fine fits, a χ² rule.
 
     ``model`` is an HF :data:`RealisationModel` on the ``observation`` the stage compares (a
-    map, or a :class:`~mfdi_core.fdi.identifiability.SignalObservation`); ``noise`` the
+    map, or a :class:`~mfdi_core.compression.channels.FullSignal`); ``noise`` the
     :class:`~mfdi_core.fdi.identifiability.NoiseModel` of the reference (its
     ``model_realisations`` is set to ``model_runs``). [A, measured on the EMA]
 

@@ -8,15 +8,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mfdi_core.compression.channels import FullSignal
 from mfdi_core.ema import simulate
 from mfdi_core.fdi.identifiability import (
     NoiseModel,
     ObservedModel,
-    SignalObservation,
     crlb_sd,
     difference_spans,
     fisher_information,
-    full_observation,
     jacobian,
     jacobian_noise_var,
     observe,
@@ -66,7 +65,7 @@ def test_crlb_matches_closed_form_and_flags_unreached_directions():
 
 
 def test_signal_observation_keeps_channels_and_refuses_lf_phases():
-    obs = full_observation(channels=("current", "phase_b"))
+    obs = FullSignal.of(channels=("current", "phase_b"))
     hf = simulate(K0, "hf")
     vals = observe(hf, obs)
     assert obs.n_points == vals.size == 2 * hf.current.size
@@ -75,7 +74,7 @@ def test_signal_observation_keeps_channels_and_refuses_lf_phases():
     with pytest.raises(ValueError, match="phase currents"):
         observe(simulate(K0, "lf"), obs)
     with pytest.raises(ValueError, match="unknown channel"):
-        SignalObservation(channels=("current", "torque"))
+        FullSignal.of(channels=("current", "torque"))
 
 
 # ------------------------------------------------------------------ local stage, synthetic
@@ -191,7 +190,7 @@ def test_friction_estimate_scatter_is_its_cramer_rao_bound():
     0.02 A sensor noise): the local stage's estimator, linearised at the fault with a J
     measured once, has an empirical friction sd within 1.5× the CRLB and no bias beyond 2 sd.
     """
-    obs = full_observation()
+    obs = FullSignal.of()
     model = ObservedModel(obs, workers=2)
     R = 2
     sd = NoiseModel(model_realisations=R).value_sd(obs.value_channels)
