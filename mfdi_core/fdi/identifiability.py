@@ -141,41 +141,6 @@ class ObservedModel:
         return np.array([observe(r, self.observation) for r in runs])
 
 
-def _batch(K: np.ndarray, realisations: Sequence[int], encoding_map: Any | None,
-           params: Any, manoeuvre: str | None, workers: int | None) -> np.ndarray:
-    """Observed signals of every (row of K, realisation) pair: shape (len(K), R, n)."""
-    from mfdi_core.ema import simulate_batch
-
-    reals = list(realisations)
-    rows = np.repeat(np.asarray(K, float), len(reals), axis=0)
-    rr = np.tile(reals, len(K))
-    man = manoeuvre if manoeuvre is not None else (
-        "default" if encoding_map is None else encoding_map.manoeuvre.split("@")[0])
-    runs = simulate_batch(rows, "hf", man, params=params, workers=workers, realisations=rr)
-    obs = np.array([observe(r, encoding_map) for r in runs])
-    return obs.reshape(len(K), len(reals), -1)
-
-
-def expected_signal(k: object, realisations: int = 4, encoding_map: Any | None = None,
-                    params: Any = None, manoeuvre: str | None = None, first: int = 1,
-                    workers: int | None = None) -> np.ndarray:
-    """μ̂(k): the observed signal averaged over HF realisations ``first … first+R−1``."""
-    kk = validate_fault_vector(k)
-    return _batch(kk[None], range(first, first + int(realisations)), encoding_map, params,
-                  manoeuvre, workers)[0].mean(axis=0)
-
-
-def switching_sd(k: object, realisations: int = 6, encoding_map: Any | None = None,
-                 params: Any = None, manoeuvre: str | None = None,
-                 workers: int | None = None) -> float:
-    """Measured σ_sw: pooled sd of one realisation about the mean of ``realisations`` runs."""
-    if realisations < 2:
-        raise ValueError("switching_sd needs at least 2 realisations")
-    obs = _batch(validate_fault_vector(k)[None], range(1, realisations + 1), encoding_map,
-                 params, manoeuvre, workers)[0]
-    return float(np.sqrt(np.mean(np.var(obs, axis=0, ddof=1))))
-
-
 #: ``model(K (m, 7), realisations (m,)) -> (m, n)`` observed HF signals (NaN rows: failed runs).
 RealisationModel = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
