@@ -32,15 +32,33 @@ point-estimate rule (k ≥ threshold).
 Threading (platform spec §4.4): the subscription, the service clients and the timers are in
 separate callback groups on a ``MultiThreadedExecutor``; the Diagnoser runs in a worker thread,
 so the executor keeps delivering service responses, parameter requests and ``/diagnostics``
-while a diagnosis is in progress. A newer manoeuvre arriving meanwhile waits (only the latest is
-kept). Nothing about a model server is cached beyond its name and its client: a server
-that is killed (even mid-request) and restarted is used again by the same client as soon as
-DDS rediscovers it; ``/diagnostics`` reports ``servers_discovered`` per fidelity.
+while a diagnosis is in progress. Nothing about a model server is cached beyond its name and its
+client: a server that is killed (even mid-request) and restarted is used again by the same
+client as soon as DDS rediscovers it; ``/diagnostics`` reports ``servers_discovered`` per
+fidelity.
+
+Load beyond the diagnosis rate (bags replayed faster than real time, a fast manoeuvre
+schedule): manoeuvres that arrive while a diagnosis runs wait in a bounded FIFO queue of
+``queue_depth`` complete manoeuvres (default 1: only the newest waits). When a manoeuvre
+arrives and the queue is full, the *oldest waiting* one is skipped (newest first: the health
+state the monitor reports is always the most recent one it could diagnose), never the one in
+progress. With ``fuse_manoeuvres: M > 1`` a skipped manoeuvre is not lost: each queued job
+carries the latest M accepted signals, so the next diagnosis fuses the backlog of one health
+state (the ``skipped_fused`` count says how many skipped manoeuvres entered a later fused
+diagnosis). Every skip is counted and reported: ``"<node>: queue"`` on ``/diagnostics``
+(``received``, ``rejected``, ``diagnosed``, ``failed``, ``in_progress``, ``queued``,
+``skipped``, ``skipped_fused``, ``last_skipped_id``, ``queue_depth``; WARN while a skip
+happened within ``warn_hold_s``), a DEBUG line per skip and a WARN line at most every
+``skip_log_period_s`` with the running total. The counters always satisfy ``received =
+rejected + diagnosed + failed + skipped + queued + in_progress``. Memory stays flat: the queue,
+the fusion window and the record of recently skipped ids are bounded, and only the latest
+result is kept.
 """
 from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -74,6 +92,9 @@ LOCAL_STAGES = ("map", "none")
 Z95 = 1.959963984540054
 #: Fewest HF runs a local stage can do its coarse and one fine fit in (LocalStage defaults).
 MIN_LOCAL_BUDGET = 180
+#: Bounds of ``queue_depth`` and ``fuse_manoeuvres`` (the queue and window never hold more).
+MAX_QUEUE_DEPTH = 64
+MAX_FUSE = 64
 
 
 def _check_thresholds(value: Any) -> None:
@@ -157,7 +178,14 @@ class DiagnosisNode(Node):
         p.declare("fuse_manoeuvres", 1, "diagnose the latest M accepted manoeuvres together "
                   "(a sliding window over one health state: joint likelihood, sd ~ 1/sqrt(M) "
                   "for the reference's noise); 1 = each manoeuvre alone",
-                  int_range=(1, 64))
+                  int_range=(1, MAX_FUSE))
+        p.declare("queue_depth", 1, "complete manoeuvres waiting for the diagnosis (FIFO); a "
+                  "manoeuvre arriving when the queue is full skips the oldest waiting one "
+                  "(counted in /diagnostics)", int_range=(1, MAX_QUEUE_DEPTH),
+                  on_change=self._trim_queue)
+        p.declare("skip_log_period_s", 10.0, "log skipped manoeuvres (WARN, with the running "
+                  "total) at most this often; every skip is logged at DEBUG",
+                  float_range=(0.0, 86400.0))
         p.declare("status_prefix", "mfdi", "fault-mode status names are '<prefix>: <mode>'")
         p.declare("warn_hold_s", 10.0, "keep health WARN this long after a rejected input",
                   float_range=(0.0, 86400.0))
@@ -178,12 +206,21 @@ class DiagnosisNode(Node):
         self._sub = self.create_subscription(CompressedSignal, COMPRESSED, self._on_signal,
                                              COMPRESSED_QOS, callback_group=self._sub_group)
         self._cv = threading.Condition()
-        self._pending: tuple[int, np.ndarray] | None = None
-        #: the latest accepted signals, newest last (the fusion window)
-        self._window: list[np.ndarray] = []
+        #: complete manoeuvres waiting for the worker, oldest first: (id, values or the fused
+        #: window, ids of the window's rows); at most ``queue_depth``
+        self._queue: deque[tuple[int, np.ndarray, tuple[int, ...]]] = deque()
+        #: the latest accepted signals (id, values), newest last (the fusion window)
+        self._window: deque[tuple[int, np.ndarray]] = deque(maxlen=MAX_FUSE)
+        #: ids skipped recently that a later fused window may still contain
+        self._skipped_recent: deque[int] = deque(maxlen=MAX_FUSE)
         self._busy: int | None = None
         self._stop = threading.Event()
-        self.diagnoses = self.failed = self.rejected = self.superseded = 0
+        self.diagnoses = self.failed = self.rejected = 0
+        self.received = self.skipped = self.skipped_fused = 0
+        self.last_skipped_id: int | None = None
+        self._skip_t = -1e18
+        self._skip_logged_t = -1e18
+        self._skips_unlogged = 0
         self.last_result: Any = None
         self.last_manoeuvre_id: int | None = None
         self.last_error = ""
@@ -191,6 +228,7 @@ class DiagnosisNode(Node):
         self._reject_t = -1e18
         self.updater = diag.Updater(self, hardware_id="mfdi", callback_group=self._timer_group)
         self.updater.add("health", self._diag_health)
+        self.updater.add("queue", self._diag_queue)
         for m in self.models:
             self.updater.add(f"model_service_{m.fidelity}",
                              lambda st, m=m: self._diag_model(st, m))
@@ -201,7 +239,9 @@ class DiagnosisNode(Node):
         FaultEstimate()  # warm up
         self.get_logger().info(f"ready: map {self.map.map_id}, method {p.value('method')}, "
                                f"budget {p.value('budget')}, local stage "
-                               f"{p.value('local_stage')} (budget {p.value('local_budget')})")
+                               f"{p.value('local_stage')} (budget {p.value('local_budget')}), "
+                               f"queue depth {p.value('queue_depth')} (full: the oldest "
+                               f"waiting manoeuvre is skipped), fuse {p.value('fuse_manoeuvres')}")
 
     # -- parameters ------------------------------------------------------------------------
     def service_names(self, fidelity: str) -> list[str]:
@@ -232,7 +272,9 @@ class DiagnosisNode(Node):
 
     # -- input -----------------------------------------------------------------------------
     def _reject(self, text: str) -> None:
-        self.rejected += 1
+        with self._cv:
+            self.received += 1
+            self.rejected += 1
         self.last_reject = text
         self._reject_t = time.monotonic()
         self.get_logger().warning(text)
@@ -260,38 +302,108 @@ class DiagnosisNode(Node):
         except ValueError as exc:
             self._reject(f"rejected CompressedSignal (manoeuvre {msg.manoeuvre_id}): {exc}")
             return
+        mid = int(msg.manoeuvre_id)
         with self._cv:
-            if self._pending is not None:
-                self.superseded += 1
-                self.get_logger().warning(f"manoeuvre {self._pending[0]} superseded by "
-                                          f"{msg.manoeuvre_id} before its diagnosis started")
+            self.received += 1
             m = int(self.params.value("fuse_manoeuvres"))
-            self._window = (self._window + [values])[-m:]
-            job = values if m == 1 else np.array(self._window)
-            self._pending = (int(msg.manoeuvre_id), job)
+            self._window.append((mid, values))
+            while len(self._window) > m:
+                self._window.popleft()
+            rows = tuple(i for i, _ in self._window)
+            job = values if m == 1 else np.array([v for _, v in self._window])
+            self._make_room(int(self.params.value("queue_depth")) - 1, mid)
+            self._queue.append((mid, job, rows))
             self._cv.notify()
+
+    def _make_room(self, keep: int, arriving: int | None = None) -> None:
+        """Skip the oldest waiting manoeuvres until at most ``keep`` wait (lock held)."""
+        while len(self._queue) > max(0, keep):
+            old = self._queue.popleft()[0]
+            self.skipped += 1
+            self.last_skipped_id = old
+            self._skipped_recent.append(old)
+            self._skip_t = time.monotonic()
+            self._skips_unlogged += 1
+            why = (f"manoeuvre {arriving} arrived" if arriving is not None
+                   else "queue_depth was lowered")
+            self.get_logger().debug(f"manoeuvre {old} skipped ({why}, queue full)")
+        self._log_skips()
+
+    def _log_skips(self) -> None:
+        """The WARN line of the skips not logged yet, at most every ``skip_log_period_s``
+        (lock held; also run by the /diagnostics timer, so the last skips are logged too)."""
+        now = time.monotonic()
+        if self._skips_unlogged and \
+                now - self._skip_logged_t >= float(self.params.value("skip_log_period_s")):
+            self.get_logger().warning(
+                f"{self._skips_unlogged} manoeuvre(s) skipped since the last report, the last "
+                f"{self.last_skipped_id} (queue full, queue_depth "
+                f"{self.params.value('queue_depth')}: the diagnosis is slower than the "
+                f"manoeuvre rate); {self.skipped} skipped of {self.received} received")
+            self._skip_logged_t, self._skips_unlogged = now, 0
+
+    def _trim_queue(self, value: Any) -> None:
+        with self._cv:
+            self._make_room(int(value))
+
+    def counters(self) -> dict[str, Any]:
+        """A consistent snapshot of the load counters (module doc: ``received = rejected +
+        diagnosed + failed + skipped + queued + in_progress``)."""
+        with self._cv:
+            return {"received": self.received, "rejected": self.rejected,
+                    "diagnosed": self.diagnoses, "failed": self.failed,
+                    "in_progress": int(self._busy is not None), "queued": len(self._queue),
+                    "skipped": self.skipped, "skipped_fused": self.skipped_fused,
+                    "last_skipped_id": self.last_skipped_id,
+                    "queued_ids": [q[0] for q in self._queue],
+                    "busy_id": self._busy}
 
     # -- the worker ------------------------------------------------------------------------
     def _work(self) -> None:
         while True:
             with self._cv:
-                while self._pending is None and not self._stop.is_set():
+                while not self._queue and not self._stop.is_set():
                     self._cv.wait(0.5)
                 if self._stop.is_set():
                     return
-                job, self._pending = self._pending, None
-                self._busy = job[0]
+                mid, values, rows = self._queue.popleft()
+                self._busy = mid
+                fused = [i for i in rows if i != mid and i in self._skipped_recent]
+                for i in fused:
+                    self._skipped_recent.remove(i)
+                self.skipped_fused += len(fused)
+            result = None
             try:
-                self.diagnose(*job)
+                result = self._run(mid, values)
             except Exception as exc:  # never lose the worker: report and wait for the next
-                self.failed += 1
-                self.last_error = f"diagnosis of manoeuvre {job[0]} failed: {exc!r}"
+                self.last_error = f"diagnosis of manoeuvre {mid} failed: {exc!r}"
                 self.get_logger().error(self.last_error)
             finally:
-                self._busy = None
+                with self._cv:
+                    if result is None:
+                        self.failed += 1
+                    else:
+                        self.diagnoses += 1
+                    self._busy = None
+                self.updater.force_update()
 
     def diagnose(self, manoeuvre_id: int, values: np.ndarray) -> Any:
-        """Run one diagnosis (in the worker thread) and publish its results."""
+        """Run one diagnosis now (in the calling thread, outside the queue), publish its
+        results and count it; the result, or None when it failed (``last_error`` says why)."""
+        result = None
+        try:
+            result = self._run(manoeuvre_id, values)
+        finally:
+            with self._cv:
+                if result is None:
+                    self.failed += 1
+                else:
+                    self.diagnoses += 1
+            self.updater.force_update()
+        return result
+
+    def _run(self, manoeuvre_id: int, values: np.ndarray) -> Any:
+        """One diagnosis and its publication; None when it failed (not counted here)."""
         from mfdi_core.fdi import Diagnoser
 
         p = self.params
@@ -324,16 +436,13 @@ class DiagnosisNode(Node):
                 raise RuntimeError(f"no successful model evaluation (stop reason: "
                                    f"{getattr(result, 'stop_reason', '?')})")
         except Exception as exc:
-            self.failed += 1
             reasons = "; ".join(f"{m.fidelity}: {m.last_error}" for m in self.models
                                 if m.last_error)
             self.last_error = (f"diagnosis of manoeuvre {manoeuvre_id} failed: "
                                f"{type(exc).__name__}: {exc}" + (f" ({reasons})" if reasons
                                                                  else ""))
             self.get_logger().error(self.last_error)
-            self.updater.force_update()
             return None
-        self.diagnoses += 1
         self.last_error = ""
         self.last_result, self.last_manoeuvre_id = result, manoeuvre_id
         self._publish(manoeuvre_id, result)
@@ -346,7 +455,6 @@ class DiagnosisNode(Node):
                f"local runs {result.local_evaluations} ({result.local_stop}), ")
             + f"delta*={result.discrepancy:.4g}, "
             f"evaluations={list(result.evaluations)}, {time.perf_counter() - t0:.1f} s")
-        self.updater.force_update()
         return result
 
     def local_stage(self) -> Any:
@@ -413,7 +521,7 @@ class DiagnosisNode(Node):
         st.add("diagnoses", self.diagnoses)
         st.add("failed", self.failed)
         st.add("inputs_rejected", self.rejected)
-        st.add("superseded", self.superseded)
+        st.add("skipped", self.skipped)
         st.add("busy", self._busy if self._busy is not None else "")
         if self.last_result is not None:
             r = self.last_result
@@ -423,6 +531,32 @@ class DiagnosisNode(Node):
             st.add("last_evaluations", list(r.evaluations))
             st.add("last_local_evaluations", getattr(r, "local_evaluations", 0))
             st.add("last_local_stop", getattr(r, "local_stop", "") or "")
+
+    def _diag_queue(self, st: diag.Status) -> None:
+        with self._cv:
+            self._log_skips()
+        c = self.counters()
+        depth = int(self.params.value("queue_depth"))
+        fuse = int(self.params.value("fuse_manoeuvres"))
+        hold = float(self.params.value("warn_hold_s"))
+        recent = time.monotonic() - self._skip_t <= hold
+        if recent:
+            st.summary(diag.WARN, f"skipping manoeuvres: the diagnosis is slower than the "
+                       f"manoeuvre rate ({c['skipped']} skipped of {c['received']} received, "
+                       f"the last {c['last_skipped_id']}; queue depth {depth})")
+        else:
+            st.summary(diag.OK, f"{c['queued']} of {depth} waiting; {c['skipped']} skipped of "
+                       f"{c['received']} received")
+        st.add("policy", "newest first: a full queue skips its oldest waiting manoeuvre"
+               + (f"; each diagnosis fuses the latest {fuse}" if fuse > 1 else ""))
+        st.add("queue_depth", depth)
+        st.add("fuse_manoeuvres", fuse)
+        for key in ("received", "rejected", "diagnosed", "failed", "in_progress", "queued",
+                    "skipped", "skipped_fused"):
+            st.add(key, c[key])
+        st.add("last_skipped_id", "" if c["last_skipped_id"] is None else c["last_skipped_id"])
+        st.add("queued_ids", c["queued_ids"])
+        st.add("busy_id", "" if c["busy_id"] is None else c["busy_id"])
 
     def _diag_model(self, st: diag.Status, m: ServiceModel) -> None:
         ready = m.ready_servers()

@@ -4,12 +4,14 @@ It subscribes to ``/mfdi/fault_estimate`` with the publisher's QoS (reliable, tr
 a monitor that starts late still receives the latest estimate) and to ``/diagnostics``, and for
 each estimate prints one line and logs it: the fault vector, δ*, the method, the evaluations,
 and the worst diagnostic level among the statuses whose name starts with ``status_prefix``.
-With ``log_file`` set, each estimate is also appended to that file as one JSON line.
+With ``log_file`` set, each estimate is also appended to that file as one JSON line. Only the
+latest :data:`KEEP_ESTIMATES` estimates stay in memory (``received`` counts every one).
 """
 from __future__ import annotations
 
 import json
 import time
+from collections import deque
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -20,6 +22,8 @@ from mfdi_ros.node_common import Params, run_node
 from mfdi_ros.topics import DIAGNOSTICS, DIAGNOSTICS_QOS, FAULT_ESTIMATE, FAULT_ESTIMATE_QOS
 
 NODE_NAME = "mfdi_fault_monitor"
+#: Estimates kept in memory (``received`` counts them all).
+KEEP_ESTIMATES = 100
 
 
 class FaultMonitorNode(Node):
@@ -34,7 +38,9 @@ class FaultMonitorNode(Node):
                   "with this ('' = all)")
         p.declare("log_file", "", "append each estimate as a JSON line to this file ('' = no)")
         p.declare("print", True, "print each estimate on stdout")
-        self.estimates: list[Any] = []
+        #: the latest estimates (bounded: a long run must not grow the node), and how many came
+        self.estimates: deque[Any] = deque(maxlen=KEEP_ESTIMATES)
+        self.received = 0
         self.levels: dict[str, bytes] = {}
         self.messages: dict[str, str] = {}
         self.create_subscription(FaultEstimate, FAULT_ESTIMATE, self._on_estimate,
@@ -66,6 +72,7 @@ class FaultMonitorNode(Node):
 
     def _on_estimate(self, msg: Any) -> None:
         self.estimates.append(msg)
+        self.received += 1
         level, name = self.worst()
         ks = ", ".join(f"{n}={v:.3f}" for n, v in zip(msg.names, msg.k, strict=False))
         line = (f"manoeuvre {msg.manoeuvre_id}: {ks} | delta*={msg.discrepancy:.4g} "

@@ -413,3 +413,104 @@ def test_fuse_manoeuvres_diagnoses_a_sliding_window(rig_factory, stub):
     r.send(75)
     assert wait_until(lambda: r.estimates(75), 20)
     assert stub.values[-1].ndim == 1
+
+
+# -- load beyond the diagnosis rate (issue 14, item 4) --------------------------------------
+QUEUE = "mfdi_diagnosis: queue"
+
+
+def _kv(st):
+    return {kv.key: kv.value for kv in st.values}
+
+
+def _balanced(c):
+    return c["received"] == (c["rejected"] + c["diagnosed"] + c["failed"] + c["skipped"]
+                             + c["queued"] + c["in_progress"])
+
+
+def test_burst_beyond_the_diagnosis_rate_skips_the_oldest_and_counts_it(rig_factory, core):
+    """A burst arrives while manoeuvre 101 is diagnosed (real LF/HF servers, slowed so that one
+    diagnosis outlasts the burst): with queue_depth 1 only the newest waits, every other one is
+    skipped, counted in /diagnostics and the balance received = rejected + diagnosed + failed +
+    skipped + queued + in_progress holds throughout."""
+    slow = _Slow(core[1], 0.2)
+    r = rig_factory(wrap={"lf": slow, "hf": slow},
+                    overrides=[Parameter("budget", value=2.0),
+                               Parameter("local_stage", value="none"),
+                               Parameter("skip_log_period_s", value=0.5)])
+    assert wait_until(lambda: all(m.available() for m in r.node.models), 10)
+    r.send(101)
+    assert wait_until(lambda: r.node.counters()["busy_id"] == 101, 10)
+    seen = []
+    for mid in range(102, 113):  # paced like the compression node at 10x (one per 60 ms)
+        # malformed in the middle: rejected, the node carries on
+        r.send(mid, **(dict(values=np.zeros(3)) if mid == 110 else {}))
+        time.sleep(0.02)
+        seen.append(r.node.counters())
+    assert r.node.counters()["busy_id"] == 101  # the burst came within one diagnosis
+
+    def done():
+        c = r.node.counters()
+        seen.append(c)
+        return c["received"] == 12 and c["queued"] == 0 and c["in_progress"] == 0
+    assert wait_until(done, 50, step_s=0.05), r.node.counters()
+    assert all(_balanced(c) for c in seen)
+    assert all(c["queued"] <= 1 for c in seen)  # bounded by queue_depth
+    c = r.node.counters()
+    assert (c["diagnosed"], c["failed"], c["rejected"], c["skipped"]) == (2, 0, 1, 9)
+    assert c["last_skipped_id"] == 111 and c["skipped_fused"] == 0
+    # the newest manoeuvre is the one diagnosed after the one in progress
+    assert wait_until(lambda: r.estimates(112), 5)
+    assert sorted({e.manoeuvre_id for e in r.est.msgs}) == [101, 112]
+
+    def reported():
+        st = r.status(QUEUE)
+        return st is not None and _kv(st)["skipped"] == "9" and _kv(st)["received"] == "12"
+    assert wait_until(reported, 5)
+    st = r.status(QUEUE)
+    kv = _kv(st)
+    assert st.level == diag.WARN and "skipping manoeuvres" in st.message
+    assert (kv["diagnosed"], kv["rejected"], kv["queued"], kv["in_progress"]) == ("2", "1", "0",
+                                                                                  "0")
+    assert kv["last_skipped_id"] == "111" and kv["queue_depth"] == "1"
+    assert "newest first" in kv["policy"]
+    assert _kv(r.status(HEALTH))["skipped"] == "9"
+
+
+def test_deeper_queue_with_fusion_keeps_the_backlog_in_the_diagnosis(rig_factory, core):
+    """queue_depth 2, fuse_manoeuvres 3: a burst of five behind the one in progress leaves the
+    two newest waiting (diagnosed in order), skips the three oldest, and the fused windows of
+    the two newest carry two of the skipped ones; nothing beyond the bounds is kept."""
+    slow = _Slow(core[1], 0.2)
+    r = rig_factory(wrap={"lf": slow, "hf": slow},
+                    overrides=[Parameter("budget", value=2.0),
+                               Parameter("local_stage", value="none"),
+                               Parameter("queue_depth", value=2),
+                               Parameter("fuse_manoeuvres", value=3)])
+    assert wait_until(lambda: all(m.available() for m in r.node.models), 10)
+    r.send(201)
+    assert wait_until(lambda: r.node.counters()["busy_id"] == 201, 10)
+    for mid in range(202, 207):
+        r.send(mid)
+        time.sleep(0.02)
+    assert wait_until(lambda: r.node.counters()["received"] == 6, 5)
+    c = r.node.counters()
+    assert c["queued_ids"] == [205, 206] and c["skipped"] == 3 and c["last_skipped_id"] == 204
+    assert wait_until(lambda: r.node.counters()["diagnosed"] + r.node.counters()["failed"] == 3,
+                      50), r.node.counters()
+    c = r.node.counters()
+    assert _balanced(c) and c["failed"] == 0 and c["skipped_fused"] == 2
+    assert [e.manoeuvre_id for e in r.est.msgs] == [201, 205, 206]
+    assert len(r.node._window) == 3 and len(r.node._queue) == 0
+    # lowering the depth at run time skips (and counts) the oldest that no longer fits
+    for mid in (207, 208, 209):
+        r.send(mid)
+        time.sleep(0.02)
+    assert wait_until(lambda: r.node.counters()["queued_ids"] == [208, 209], 5)
+    assert r.node.counters()["busy_id"] == 207
+    assert r.node.set_parameters([Parameter("queue_depth", value=1)])[0].successful
+    c = r.node.counters()
+    assert c["queued_ids"] == [209] and c["skipped"] == 4 and c["last_skipped_id"] == 208
+    assert not r.node.set_parameters([Parameter("queue_depth", value=0)])[0].successful
+    assert wait_until(lambda: r.estimates(209), 30)
+    assert _balanced(r.node.counters()) and not r.estimates(208)
