@@ -36,6 +36,10 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=float, default=1.0,
                    help="playback speed factor: 5 = five times faster (default 1)")
     p.add_argument("--loop", action="store_true", help="play again and again until stopped")
+    p.add_argument("--renumber", action="store_true",
+                   help="with --loop: add pass x (the bag's largest manoeuvre_id) to every "
+                   "manoeuvre_id from the second pass on, so that each pass brings new "
+                   "manoeuvres (receivers ignore a manoeuvre id they already completed)")
     p.add_argument("--clock", action="store_true",
                    help="publish /clock (bag time, 40 Hz) for nodes with use_sim_time")
     p.add_argument("--topics", nargs="+", metavar="TOPIC", help="replay only these topics")

@@ -8,6 +8,12 @@ not report, from ``mfdi_core.interfaces`` for the mfdi topics, else keep-last 10
 consumers. Before playing, the player waits (up to ``wait_for_subscribers_s``) until every
 publisher has a subscriber; at the end it waits until reliable messages are acknowledged.
 
+``--loop --renumber`` gives every pass fresh manoeuvre ids: from the second pass on, pass ``p``
+(0-based) adds ``p × m`` to the ``manoeuvre_id`` of every message type that has one (``m`` = the
+largest id of the first pass; 0, "no manoeuvre", stays 0), so that a looped bag keeps bringing
+new manoeuvres; without it, a receiver that remembers completed ids (the compression node)
+ignores the repeats as late duplicates. Such messages are decoded, changed and re-encoded.
+
 Run it as ``mfdi bag replay DIR [--rate R] [--loop] [--clock]``, as the console script
 ``bag_replay DIR ...``, or ``python -m mfdi_ros.bag_replay DIR ...``; ``--ros-args`` are passed
 to rclpy (remaps, domain, node name). Keep it in its own process: it is a timing loop (see
@@ -67,6 +73,7 @@ class ReplayStats:
 
     published: int = 0
     loops: int = 0
+    renumber_stride: int = 0
     wall_s: float = 0.0
     bag_span_s: float = 0.0
     max_lag_s: float = 0.0
@@ -78,13 +85,15 @@ class BagReplayNode(Node):
     def __init__(self, bag: str, *, rate: float = 1.0, loop: bool = False,
                  clock: bool = False, topics: Sequence[str] | None = None,
                  wait_for_subscribers_s: float = 5.0, manoeuvre: str | None = None,
-                 **kwargs: Any) -> None:
+                 renumber: bool = False, **kwargs: Any) -> None:
         super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
         if not rate > 0:
             raise ValueError(f"--rate must be > 0, got {rate}")
         self.rate = float(rate)
         self.loop = bool(loop)
         self.clock = bool(clock)
+        self.renumber = bool(renumber)
+        self._ids: dict[str, type] = {}  # topic -> class, for topics with a manoeuvre_id
         self.wait_s = float(wait_for_subscribers_s)
         self.stats = ReplayStats()
         self.manoeuvre = manoeuvre
@@ -121,6 +130,8 @@ class BagReplayNode(Node):
                 self._convert[name] = self._converter(installed, info)
             self._pubs[name] = self.create_publisher(cls, name,
                                                      replay_qos(name, info.offered_qos))
+            if self.renumber and hasattr(cls(), "manoeuvre_id"):
+                self._ids[name] = cls
         self._topics = list(infos)
         self._clock_pub = None
         if self.clock:
@@ -131,7 +142,9 @@ class BagReplayNode(Node):
         self.get_logger().info(
             f"replaying {self._bag.path}: {self._bag.message_count} messages on "
             f"{', '.join(self._topics)} at rate {self.rate:g}"
-            + (" (loop)" if self.loop else "") + (" with /clock" if self.clock else ""))
+            + (" (loop)" if self.loop else "") + (" with /clock" if self.clock else "")
+            + (f"; fresh manoeuvre ids every pass on {', '.join(self._ids)}" if self._ids
+               else ""))
 
     def _check_hash(self, installed: Any, info: bagfile.TopicInfo) -> bool:
         """True when the bag's definition differs from the installed one and the topic's
@@ -195,14 +208,37 @@ class BagReplayNode(Node):
         """Play the bag (repeatedly with ``loop``) until done or the context shuts down."""
         self.wait_for_subscribers()
         wall_start = time.monotonic()
-        while self.context.ok():
-            self._play_once()
-            self.stats.loops += 1
-            if not self.loop:
-                break
-        self.stats.wall_s = time.monotonic() - wall_start
+        try:
+            while self.context.ok():
+                self._play_once()
+                self.stats.loops += 1
+                if not self.loop:
+                    break
+        finally:  # also when a signal ends the loop
+            self.stats.wall_s = time.monotonic() - wall_start
         self._wait_acked()
         return self.stats
+
+    def summary(self) -> str:
+        """One line: what was replayed (printed at the end, also after Ctrl-C / SIGTERM)."""
+        st = self.stats
+        return (f"replayed {st.published} messages ({st.loops} pass(es)) in {st.wall_s:.3f} s "
+                f"wall, bag span {st.bag_span_s:.3f} s, max lag {st.max_lag_s * 1e3:.1f} ms")
+
+    def _renumbered(self, topic: str, raw: bytes) -> bytes:
+        """``raw`` with its manoeuvre_id moved to this pass (module doc); the first pass only
+        records the largest id."""
+        from rclpy.serialization import deserialize_message, serialize_message
+
+        msg = deserialize_message(bytes(raw), self._ids[topic])
+        mid = int(msg.manoeuvre_id)
+        if self.stats.loops == 0:
+            self.stats.renumber_stride = max(self.stats.renumber_stride, mid)
+            return raw
+        if mid == 0 or self.stats.renumber_stride == 0:
+            return raw
+        msg.manoeuvre_id = (mid + self.stats.loops * self.stats.renumber_stride) % 2**32
+        return serialize_message(msg)
 
     def _play_once(self) -> None:
         wall0: float | None = None
@@ -228,6 +264,8 @@ class BagReplayNode(Node):
                 except bagfile.BagError as exc:  # one bad message: skip it, keep playing
                     self.get_logger().warning(f"message at {t_ns} ns not replayed: {exc}")
                     continue
+            if conn.topic in self._ids:
+                raw = self._renumbered(conn.topic, raw)
             self._pubs[conn.topic].publish(bytes(raw))
             self.stats.published += 1
             self.stats.bag_span_s = (t_ns - t0) / 1e9
@@ -265,11 +303,9 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
     try:
         node = BagReplayNode(args.bag, rate=args.rate, loop=args.loop, clock=args.clock,
                              topics=args.topics, wait_for_subscribers_s=args.wait_for_subscribers,
-                             manoeuvre=getattr(args, "manoeuvre", None))
-        stats = node.play()
-        print(f"replayed {stats.published} messages ({stats.loops} pass(es)) in "
-              f"{stats.wall_s:.3f} s wall, bag span {stats.bag_span_s:.3f} s, max lag "
-              f"{stats.max_lag_s * 1e3:.1f} ms", flush=True)
+                             manoeuvre=getattr(args, "manoeuvre", None),
+                             renumber=getattr(args, "renumber", False))
+        node.play()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except bagfile.BagError as exc:
@@ -280,6 +316,8 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
             raise
     finally:
         if node is not None:
+            if code == 0:
+                print(node.summary(), flush=True)
             node.close()
             node.destroy_node()
         rclpy.try_shutdown()

@@ -136,3 +136,41 @@ def test_replay_takes_a_manoeuvre_profile_option(capsys):
     with pytest.raises(SystemExit):
         p.parse_args(["bags/bench_unit", "--manoeuvre", "no_such_profile"])
     assert "no_such_profile" in capsys.readouterr().err
+
+
+def test_loop_renumber_gives_every_pass_fresh_manoeuvre_ids(tmp_path, peer_context, ros_env):
+    """``--loop --renumber``: pass p adds p x (largest id of the bag) to manoeuvre_id, so that
+    the compression node (which ignores an id it already completed) sees new manoeuvres; the
+    samples are unchanged; SIGINT ends the loop with exit code 0 and the summary line."""
+    import signal
+
+    sent = _write_original(tmp_path / "bench", [(2, 300), (3, 300)])
+    node = rclpy.create_node("probe", context=peer_context)
+    got: list[StatorCurrents] = []
+    node.create_subscription(StatorCurrents, STATOR_CURRENTS, got.append, STATOR_CURRENTS_QOS)
+    ex = SingleThreadedExecutor(context=peer_context)
+    ex.add_node(node)
+    proc = subprocess.Popen([str(BIN / "bag_replay"), str(tmp_path / "bench"), "--rate", "10",
+                             "--loop", "--renumber"], env=ros_env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        assert spin_until(ex, lambda: len(got) >= 3 * len(sent) or proc.poll() is not None,
+                          30.0)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            out, _ = proc.communicate(timeout=20.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+        ex.shutdown()
+        node.destroy_node()
+    assert proc.returncode == 0, out
+    assert "fresh manoeuvre ids every pass" in out and "replayed" in out, out
+    n = len(sent)
+    for p in range(3):
+        for msg, want in zip(got[p * n:(p + 1) * n], sent, strict=True):
+            assert msg.manoeuvre_id == want["manoeuvre_id"] + 3 * p
+            assert msg.first_sample == want["first_sample"]
+            np.testing.assert_array_equal(np.asarray(msg.equivalent_current),
+                                          want["equivalent_current"])
