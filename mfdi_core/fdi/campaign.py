@@ -39,6 +39,7 @@ import numpy as np
 
 from mfdi_core.ema.faults import FAULT_NAMES
 from mfdi_core.fdi.discrepancy import relative_error
+from mfdi_core.fdi.fit_coordinates import PHASE, circular_difference
 from mfdi_core.parallel import default_workers, map_ordered, resolve_scheduler
 from mfdi_core.sampling import scaled_lhs
 
@@ -181,18 +182,26 @@ def error_metrics(k_true: np.ndarray, k_est: np.ndarray | None, k_std: np.ndarra
     if k_est is None:
         return {"abs_error": None, "e_k": None, "error_over_crlb": None, "covered": None,
                 "k_std": None, "crlb_sd": None}
-    err = np.abs(np.asarray(k_est, float) - k_true)
-    e = relative_error(k_true, k_est)
-    e = np.where(k_true > E_K_FLOOR, e, np.nan)
+    err = np.abs(circular_difference(k_est, k_true))  # k7 is an angle: wrapped
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e = np.where(k_true > E_K_FLOOR, err / np.abs(k_true) * 100.0, np.nan)  # paper eq. 22
     out: dict[str, Any] = {"abs_error": err.tolist(), "e_k": e.tolist(),
                            "crlb_sd": None if crlb is None else crlb.tolist(),
                            "error_over_crlb": None if crlb is None else (err / crlb).tolist(),
                            "k_std": None, "covered": None}
     if k_std is not None and np.all(np.isfinite(k_std)):
-        lo = np.clip(k_est - Z95 * k_std, 0.0, 1.0) if k_low is None else np.asarray(k_low)
-        hi = np.clip(k_est + Z95 * k_std, 0.0, 1.0) if k_high is None else np.asarray(k_high)
+        k_est = np.asarray(k_est, float)
+        half = np.minimum(Z95 * np.asarray(k_std, float), 0.5)
+        lo = np.clip(k_est - half, 0.0, 1.0) if k_low is None else np.array(k_low, float)
+        hi = np.clip(k_est + half, 0.0, 1.0) if k_high is None else np.array(k_high, float)
+        if k_low is None or k_high is None:
+            lo[PHASE], hi[PHASE] = k_est[PHASE] - half[PHASE], k_est[PHASE] + half[PHASE]
         out["k_std"] = np.asarray(k_std).tolist()
-        out["covered"] = ((k_true >= lo - 1e-12) & (k_true <= hi + 1e-12)).tolist()
+        covered = (k_true >= lo - 1e-12) & (k_true <= hi + 1e-12)
+        # the phase's interval is an arc (k_low … k_high read modulo 1)
+        covered[PHASE] = bool(np.mod(k_true[PHASE] - lo[PHASE], 1.0)
+                              <= hi[PHASE] - lo[PHASE] + 1e-12)
+        out["covered"] = covered.tolist()
     return out
 
 

@@ -46,6 +46,7 @@ from mfdi_core.bayes.loop import (
 )
 from mfdi_core.ema.faults import FAULT_NAMES, N_FAULTS
 from mfdi_core.fdi.discrepancy import discrepancy
+from mfdi_core.fdi.fit_coordinates import PHASE
 from mfdi_core.fdi.local_stage import LocalFit, LocalStage
 
 #: Two-sided 95 % normal quantile for the reported intervals.
@@ -85,6 +86,8 @@ class DiagnosisResult:
     overhead: list[dict[str, float]] = field(default_factory=list)
     global_k: np.ndarray | None = None
     k_std: np.ndarray | None = None
+    #: 95 % interval per fault, in [0, 1]; for the eccentricity phase k7 an arc
+    #: k ± min(1.96 sd, 0.5) that may leave [0, 1) (read modulo 1)
     k_low: np.ndarray | None = None
     k_high: np.ndarray | None = None
     adequacy: dict[str, Any] | None = None
@@ -267,6 +270,8 @@ def _apply_fit(out: DiagnosisResult, fit: LocalFit, fits: list[LocalFit], spent:
     out.k_low = np.clip(out.k - Z95 * out.k_std, 0.0, 1.0)
     out.k_low[list(fit.zero_compatible)] = 0.0  # the data do not reject "absent"
     out.k_high = np.clip(out.k + Z95 * out.k_std, 0.0, 1.0)
+    half = min(Z95 * float(out.k_std[PHASE]), 0.5)  # the phase's interval is an arc, mod 1
+    out.k_low[PHASE], out.k_high[PHASE] = out.k[PHASE] - half, out.k[PHASE] + half
     measured = fit.adequacy or {}
     out.adequacy = {"chi2": measured.get("chi2", fit.chi2), "dof": fit.dof,
                     "chi2_ratio": measured.get("chi2_ratio", fit.chi2_ratio),

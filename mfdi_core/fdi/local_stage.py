@@ -41,6 +41,13 @@ import numpy as np
 from scipy import optimize, stats
 
 from mfdi_core.ema.faults import N_FAULTS
+from mfdi_core.fdi.fit_coordinates import (
+    PHASE,
+    covariance_to_fault,
+    model_in_fit_coordinates,
+    to_fault,
+    to_fit,
+)
 from mfdi_core.fdi.identifiability import (  # noqa: F401 - Realisations, expected re-exported
     RealisationModel,
     Realisations,
@@ -299,6 +306,10 @@ class LocalStage:
     The answer is the fine fit of least χ²/ν. A candidate whose residual the test rejects is not
     the answer (spec §5: search on or restart); if none passes, the result says so through its
     adequacy.
+
+    With ``cartesian_eccentricity`` (default) every fit iterates in the coordinates of
+    :mod:`mfdi_core.fdi.fit_coordinates` (eccentricity as (k6 cos 2πk7, k6 sin 2πk7)) and its
+    estimate and covariance are returned in fault coordinates.
     """
 
     model: RealisationModel
@@ -320,6 +331,7 @@ class LocalStage:
     boundary_runs: int = 4
     screen_points: int = 48
     first_realisation: int = 1_000
+    cartesian_eccentricity: bool = True
 
     def sd(self) -> np.ndarray:
         """Per-value noise sd of reference minus a ``model_runs`` mean."""
@@ -345,12 +357,13 @@ class LocalStage:
         y = np.asarray(reference, float).ravel()
         sd = self.sd()
         reals = Realisations(self.first_realisation + 1_000_000 * int(seed))
+        model = self._fit_model()
         starts: list[np.ndarray] = []
         for c in candidates:
-            for p in permuted_starts(np.clip(c, 0.0, 1.0)):
+            for p in permuted_starts(self._to_fit(np.clip(c, 0.0, 1.0))):
                 if not any(np.allclose(p, q) for q in starts):
                     starts.append(p)
-        mu = expected(self.model, np.array(starts), self.model_runs, reals)
+        mu = expected(model, np.array(starts), self.model_runs, reals)
         spent = len(starts) * self.model_runs
         chi2 = np.sum(((y - mu) / sd) ** 2, axis=1)
         chi2 = np.where(np.isfinite(chi2), chi2, np.inf)
@@ -358,7 +371,8 @@ class LocalStage:
         order = [starts[i] for i in np.argsort(chi2)]
         # coarse fits (cheap J: one run per side, long step) decide the basin ...
         coarse_budget = int(self.coarse_share * self.max_evals) - spent
-        coarse, used = self._coarse(y, sd, order[: self.coarse_fits], reals, coarse_budget)
+        coarse, used = self._coarse(model, y, sd, order[: self.coarse_fits], reals,
+                                    coarse_budget)
         spent += used
         coarse_budget -= used
         if self.screen_points > 0 and coarse and coarse_budget > self.screen_points + 20:
@@ -366,7 +380,7 @@ class LocalStage:
             if lead.chi2_ratio > self.accept_ratio:
                 cand, used = self._screen(y, sd, lead.k, seed, reals)
                 spent += used
-                more, used = self._coarse(y, sd, cand, reals,
+                more, used = self._coarse(model, y, sd, cand, reals,
                                           coarse_budget - self.screen_points)
                 spent += used
                 coarse += more
@@ -376,11 +390,12 @@ class LocalStage:
             left = self.max_evals - spent
             if left < 2 * N_FAULTS * self.final_jacobian_runs + self.model_runs:
                 break
-            fit = local_fit(self.model, y, sd, queue.pop(0), reals=reals,
+            fit = local_fit(model, y, sd, queue.pop(0), reals=reals,
                             model_runs=self.model_runs, jacobian_runs=self.jacobian_runs,
                             final_jacobian_runs=self.final_jacobian_runs, step=self.step,
                             max_iter=self.max_iter, max_evals=left,
                             switching_var=self.switching_var())
+            self._to_fault_coordinates(fit)
             spent += fit.evaluations
             fits.append(fit)
             if self.adequacy_runs > 1 and spent + self.adequacy_runs <= self.max_evals \
@@ -405,6 +420,25 @@ class LocalStage:
             spent += self._boundary_check(y, sd, best, reals)
         return best, fits, spent
 
+    def _fit_model(self) -> RealisationModel:
+        """The model as the fits see it (in fit coordinates, or k itself)."""
+        return model_in_fit_coordinates(self.model) if self.cartesian_eccentricity \
+            else self.model
+
+    def _to_fit(self, k: np.ndarray) -> np.ndarray:
+        return to_fit(k) if self.cartesian_eccentricity else np.asarray(k, float)
+
+    def _to_fault_coordinates(self, fit: LocalFit) -> None:
+        """k̂, its covariance (delta method), start and path of a fit made in fit coordinates."""
+        if not self.cartesian_eccentricity:
+            return
+        u = np.asarray(fit.k, float)
+        fit.k = to_fault(u)
+        fit.cov = covariance_to_fault(u, fit.cov)
+        fit.k_std = np.sqrt(np.maximum(np.diag(fit.cov), 0.0))
+        fit.start = to_fault(fit.start)
+        fit.path = to_fault(np.asarray(fit.path, float)).tolist() if fit.path else fit.path
+
     def _boundary_check(self, y: np.ndarray, sd: np.ndarray, fit: LocalFit,
                         reals: Realisations) -> int:
         """Which faults the data cannot tell from absent: the Laplace interval of a fault
@@ -420,7 +454,9 @@ class LocalStage:
         """
         R = int(self.boundary_runs)
         lo = fit.k - 1.959963984540054 * fit.k_std
-        todo = [i for i in range(N_FAULTS) if np.isfinite(lo[i]) and lo[i] > 0.0]
+        # k7 = 0 is a phase, not an absent fault: only the amplitudes k1–k6 are tested
+        todo = [i for i in range(N_FAULTS)
+                if i != PHASE and np.isfinite(lo[i]) and lo[i] > 0.0]
         if not todo:
             return 0
         pts = [fit.k.copy()]
@@ -469,8 +505,9 @@ class LocalStage:
                 "runs": R}
 
 
-    def _coarse(self, y: np.ndarray, sd: np.ndarray, starts: list[np.ndarray],
-                reals: Realisations, budget: int) -> tuple[list[LocalFit], int]:
+    def _coarse(self, model: RealisationModel, y: np.ndarray, sd: np.ndarray,
+                starts: list[np.ndarray], reals: Realisations, budget: int
+                ) -> tuple[list[LocalFit], int]:
         """Cheap fits from each start (J from one run per side at a long step, no final J),
         within ``budget`` HF runs; returns the fits and the runs spent."""
         out: list[LocalFit] = []
@@ -479,7 +516,7 @@ class LocalStage:
             each = min(self.coarse_iter * (2 * N_FAULTS + 4), budget - used)
             if each < 2 * N_FAULTS + 4:
                 break
-            fit = local_fit(self.model, y, sd, k, reals=reals, model_runs=1,
+            fit = local_fit(model, y, sd, k, reals=reals, model_runs=1,
                             jacobian_runs=1, final_jacobian_runs=0, step=self.coarse_step,
                             max_iter=self.coarse_iter, max_evals=each, tol=2.0,
                             pool_radius=0.0)
@@ -499,7 +536,7 @@ class LocalStage:
         S = np.asarray(self.model(pts, reals.take(len(pts))), float)
         chi2 = np.sum(((y - S) / sd) ** 2, axis=1)
         chi2 = np.where(np.isfinite(chi2), chi2, np.inf)
-        return [pts[i] for i in np.argsort(chi2)[: self.coarse_fits]], len(pts)
+        return [self._to_fit(pts[i]) for i in np.argsort(chi2)[: self.coarse_fits]], len(pts)
 
 
 def _ratio(fit: LocalFit) -> float:
