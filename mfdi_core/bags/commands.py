@@ -263,10 +263,12 @@ class BagDiagnosis:
     results: list[dict[str, Any]] = field(default_factory=list)
     rejected: list[BadManoeuvre] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
+    #: the parameter file, map and sensor noise used (set by the command line)
+    unit: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
-        return {"bag": self.bag, "results": self.results,
+        return {"bag": self.bag, "unit": self.unit, "results": self.results,
                 "rejected": [{"manoeuvre_id": b.manoeuvre_id, "manoeuvre": b.manoeuvre,
                               "reason": b.reason} for b in self.rejected],
                 "problems": self.problems}
@@ -274,12 +276,13 @@ class BagDiagnosis:
 
 def make_diagnoser(encoding_map: Any, *, method: str = "nm-mfei", budget: float | None = None,
                    seed: int = 0, costs: Sequence[float] | None = None,
-                   local_stage: Any = None) -> Any:
+                   local_stage: Any = None, params: Any = None) -> Any:
     """The :class:`mfdi_core.fdi.Diagnoser` with in-process models for ``encoding_map``.
 
     ``costs`` (seconds per LF, HF evaluation) fixes the cost model; by default the Diagnoser
     measures wall time per call, which makes the run depend on the machine's load.
-    ``local_stage`` (:func:`mfdi_core.fdi.in_process_local_stage`) adds the local stage.
+    ``local_stage`` (:func:`mfdi_core.fdi.in_process_local_stage`) adds the local stage;
+    ``params`` (``EMAParameters``, default nominal) the unit the models simulate.
     """
     from mfdi_core.fdi import Diagnoser, in_process_models
 
@@ -288,7 +291,7 @@ def make_diagnoser(encoding_map: Any, *, method: str = "nm-mfei", budget: float 
         kwargs["budget"] = budget
     if costs is not None:
         kwargs["costs"] = list(costs)
-    return Diagnoser(encoding_map, in_process_models(encoding_map), **kwargs)
+    return Diagnoser(encoding_map, in_process_models(encoding_map, params), **kwargs)
 
 
 def local_values(man: CompletedManoeuvre, observation: Any) -> np.ndarray:
@@ -311,7 +314,8 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
                  progress: Callable[[str], None] | None = None,
                  history: bool = False, costs: Sequence[float] | None = None,
                  local: str = "full", local_budget: int = 600, sensor_noise: float = 0.02,
-                 fuse: bool = False, manoeuvre: str | None = None) -> BagDiagnosis:
+                 fuse: bool = False, manoeuvre: str | None = None,
+                 params: Any = None) -> BagDiagnosis:
     """Diagnose every manoeuvre of a bag offline (no ROS), one result per good manoeuvre.
 
     Results are ``DiagnosisResult.to_dict()`` plus the manoeuvre's id, key, stamp and sample
@@ -322,6 +326,8 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
 
     ``diagnoser_factory(encoding_map, method=, budget=, seed=, costs=, local_stage=)`` defaults
     to :func:`make_diagnoser`; it is built only if the bag has a complete manoeuvre.
+    ``params`` (``EMAParameters``, default nominal): the unit's parameters for the models; the
+    map must have been built with the same (:func:`mfdi_core.fdi.calibration.check_map_parameters`).
     """
     from mfdi_core.fdi import in_process_local_stage, local_observation
 
@@ -333,6 +339,9 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
         from mfdi_core.compression import load_default_map
 
         encoding_map = load_default_map()
+    from mfdi_core.fdi.calibration import check_map_parameters
+
+    check_map_parameters(encoding_map, params)
     observation = local_observation(local, encoding_map)
     factory = make_diagnoser if diagnoser_factory is None else diagnoser_factory
     diagnoser = None
@@ -368,9 +377,11 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
                      f"{mans[0].n_samples} samples)")
         if diagnoser is None:
             stage = None if observation is None else in_process_local_stage(
-                observation, sensor_sd=sensor_noise, max_evals=int(local_budget))
+                observation, params=params, sensor_sd=sensor_noise,
+                max_evals=int(local_budget))
+            extra_kw = {} if params is None else {"params": params}
             diagnoser = factory(encoding_map, method=method, budget=budget, seed=seed,
-                                costs=costs, local_stage=stage)
+                                costs=costs, local_stage=stage, **extra_kw)
         values = np.array([g[1] for g in group])
         extra = None if group[0][2] is None else np.array([g[2] for g in group])
         result = diagnoser.diagnose(values if fuse else values[0],
@@ -419,12 +430,20 @@ def _print_diagnosis(diag: BagDiagnosis, out: TextIO | None = None) -> None:
 
 def run_diagnose(args: argparse.Namespace) -> int:
     """``mfdi diagnose --bag DIR``."""
+    from mfdi_core.fdi.calibration import load_unit
+
     progress = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
+    unit = load_unit(args.params, args.map)
+    sensor = args.sensor_noise
+    if sensor is None:
+        sensor = unit.sensor_sd if unit.sensor_sd is not None else 0.02
     diag = diagnose_bag(args.bag, method=args.method, budget=args.budget, seed=args.seed,
                         progress=progress, history=args.history, costs=args.costs,
                         local=args.local, local_budget=args.local_budget,
-                        sensor_noise=args.sensor_noise, fuse=args.fuse,
-                        manoeuvre=args.manoeuvre)
+                        sensor_noise=sensor, fuse=args.fuse,
+                        manoeuvre=args.manoeuvre, encoding_map=unit.encoding_map,
+                        params=unit.params)
+    diag.unit = {"params": args.params, "map": unit.map_path, "sensor_noise": sensor}
     if args.json:
         print(json.dumps(diag.to_dict(), indent=2, default=_json_default))
     else:
@@ -476,8 +495,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="local stage on the full I + phases (default), full I, the map's "
                    "values, or none (the paper's scheme alone: no sd, no adequacy)")
     p.add_argument("--local-budget", type=int, default=600, help="HF runs of the local stage")
-    p.add_argument("--sensor-noise", type=float, default=0.02, metavar="A",
-                   help="current-sensor noise sd of the recording [A] (0.02)")
+    p.add_argument("--sensor-noise", type=float, default=None, metavar="A",
+                   help="current-sensor noise sd of the recording [A] (default: the unit's "
+                   "calibrated one with --params, else 0.02)")
+    p.add_argument("--params", default=None, metavar="YAML",
+                   help="the unit's EMA parameter file (mfdi calibrate); its map is "
+                   "<stem>.map.json beside it unless --map (default: nominal, shipped map)")
+    p.add_argument("--map", default=None, metavar="JSON",
+                   help="encoding map (default: the shipped one, or the unit's); a map built "
+                   "with other parameters than the models' is refused")
     p.add_argument("--fuse", action="store_true",
                    help="diagnose all manoeuvres of one manoeuvre key together (one health "
                    "state: joint likelihood, one result)")

@@ -158,12 +158,14 @@ CHANNEL_DB_FORMAT = "mfdi-channel-databases"
 def build_channel_databases(manoeuvre: str = "default", n_samples: int = 100, seed: int = 0,
                             channels: str | Sequence[str] = DEFAULT_CHANNELS,
                             workers: int | None = None, path: str | os.PathLike | None = None,
-                            *, gamma: float = DEFAULT_GAMMA) -> dict[str, FaultDatabase]:
+                            *, gamma: float = DEFAULT_GAMMA, params: Any = None
+                            ) -> dict[str, FaultDatabase]:
     """HF snapshot databases of ``channels`` over ``scaled_lhs(n_samples, seed, gamma)``.
 
     The design and the runs (realisation 0) are those of ``build_database``, so the
     ``current`` database equals it column for column. With ``path`` (``.npz``) the signals are
     kept and reused when the settings match (a file built with other settings is an error).
+    ``params`` (``EMAParameters``, default nominal): the unit simulated (its hash recorded).
     """
     from mfdi_core.ema import simulate_batch
     from mfdi_core.ema.manoeuvre import get_manoeuvre
@@ -172,7 +174,7 @@ def build_channel_databases(manoeuvre: str = "default", n_samples: int = 100, se
     man = get_manoeuvre(manoeuvre)
     K = scaled_lhs(int(n_samples), seed=seed, gamma=gamma)
     x = np.asarray(man.time_grid(), dtype=float)
-    phash, version = model_identity()
+    phash, version = model_identity(params)
     meta = {"format": CHANNEL_DB_FORMAT, "manoeuvre": man.key, "n_s": int(n_samples),
             "seed": seed, "gamma": float(gamma), "parameter_hash": phash,
             "model_version": version, "channels": list(CHANNELS)}
@@ -186,7 +188,7 @@ def build_channel_databases(manoeuvre: str = "default", n_samples: int = 100, se
                                  "remove the file or choose another path")
             Y = {c: np.array(z[c]) for c in CHANNELS}
     if Y is None:
-        runs = simulate_batch(K, fidelity="hf", manoeuvre=man, workers=workers)
+        runs = simulate_batch(K, fidelity="hf", manoeuvre=man, params=params, workers=workers)
         Y = {c: np.column_stack([channel_signal(r, c) for r in runs]) for c in CHANNELS}
         if p is not None:
             p.parent.mkdir(parents=True, exist_ok=True)

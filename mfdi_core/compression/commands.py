@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import Any
 
 from mfdi_core.compression.channel_map import CHANNEL_SELECTORS, ChannelMap
 from mfdi_core.compression.channels import build_channel_databases, parse_channels
@@ -42,6 +43,15 @@ def _db_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="Dask scheduler address for the simulations (default: $MFDI_SCHEDULER, "
                    "else a local process pool)")
+    p.add_argument("--params", default=None, metavar="YAML",
+                   help="EMA parameter file of the unit (default: the nominal set); the map "
+                   "records its hash and a diagnosis refuses models with other parameters")
+
+
+def _params(args: argparse.Namespace) -> Any:
+    from mfdi_core.ema.params import EMAParameters
+
+    return EMAParameters.from_yaml(args.params) if args.params else None
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -100,7 +110,8 @@ def _database(args: argparse.Namespace, path: str | None) -> FaultDatabase:
         state["done"] = done
 
     return build_database(args.manoeuvre, args.samples, args.seed, workers=args.workers,
-                          path=path, progress=progress, scheduler=args.scheduler)
+                          path=path, progress=progress, scheduler=args.scheduler,
+                          params=_params(args))
 
 
 def _build_map(args: argparse.Namespace) -> int:
@@ -115,7 +126,7 @@ def _build_map(args: argparse.Namespace) -> int:
     m.save(args.out)
     print(f"map_id {m.map_id}  selector {m.selector}  manoeuvre {m.manoeuvre}  "
           f"points {m.n_points}/{m.n_samples}  n_w {m.n_w}  database {t1 - t0:.1f} s  "
-          f"fit {t2 - t1:.2f} s  -> {args.out}")
+          f"fit {t2 - t1:.2f} s  parameters {m.params_hash[:12]}  -> {args.out}")
     return 0
 
 
@@ -139,14 +150,15 @@ def _build_channel_map(args: argparse.Namespace, channels: tuple[str, ...]) -> i
         training = build_jacobians(args.manoeuvre, args.fisher_faults, args.seed, channels,
                                    step=args.step, realisations=args.realisations,
                                    workers=args.workers, path=args.jacobians,
-                                   progress=progress)
+                                   progress=progress, params=_params(args))
         noise = NoiseModel(sensor_sd=args.sensor_noise,
                            model_realisations=args.model_realisations)
         m = ChannelMap("fisher", args.points, channels=channels, eps=args.eps, noise=noise)
         what = f"{args.fisher_faults} training Jacobians"
     else:
         training = build_channel_databases(args.manoeuvre, args.samples, args.seed, channels,
-                                           workers=args.workers, path=args.database)
+                                           workers=args.workers, path=args.database,
+                                           params=_params(args))
         m = ChannelMap(args.selector, args.points, channels=channels,
                        options={"energy": args.energy})
         what = f"database of {args.samples}"
@@ -157,7 +169,7 @@ def _build_channel_map(args: argparse.Namespace, channels: tuple[str, ...]) -> i
     per = ", ".join(f"{c} {len(v)}" for c, v in m.sample_indices.items())
     print(f"map_id {m.map_id}  selector {m.selector}  manoeuvre {m.manoeuvre}  "
           f"points {m.n_points} ({per})  {what} {t1 - t0:.1f} s  fit {t2 - t1:.2f} s  "
-          f"-> {args.out}")
+          f"parameters {m.params_hash[:12]}  -> {args.out}")
     return 0
 
 

@@ -210,23 +210,27 @@ def _simulate_chunk(task: tuple[np.ndarray, str, str]) -> np.ndarray:
     """Worker: HF signals (rows) of a chunk of fault vectors (top level, so it pickles)."""
     from mfdi_core.ema import simulate_batch
 
-    K, manoeuvre, fidelity = task
-    results = simulate_batch(K, fidelity=fidelity, manoeuvre=manoeuvre, workers=1)
+    K, manoeuvre, fidelity, *rest = task  # (…, params) when not the nominal set
+    params = rest[0] if rest else None
+    results = simulate_batch(K, fidelity=fidelity, manoeuvre=manoeuvre, params=params, workers=1)
     return np.array([np.asarray(r.current, dtype=float) for r in results])
 
 
-def model_identity() -> tuple[str, str]:
-    """``(parameter_hash, model_version)`` of the EMA model as installed (default parameters)."""
+def model_identity(params: Any = None) -> tuple[str, str]:
+    """``(parameter_hash, model_version)`` of the EMA model as installed, with ``params``
+    (an :class:`~mfdi_core.ema.params.EMAParameters`; default: the nominal set)."""
     from mfdi_core.ema import MODEL_VERSION
     from mfdi_core.ema.params import default_parameters, parameter_hash
 
-    return str(parameter_hash(default_parameters())), str(MODEL_VERSION)
+    return (str(parameter_hash(default_parameters() if params is None else params)),
+            str(MODEL_VERSION))
 
 
 def build_database(manoeuvre: str = "default", n_samples: int = 100, seed: int = 0,
                    workers: int | None = None, path: str | os.PathLike | None = None, *,
                    fidelity: str = "hf", gamma: float = DEFAULT_GAMMA, chunk_size: int = 4,
-                   progress: Any = None, scheduler: str | None = None) -> FaultDatabase:
+                   progress: Any = None, scheduler: str | None = None,
+                   params: Any = None) -> FaultDatabase:
     """Simulate ``n_samples`` scaled-LHS fault conditions of one manoeuvre (paper §V: 100).
 
     Parallel through :func:`map_ordered` in chunks of ``chunk_size`` fault vectors; results do
@@ -236,7 +240,8 @@ def build_database(manoeuvre: str = "default", n_samples: int = 100, seed: int =
     database is written to ``path``. A file at ``path`` built with other settings is an error
     (never overwritten). ``progress(done, total)`` is called as simulations finish.
     ``scheduler`` (or ``$MFDI_SCHEDULER``) runs the simulations on a Dask cluster instead of
-    the local pool, with identical results.
+    the local pool, with identical results. ``params`` (``EMAParameters``, default nominal):
+    the unit the database simulates; its hash is recorded (``parameter_hash``).
     """
     from mfdi_core.ema.manoeuvre import get_manoeuvre
 
@@ -244,7 +249,7 @@ def build_database(manoeuvre: str = "default", n_samples: int = 100, seed: int =
         raise ValueError(f"n_samples must be >= 1, got {n_samples}")
     n_samples = int(n_samples)
     man = get_manoeuvre(manoeuvre)
-    phash, version = model_identity()
+    phash, version = model_identity(params)
     K = scaled_lhs(n_samples, seed=seed, gamma=gamma)
     x = np.asarray(man.time_grid(), dtype=float)
     meta = dict(manoeuvre=man.key, sample_rate_hz=float(man.output_rate_hz), parameter_hash=phash,
@@ -293,7 +298,8 @@ def build_database(manoeuvre: str = "default", n_samples: int = 100, seed: int =
         done[c[ok]] = True
         bad.extend(int(j) for j in c[~ok])
 
-    tasks = [(K[c], manoeuvre, fidelity) for c in chunks]
+    tasks = [(K[c], manoeuvre, fidelity) + (() if params is None else (params,))
+             for c in chunks]
     # every finished chunk is stored (and checkpointed) in this process at once
     def on_result(i: int, out: np.ndarray) -> None:
         handle(chunks[i], out)

@@ -206,6 +206,11 @@ class EncodingMap:
         return self._arrays["x_hat"].copy()
 
     @property
+    def params_hash(self) -> str:
+        """Hash of the EMA parameters of the database the map was fitted on."""
+        return str(self._fitted()["database"]["parameter_hash"])
+
+    @property
     def definition(self) -> dict[str, Any]:
         """The hashed part of the map (a deep copy)."""
         return json.loads(json.dumps(self._fitted()))

@@ -162,11 +162,13 @@ def build_jacobians(manoeuvre: str = "default", n_faults: int = DEFAULT_FISHER_F
                     step: float = DEFAULT_STEP, realisations: int = DEFAULT_REALISATIONS,
                     gamma: float = DEFAULT_GAMMA, K: np.ndarray | None = None,
                     workers: int | None = None, path: str | os.PathLike | None = None,
-                    progress: Callable[[int, int], None] | None = None) -> JacobianSet:
+                    progress: Callable[[int, int], None] | None = None,
+                    params: Any = None) -> JacobianSet:
     """Jacobians of the full signal of ``channels`` at ``scaled_lhs(n_faults, seed, gamma)``.
 
     ``K`` replaces the design (``seed`` is then recorded as None). Results do not depend on
     ``workers``. With ``path`` the set is checkpointed after every fault and resumed.
+    ``params`` (``EMAParameters``, default nominal): the unit simulated (its hash recorded).
     """
     from mfdi_core.ema.manoeuvre import get_manoeuvre
     from mfdi_core.fdi.identifiability import jacobian
@@ -183,7 +185,7 @@ def build_jacobians(manoeuvre: str = "default", n_faults: int = DEFAULT_FISHER_F
         KK, seed = validate_fault_batch(K), None
     if int(realisations) < 1:
         raise ValueError(f"realisations must be >= 1, got {realisations}")
-    phash, version = model_identity()
+    phash, version = model_identity(params)
     meta = {"format": JACOBIAN_SET_FORMAT, "manoeuvre": man.key, "channels": list(obs.channels),
             "n_samples": obs.n_samples, "step": float(step), "realisations": int(realisations),
             "seed": seed, "gamma": float(gamma), "parameter_hash": phash,
@@ -200,7 +202,7 @@ def build_jacobians(manoeuvre: str = "default", n_faults: int = DEFAULT_FISHER_F
         J, done = z["J"], z["done"].astype(bool)
     for f in np.flatnonzero(~done):
         J[f] = jacobian(KK[f], step=step, realisations=int(realisations), encoding_map=obs,
-                        workers=workers)
+                        params=params, workers=workers)
         done[f] = True
         if p is not None:
             _savez(p, K=KK, J=J, done=done, metadata=np.array(json.dumps(meta, sort_keys=True)))

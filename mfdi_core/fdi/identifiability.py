@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from mfdi_core.compression.channels import FullSignal
-from mfdi_core.ema.faults import FAULT_NAMES, N_FAULTS, validate_fault_vector
+from mfdi_core.ema.faults import FAULT_NAMES, validate_fault_vector
 
 #: Switching noise per 2 kHz sample of one HF realisation [M, spec §1 and §7], by channel.
 SWITCHING_SD = {"current": 0.066, "phase": 0.073}
@@ -168,17 +168,24 @@ def expected(model: RealisationModel, K: np.ndarray, R: int, reals: Realisations
 
 
 def central_jacobian(model: RealisationModel, c: np.ndarray, step: float, R: int,
-                     reals: Realisations) -> np.ndarray:
-    """J = ∂μ/∂k at c (n × 7): central differences of R-run means (one-sided at a bound)."""
-    lo = np.clip(c - step, 0.0, 1.0)
-    hi = np.clip(c + step, 0.0, 1.0)
-    plus = np.tile(c, (N_FAULTS, 1))
+                     reals: Realisations, bounds: tuple[object, object] = (0.0, 1.0)
+                     ) -> np.ndarray:
+    """J = ∂μ/∂c at c (n × len(c)): central differences of R-run means (one-sided at a bound).
+
+    ``c`` is a fault vector (7, bounds [0, 1]) or any other input of ``model``, e.g. the
+    relative parameter deviations of :mod:`mfdi_core.fdi.calibration` with their own bounds.
+    """
+    c = np.asarray(c, float)
+    d = c.size
+    lo = np.clip(c - step, *bounds)
+    hi = np.clip(c + step, *bounds)
+    plus = np.tile(c, (d, 1))
     minus = plus.copy()
-    idx = np.arange(N_FAULTS)
+    idx = np.arange(d)
     plus[idx, idx] = hi
     minus[idx, idx] = lo
     mu = expected(model, np.vstack([plus, minus]), R, reals)
-    return ((mu[:N_FAULTS] - mu[N_FAULTS:]) / (hi - lo)[:, None]).T
+    return ((mu[:d] - mu[d:]) / (hi - lo)[:, None]).T
 
 
 def jacobian(k: object, step: float = JACOBIAN_STEP, realisations: int = 4,

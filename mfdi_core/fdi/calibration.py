@@ -1,0 +1,535 @@
+"""Unit calibration: the identifiable nominal parameters of one actuator from healthy runs.
+
+A bench unit is not the nominal parameter set (``spec/identifiability.md`` §6); uncorrected, the
+difference reads as faults. Given M healthy manoeuvres y_1 … y_M (k = 0) in an observation
+(by default the local stage's: full I + phases A, B, :class:`FullSignal`), the unit's
+parameters are p_i = p_i⁰ (1 + θ_i), θ the relative deviations of a candidate set
+(:data:`CANDIDATES`), and
+
+    ȳ = (1/M) Σ_m y_m = μ(θ) + ε,    ε ~ N(0, Σ),    Σ = diag(s_c²/M + σ_sw,c²/R),
+
+μ(θ) the expected HF signal at k = 0 (mean of R runs in fresh switching realisations,
+:func:`~mfdi_core.fdi.identifiability.expected`), s_c² the reference noise of channel class c
+(switching + sensor), *measured* as the pooled scatter of the M manoeuvres about their mean
+when M ≥ 2 (:func:`measured_noise`; else the :class:`NoiseModel`), σ_sw the switching noise
+of the R-run model mean.
+
+1. **Which parameters** (:func:`select_identifiable`). J = ∂μ/∂θ of every candidate at θ = 0
+   (central differences, step :data:`STEP`, :func:`central_jacobian`); Fisher information
+   F = Jᵀ Σ⁻¹ J with the J-noise correction (:func:`fisher_information`); Cramér–Rao sd of θ_i
+   sqrt((F⁻¹)_ii) and correlations C_ij = (F⁻¹)_ij / (sd_i sd_j). Backward elimination: while
+   some kept θ_i has sd > ``max_rel_sd`` or |C_ij| > ``max_corr``, drop the one of largest sd
+   (of the most correlated pair, if that is the reason) and recompute on the rest. The dropped
+   parameters stay nominal: the healthy current cannot tell them apart.
+2. **Fit** (:func:`calibrate`). Bounded Gauss–Newton on the whitened residual
+   r(θ) = Σ^{-1/2} (ȳ − μ̂(θ)), from θ = 0: Δ = argmin ||Σ^{-1/2}(ȳ − μ̂(c) − J Δ)||² within
+   the bounds (``scipy.optimize.lsq_linear``), accepted when the measured χ² = ||r||² falls
+   (else halved once), stopped when every |Δ_i| is below its sd. (``least_squares`` would
+   difference a noisy μ̂ itself or compare noisy χ² in its trust-region ratio; the explicit
+   step keeps the number of HF runs fixed and small.)
+3. **Uncertainty** (Laplace, Kay 1993 eq. 3.30): Cov(θ̂) = (Jᵀ Σ⁻¹ J)⁻¹ · max(1, χ²/ν),
+   ν = n − p, J re-measured at θ̂ with more runs; the Birge factor χ²/ν inflates the sd when
+   the residual is not at the noise level (model-form error the kept parameters cannot absorb).
+   sd(p_i) = p_i⁰ sd(θ_i).
+4. **Adequacy** χ²/ν at θ̂ against the noise measured there (R_a runs give μ̂ and σ̂_sw,c², as
+   :meth:`LocalStage.adequacy_at`), and the unit's **sensor noise** s_sensor,c² =
+   max(0, s_c² − σ̂_sw,c²): what the diagnosis's noise model needs besides the switching.
+
+Files (:meth:`Calibration.write`): ``unit.yaml`` (every ``EMAParameters`` key, read by
+:meth:`EMAParameters.from_yaml` unchanged; a comment header lists the calibrated parameters
+with their sd and the ones left nominal), ``unit.calibration.json`` (the side-car: the same
+as data, plus the noise estimates and the parameter hash), and — written by ``mfdi calibrate``
+— ``unit.map.json``, the encoding map built with the unit's parameters (:func:`unit_files`,
+:func:`load_unit`).
+"""
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import optimize, stats
+
+from mfdi_core.ema.params import EMAParameters, default_parameters, parameter_hash
+from mfdi_core.fdi.identifiability import (
+    NoiseModel,
+    Realisations,
+    central_jacobian,
+    expected,
+    fisher_information,
+    jacobian_noise_var,
+    observe,
+    value_channels,
+)
+
+#: Candidate parameters [A]: every electrical, mechanical and load parameter of §2 that a
+#: manufacturing or temperature tolerance moves (not the controller gains, which are software,
+#: nor the F-16 coefficients, nor numerics and fault-mapping constants).
+CANDIDATES: tuple[str, ...] = ("r0", "l0", "ke0", "hyst_band", "jm", "cm", "fs0", "fd0", "kt",
+                               "ct", "backlash0", "efficiency", "ju", "cu", "hinge_hq")
+#: Relative central-difference step of J (5 %: large against the switching floor, small
+#: against the curvature of μ in a parameter).
+STEP = 0.05
+#: Bounds of a relative deviation θ_i (a unit more than 50 % off nominal is another design).
+MAX_DEVIATION = 0.5
+#: Selection thresholds [A]: relative Cramér–Rao sd (with the M manoeuvres of the data) and
+#: correlation above which a parameter is not told apart from the others.
+MAX_REL_SD = 0.02
+MAX_CORR = 0.95
+
+
+def deviation_bounds(base: EMAParameters, names: Sequence[str],
+                     limit: float = MAX_DEVIATION) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of θ_i = p_i/p_i⁰ − 1: ±``limit``, cut where a parameter's allowed range ends."""
+    meta = {f.name: f.metadata for f in fields(EMAParameters)}
+    lo = np.full(len(names), -float(limit))
+    hi = np.full(len(names), float(limit))
+    for i, n in enumerate(names):
+        if n not in meta:
+            raise ValueError(f"unknown parameter {n!r}; candidates are EMAParameters fields "
+                             f"such as {', '.join(CANDIDATES)}")
+        v = float(getattr(base, n))
+        if not v > 0:
+            raise ValueError(f"parameter {n} = {v} of the base set: a relative deviation needs "
+                             "a value > 0")
+        top = meta[n].get("hi")
+        if top is not None:  # stay inside the allowed range (e.g. efficiency <= 1)
+            hi[i] = min(hi[i], float(top) / v - 1.0 - 1e-9)
+    return lo, hi
+
+
+def _simulate_observed(item: tuple) -> np.ndarray:
+    """Worker: one HF run at (k, params, realisation), observed (top level, so it pickles)."""
+    from mfdi_core.ema import simulate
+
+    k, manoeuvre, params, realisation, observation = item
+    r = simulate(k, "hf", manoeuvre, params=params, realisation=int(realisation))
+    return observe(r, observation)
+
+
+class ParameterModel:
+    """``model(Θ (m, p), realisations (m,)) -> (m, n)``: the observed HF signal at k with the
+    parameters ``base`` deviated by θ (relative) in ``names``: a
+    :data:`~mfdi_core.fdi.identifiability.RealisationModel` in θ instead of k."""
+
+    def __init__(self, observation: Any, names: Sequence[str],
+                 base: EMAParameters | None = None, k: Sequence[float] | None = None,
+                 workers: int | None = None) -> None:
+        self.observation = observation
+        self.names = tuple(names)
+        self.base = default_parameters() if base is None else base
+        self.k = np.zeros(7) if k is None else np.asarray(k, float)
+        self.manoeuvre = observation.manoeuvre.split("@")[0]
+        self.workers = workers
+        self.runs = 0
+
+    def params_at(self, theta: Sequence[float]) -> EMAParameters:
+        """The parameter set at relative deviations θ."""
+        th = np.asarray(theta, float).ravel()
+        if th.size != len(self.names):
+            raise ValueError(f"theta has {th.size} values for {len(self.names)} parameters")
+        return replace(self.base, **{n: float(getattr(self.base, n)) * (1.0 + float(t))
+                                     for n, t in zip(self.names, th, strict=True)})
+
+    def __call__(self, Theta: np.ndarray, realisations: Sequence[int] | np.ndarray
+                 ) -> np.ndarray:
+        from mfdi_core.parallel import map_ordered
+
+        Th = np.atleast_2d(np.asarray(Theta, float))
+        items = [(self.k, self.manoeuvre, self.params_at(th), int(r), self.observation)
+                 for th, r in zip(Th, np.asarray(realisations).ravel(), strict=True)]
+        self.runs += len(items)
+        return np.array(map_ordered(_simulate_observed, items, workers=self.workers))
+
+
+def measured_noise(Y: np.ndarray, channels: Sequence[str]) -> dict[str, float]:
+    """Reference noise sd per channel class from M ≥ 2 manoeuvres of one health state:
+    s_c² = Σ_{m, j ∈ c} (y_mj − ȳ_j)² / (n_c (M − 1)), pooled over the class's values (model-free:
+    switching plus sensor noise, plus whatever else differs between the manoeuvres)."""
+    Y = np.atleast_2d(np.asarray(Y, float))
+    if Y.shape[0] < 2:
+        raise ValueError("the noise of the reference needs at least 2 manoeuvres")
+    var = Y.var(axis=0, ddof=1)
+    ch = np.asarray(list(channels))
+    return {str(c): float(np.sqrt(var[ch == c].mean())) for c in np.unique(ch)}
+
+
+def _per_value(sd_by_class: dict[str, float], channels: Sequence[str]) -> np.ndarray:
+    return np.array([sd_by_class[c] for c in channels], float)
+
+
+@dataclass
+class Selection:
+    """Outcome of :func:`select_identifiable`: kept and dropped parameters with the reasons."""
+
+    candidates: tuple[str, ...]
+    kept: tuple[str, ...]
+    dropped: dict[str, str]
+    rel_sd_all: dict[str, float]
+    rel_sd_kept: dict[str, float]
+    corr_kept: np.ndarray
+    max_rel_sd: float
+    max_corr: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON."""
+        return {"candidates": list(self.candidates), "kept": list(self.kept),
+                "dropped": dict(self.dropped), "rel_crlb_sd_all": self.rel_sd_all,
+                "rel_crlb_sd_kept": self.rel_sd_kept,
+                "corr_kept": np.round(self.corr_kept, 4).tolist(),
+                "max_rel_sd": self.max_rel_sd, "max_corr": self.max_corr}
+
+
+def _crlb(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        cov = np.linalg.inv(F)
+    except np.linalg.LinAlgError:
+        cov = np.linalg.pinv(F)
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sd, sd)
+    corr = np.where(np.isfinite(corr), corr, 1.0)
+    return sd, corr
+
+
+def select_identifiable(J: np.ndarray, sd: np.ndarray, names: Sequence[str], *,
+                        jacobian_noise: np.ndarray | None = None,
+                        max_rel_sd: float = MAX_REL_SD, max_corr: float = MAX_CORR
+                        ) -> Selection:
+    """Backward elimination on the Cramér–Rao sd and correlations of θ (module doc, step 1).
+
+    ``J`` (n × p) is ∂μ/∂θ, ``sd`` the per-value noise of the data the fit will see (so the
+    bound includes the M manoeuvres), ``jacobian_noise`` the per-value variance of J's columns.
+    """
+    names = tuple(names)
+    JJ = np.asarray(J, float)
+    jv = None if jacobian_noise is None else np.asarray(jacobian_noise, float)
+    keep = list(range(len(names)))
+    dropped: dict[str, str] = {}
+
+    def bound(idx: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        F = fisher_information(JJ[:, idx], sd, None if jv is None else jv[:, idx])
+        return _crlb(F)
+
+    sd_all, _ = bound(keep)
+    while keep:
+        s, corr = bound(keep)
+        off = np.abs(corr - np.eye(len(keep)))
+        worst = int(np.argmax(s))
+        if s[worst] > max_rel_sd:
+            dropped[names[keep[worst]]] = (f"relative Cramér–Rao sd {s[worst]:.3g} > "
+                                           f"{max_rel_sd:g} with the others kept")
+        elif len(keep) > 1 and off.max() > max_corr:
+            i, j = np.unravel_index(int(np.argmax(off)), off.shape)
+            worst = int(i if s[i] >= s[j] else j)
+            other = int(j if worst == i else i)
+            dropped[names[keep[worst]]] = (f"correlation {corr[i, j]:+.3f} with "
+                                           f"{names[keep[other]]} (|C| > {max_corr:g})")
+        else:
+            break
+        keep.pop(worst)
+    s, corr = bound(keep) if keep else (np.zeros(0), np.zeros((0, 0)))
+    return Selection(candidates=names, kept=tuple(names[i] for i in keep), dropped=dropped,
+                     rel_sd_all={n: float(v) for n, v in zip(names, sd_all, strict=True)},
+                     rel_sd_kept={names[i]: float(v) for i, v in zip(keep, s, strict=True)},
+                     corr_kept=corr, max_rel_sd=float(max_rel_sd), max_corr=float(max_corr))
+
+
+@dataclass
+class Calibration:
+    """Outcome of :func:`calibrate` (JSON through :meth:`to_dict`, files through :meth:`write`)."""
+
+    params: EMAParameters
+    nominal: EMAParameters
+    names: tuple[str, ...]
+    theta: np.ndarray
+    theta_sd: np.ndarray
+    corr: np.ndarray
+    selection: Selection
+    chi2: float
+    dof: int
+    chi2_start: float
+    reference_sd: dict[str, float]
+    switching_sd: dict[str, float]
+    sensor_sd: dict[str, float]
+    manoeuvres: int
+    runs: int
+    wall_s: float
+    iterations: int
+    stop_reason: str
+    sources: list[str] = field(default_factory=list)
+    #: χ² (noise model of the fit) at the start and after every accepted step
+    path: list[float] = field(default_factory=list)
+
+    @property
+    def chi2_ratio(self) -> float:
+        """χ²/ν at the estimate against the noise measured there (≈ 1: the data explained)."""
+        return self.chi2 / max(self.dof, 1)
+
+    #: observed values per channel class (weights of :attr:`sensor_noise`)
+    counts: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def sensor_noise(self) -> float:
+        """One sensor sd for the :class:`NoiseModel`: RMS over the observed values."""
+        w = {c: self.counts.get(c, 1) for c in self.sensor_sd}
+        return float(np.sqrt(sum(w[c] * self.sensor_sd[c] ** 2 for c in w) / sum(w.values())))
+
+    def values(self) -> dict[str, float]:
+        """Calibrated parameter → value."""
+        return {n: float(getattr(self.params, n)) for n in self.names}
+
+    def sd(self) -> dict[str, float]:
+        """Calibrated parameter → absolute sd."""
+        return {n: float(getattr(self.nominal, n)) * float(s)
+                for n, s in zip(self.names, self.theta_sd, strict=True)}
+
+    def to_dict(self) -> dict[str, Any]:
+        """The side-car content (plain JSON)."""
+        nominal_kept = [n for n in self.selection.candidates if n not in self.names]
+        return {
+            "format": "mfdi-unit-calibration", "format_version": 1,
+            "parameter_hash": parameter_hash(self.params),
+            "nominal_parameter_hash": parameter_hash(self.nominal),
+            "calibrated": {n: {"value": self.values()[n], "sd": self.sd()[n],
+                               "nominal": float(getattr(self.nominal, n)),
+                               "relative": float(t), "relative_sd": float(s)}
+                           for n, t, s in zip(self.names, self.theta, self.theta_sd,
+                                              strict=True)},
+            "correlation": np.round(self.corr, 4).tolist(),
+            "left_nominal": {n: self.selection.dropped.get(n, "") for n in nominal_kept},
+            "selection": self.selection.to_dict(),
+            "fit": {"chi2": self.chi2, "dof": self.dof, "chi2_ratio": self.chi2_ratio,
+                    "p_value": float(stats.chi2.sf(self.chi2, self.dof)),
+                    "chi2_ratio_nominal": self.chi2_start / max(self.dof, 1),
+                    "iterations": self.iterations, "stop_reason": self.stop_reason,
+                    "chi2_path": [float(v) for v in self.path],
+                    "hf_runs": self.runs, "wall_s": self.wall_s},
+            "noise": {"reference_sd": self.reference_sd, "switching_sd": self.switching_sd,
+                      "sensor_sd": self.sensor_sd, "sensor_noise": self.sensor_noise},
+            "manoeuvres": self.manoeuvres, "sources": list(self.sources),
+        }
+
+    def header(self) -> str:
+        """The YAML comment header: what was calibrated, with sd, and what stayed nominal."""
+        d = self.to_dict()
+        lines = [f"# mfdi unit calibration ({time.strftime('%Y-%m-%d', time.gmtime())}): "
+                 f"{self.manoeuvres} healthy manoeuvres of {', '.join(self.sources) or '-'}",
+                 "# calibrated (value +- sd, deviation from nominal):"]
+        for n, c in d["calibrated"].items():
+            lines.append(f"#   {n}: {c['value']:.6g} +- {c['sd']:.2g}  "
+                         f"({100 * c['relative']:+.2f} % +- {100 * c['relative_sd']:.2f} %)")
+        lines.append("# left nominal (the healthy current does not tell them apart):")
+        for n, why in d["left_nominal"].items():
+            lines.append(f"#   {n}: {why}")
+        f = d["fit"]
+        lines.append(f"# fit: chi2/nu {f['chi2_ratio']:.3f} (nominal set "
+                     f"{f['chi2_ratio_nominal']:.3f}), {f['hf_runs']} HF runs; sensor noise "
+                     f"{self.sensor_noise:.4f} A")
+        lines.append("# side-car: <this file's stem>.calibration.json; the unit's encoding map: "
+                     "<stem>.map.json")
+        return "\n".join(lines) + "\n"
+
+    def write(self, path: str | Path) -> tuple[Path, Path]:
+        """Write ``path`` (the YAML) and its side-car; returns both paths."""
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(self.header() + self.params.to_yaml(), encoding="utf-8")
+        side = unit_files(p)["calibration"]
+        side.write_text(json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n",
+                        encoding="utf-8")
+        return p, side
+
+
+def calibrate(Y: np.ndarray, observation: Any, *, base: EMAParameters | None = None,
+              candidates: Sequence[str] = CANDIDATES, sensor_sd: float = 0.02,
+              model_runs: int = 4, jacobian_runs: int = 4, final_jacobian_runs: int = 8,
+              adequacy_runs: int = 8, max_iter: int = 4, step: float = STEP,
+              max_rel_sd: float = MAX_REL_SD, max_corr: float = MAX_CORR,
+              workers: int | None = None, seed: int = 0,
+              sources: Sequence[str] = ()) -> Calibration:
+    """Calibrate the unit behind the healthy manoeuvres ``Y`` (M × n, in ``observation``).
+
+    Module doc, steps 1–4. ``sensor_sd`` is used only when M = 1 (no measured scatter).
+    HF runs: 2·p_c·``jacobian_runs`` (selection, p_c candidates) + per iteration
+    2·p·``jacobian_runs`` + ``model_runs`` + 2·p·``final_jacobian_runs`` + ``adequacy_runs``.
+    """
+    t0 = time.perf_counter()
+    Y = np.atleast_2d(np.asarray(Y, float))
+    M, n = Y.shape
+    if not np.all(np.isfinite(Y)):
+        raise ValueError("the healthy manoeuvres contain NaN/inf values")
+    chans = value_channels(observation)
+    if len(chans) != n:
+        raise ValueError(f"each manoeuvre has {n} values, the observation {len(chans)}")
+    base = default_parameters() if base is None else base
+    y = Y.mean(axis=0)
+    nm = NoiseModel(sensor_sd=float(sensor_sd))
+    if M >= 2:
+        ref_sd = measured_noise(Y, chans)
+    else:
+        ref_sd = {c: float(np.sqrt((nm.switching_sd if c == "current" else
+                                    nm.phase_switching_sd) ** 2 + sensor_sd ** 2))
+                  for c in set(chans)}
+    sw_model = {c: (nm.switching_sd if c == "current" else nm.phase_switching_sd)
+                for c in set(chans)}
+
+    def noise_sd(R: int, sw: dict[str, float]) -> np.ndarray:
+        return np.sqrt(_per_value({c: ref_sd[c] ** 2 / M + sw[c] ** 2 / R for c in ref_sd},
+                                  chans))
+
+    reals = Realisations(10_000 + 1_000_000 * int(seed))
+    # 1. which parameters: J of every candidate at θ = 0
+    cands = tuple(candidates)
+    full = ParameterModel(observation, cands, base, workers=workers)
+    lo_c, hi_c = deviation_bounds(base, cands)
+    Jc = central_jacobian(full, np.zeros(len(cands)), step, jacobian_runs, reals,
+                          bounds=(lo_c, hi_c))
+    span_c = np.clip(step, lo_c, hi_c) - np.clip(-step, lo_c, hi_c)
+    sd_fit = noise_sd(model_runs, sw_model)
+    jv_c = jacobian_noise_var(chans, jacobian_runs, span_c, nm)
+    sel = select_identifiable(Jc, sd_fit, cands, jacobian_noise=jv_c, max_rel_sd=max_rel_sd,
+                              max_corr=max_corr)
+    names = sel.kept
+    if not names:
+        raise ValueError("no candidate parameter is identifiable from these manoeuvres "
+                         f"(relative Cramér–Rao sd: {sel.rel_sd_all})")
+    idx = [cands.index(nm_) for nm_ in names]
+    model = ParameterModel(observation, names, base, workers=workers)
+    lo, hi = lo_c[idx], hi_c[idx]
+    # 2. bounded Gauss–Newton from θ = 0 (the selection's J, restricted, is the first J)
+    c = np.zeros(len(names))
+    mu = expected(model, c[None], model_runs, reals)[0]
+    chi2 = float(np.sum(((y - mu) / sd_fit) ** 2))
+    chi2_start = chi2
+    path = [chi2]
+    J = Jc[:, idx]
+    stop, it = "max_iter", 0
+    while it < max_iter:
+        it += 1
+        W = J / sd_fit[:, None]
+        F = fisher_information(J, sd_fit)
+        s_theta, _ = _crlb(F)
+        sol = optimize.lsq_linear(W, (y - mu) / sd_fit, bounds=(lo - c, hi - c + 1e-15),
+                                  method="bvls")
+        delta = np.asarray(sol.x, float)
+        if np.all(np.abs(delta) <= s_theta):
+            stop = "converged"
+            break
+        for frac in (1.0, 0.5):
+            trial = np.clip(c + frac * delta, lo, hi)
+            mu_t = expected(model, trial[None], model_runs, reals)[0]
+            chi2_t = float(np.sum(((y - mu_t) / sd_fit) ** 2))
+            if chi2_t < chi2:
+                c, mu, chi2 = trial, mu_t, chi2_t
+                path.append(chi2)
+                break
+        else:
+            stop = "stalled"
+            break
+        if it < max_iter:
+            J = central_jacobian(model, c, step, jacobian_runs, reals, bounds=(lo, hi))
+    # 3.–4. adequacy against the noise measured at θ̂, sensor noise, covariance
+    S = np.asarray(model(np.repeat(c[None], adequacy_runs, axis=0),
+                         reals.take(adequacy_runs)), float)
+    var = S.var(axis=0, ddof=1)
+    ch = np.asarray(chans)
+    sw_hat = {cl: float(np.sqrt(var[ch == cl].mean())) for cl in np.unique(ch)}
+    sd_a = noise_sd(adequacy_runs, sw_hat)
+    chi2_hat = float(np.sum(((y - S.mean(axis=0)) / sd_a) ** 2))
+    dof = n - len(names)
+    sensor = {cl: float(np.sqrt(max(0.0, ref_sd[cl] ** 2 - sw_hat[cl] ** 2)))
+              for cl in ref_sd} if M >= 2 else {cl: float(sensor_sd) for cl in ref_sd}
+    Jf = central_jacobian(model, c, step, final_jacobian_runs, reals, bounds=(lo, hi))
+    span = np.clip(c + step, lo, hi) - np.clip(c - step, lo, hi)
+    nm_hat = replace(nm, switching_sd=sw_hat.get("current", nm.switching_sd),
+                     phase_switching_sd=sw_hat.get("phase", nm.phase_switching_sd))
+    jv = jacobian_noise_var(chans, final_jacobian_runs, span, nm_hat)
+    sd_cov = noise_sd(model_runs, sw_hat)
+    F = fisher_information(Jf, sd_cov, jv)
+    try:
+        cov = np.linalg.inv(F)
+    except np.linalg.LinAlgError:
+        cov = np.linalg.pinv(F)
+    cov = cov * max(1.0, chi2_hat / max(dof, 1))
+    s_theta = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(s_theta, s_theta)
+    counts = {cl: int(np.sum(ch == cl)) for cl in np.unique(ch)}
+    return Calibration(params=model.params_at(c), nominal=base, names=names, theta=c,
+                       theta_sd=s_theta, corr=corr, selection=sel, chi2=chi2_hat, dof=dof,
+                       chi2_start=chi2_start, reference_sd=ref_sd, switching_sd=sw_hat,
+                       sensor_sd=sensor, manoeuvres=M, runs=full.runs + model.runs,
+                       wall_s=time.perf_counter() - t0, iterations=it, stop_reason=stop,
+                       sources=list(sources), counts=counts,
+                       path=path)
+
+
+# -- the unit's files ------------------------------------------------------------------------
+def unit_files(params_path: str | Path) -> dict[str, Path]:
+    """The files of a unit beside its YAML ``unit.yaml``: ``calibration`` (the side-car
+    ``unit.calibration.json``) and ``map`` (``unit.map.json``, its encoding map)."""
+    p = Path(params_path)
+    return {"params": p, "calibration": p.with_name(p.stem + ".calibration.json"),
+            "map": p.with_name(p.stem + ".map.json")}
+
+
+def check_map_parameters(encoding_map: Any, params: EMAParameters | None,
+                         map_name: str = "the encoding map",
+                         params_name: str = "the nominal parameters") -> None:
+    """Refuse (``ValueError``, one line) a map built with other parameters than the models'."""
+    want = parameter_hash(default_parameters() if params is None else params)
+    have = getattr(encoding_map, "params_hash", None)
+    if have is not None and have != want:
+        raise ValueError(f"parameter mismatch: {map_name} was built with parameter hash "
+                         f"{str(have)[:12]}, the models use {params_name} (hash {want[:12]}); "
+                         "build the map with the same parameters (mfdi build-map --params "
+                         "FILE, or mfdi calibrate, which writes <stem>.map.json)")
+
+
+@dataclass
+class Unit:
+    """A unit's parameters, its encoding map and its sensor noise (:func:`load_unit`)."""
+
+    params: EMAParameters | None
+    encoding_map: Any
+    sensor_sd: float | None
+    map_path: str
+
+
+def load_unit(params_path: str | Path | None = None, map_path: str | Path | None = None
+              ) -> Unit:
+    """Parameters, map and sensor noise for a diagnosis; refuses a parameter/map mismatch.
+
+    No ``params_path``: the nominal set (and the shipped map unless ``map_path``). With it:
+    the map is ``map_path`` or, by default, ``<stem>.map.json`` beside the YAML; the sensor
+    noise is the side-car's (``<stem>.calibration.json``) when it describes this very
+    parameter set, else None (the caller's default).
+    """
+    from mfdi_core.compression import default_map_path, load_map
+
+    params = None if params_path is None else EMAParameters.from_yaml(params_path)
+    sensor = None
+    if params_path is not None:
+        files = unit_files(params_path)
+        if map_path is None:
+            map_path = files["map"]
+            if not Path(map_path).exists():
+                raise FileNotFoundError(
+                    f"{map_path}: no encoding map for the unit {params_path} (mfdi calibrate "
+                    f"writes it; or mfdi build-map --params {params_path} --out {map_path}; "
+                    "or pass --map)")
+        if files["calibration"].exists():
+            doc = json.loads(files["calibration"].read_text(encoding="utf-8"))
+            if doc.get("parameter_hash") == parameter_hash(params):
+                sensor = float(doc["noise"]["sensor_noise"])
+    path = str(default_map_path() if map_path is None else map_path)
+    emap = load_map(path)
+    check_map_parameters(emap, params, f"map {path}",
+                         "the nominal parameters" if params_path is None
+                         else f"parameters {params_path}")
+    return Unit(params=params, encoding_map=emap, sensor_sd=sensor, map_path=path)
