@@ -45,6 +45,9 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--topics", nargs="+", metavar="TOPIC", help="replay only these topics")
     p.add_argument("--wait-for-subscribers", type=float, default=5.0, metavar="S",
                    help="wait up to S seconds for every topic to have a subscriber (5)")
+    p.add_argument("--min-subscribers", type=int, default=1, metavar="N",
+                   help="... at least N subscribers (1), e.g. the graph's node and a probe: "
+                   "messages published before a subscriber is matched never reach it")
     p.add_argument("--manoeuvre", type=bagfile.manoeuvre_option, default=None, metavar="NAME",
                    help="manoeuvre profile of published-contract StatorCurrents that name "
                    "none, unless the bag does (default: the default manoeuvre)")

@@ -6,7 +6,9 @@ bag's recorded offered QoS (reliability and durability; history/depth, which DDS
 not report, from ``mfdi_core.interfaces`` for the mfdi topics, else keep-last 100). Optionally
 ``/clock`` is published (at every message and at 40 Hz in between) for ``use_sim_time``
 consumers. Before playing, the player waits (up to ``wait_for_subscribers_s``) until every
-publisher has a subscriber; at the end it waits until reliable messages are acknowledged.
+publisher has ``min_subscribers`` subscribers (1; more when several nodes must get the first
+messages: one matched earlier than another would otherwise make the player start while the
+other still misses them); at the end it waits until reliable messages are acknowledged.
 
 ``--loop --renumber`` gives every pass fresh manoeuvre ids: from the second pass on, pass ``p``
 (0-based) adds ``p × m`` to the ``manoeuvre_id`` of every message type that has one (``m`` = the
@@ -85,7 +87,7 @@ class BagReplayNode(Node):
     def __init__(self, bag: str, *, rate: float = 1.0, loop: bool = False,
                  clock: bool = False, topics: Sequence[str] | None = None,
                  wait_for_subscribers_s: float = 5.0, manoeuvre: str | None = None,
-                 renumber: bool = False, **kwargs: Any) -> None:
+                 renumber: bool = False, min_subscribers: int = 1, **kwargs: Any) -> None:
         super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
         if not rate > 0:
             raise ValueError(f"--rate must be > 0, got {rate}")
@@ -95,6 +97,7 @@ class BagReplayNode(Node):
         self.renumber = bool(renumber)
         self._ids: dict[str, type] = {}  # topic -> class, for topics with a manoeuvre_id
         self.wait_s = float(wait_for_subscribers_s)
+        self.min_subscribers = max(1, int(min_subscribers))
         self.stats = ReplayStats()
         self.manoeuvre = manoeuvre
         self._convert: dict[str, bagfile.StatorConverter] = {}
@@ -184,15 +187,18 @@ class BagReplayNode(Node):
 
     # -- playing -----------------------------------------------------------------------------
     def wait_for_subscribers(self) -> bool:
-        """Wait until each publisher has a subscriber (or the timeout); True if all have."""
+        """Wait until each publisher has ``min_subscribers`` subscribers (or the timeout);
+        True if all have."""
         deadline = time.monotonic() + self.wait_s
+        n = self.min_subscribers
         while self.context.ok():
-            if all(p.get_subscription_count() > 0 for p in self._pubs.values()):
+            if all(p.get_subscription_count() >= n for p in self._pubs.values()):
                 return True
             if time.monotonic() >= deadline:
-                lonely = [t for t, p in self._pubs.items() if p.get_subscription_count() == 0]
-                self.get_logger().warning(f"no subscriber for {', '.join(lonely)} after "
-                                          f"{self.wait_s:g} s; playing anyway")
+                lonely = [t for t, p in self._pubs.items() if p.get_subscription_count() < n]
+                self.get_logger().warning(
+                    f"{'no subscriber' if n == 1 else f'fewer than {n} subscribers'} for "
+                    f"{', '.join(lonely)} after {self.wait_s:g} s; playing anyway")
                 return False
             time.sleep(0.02)
         return False
@@ -304,7 +310,8 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
         node = BagReplayNode(args.bag, rate=args.rate, loop=args.loop, clock=args.clock,
                              topics=args.topics, wait_for_subscribers_s=args.wait_for_subscribers,
                              manoeuvre=getattr(args, "manoeuvre", None),
-                             renumber=getattr(args, "renumber", False))
+                             renumber=getattr(args, "renumber", False),
+                             min_subscribers=getattr(args, "min_subscribers", 1))
         node.play()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -125,7 +125,8 @@ class ServiceModel:
             self.failures += 1
             self.run_failures += 1
             self.last_error = str(exc)
-            self.node.get_logger().warning(f"{self.fidelity.upper()} model: {exc}")
+            if not (self.closing or not self.node.context.ok()):  # no log flood at shutdown
+                self.node.get_logger().warning(f"{self.fidelity.upper()} model: {exc}")
             raise
         finally:
             self.last_latency_s = time.perf_counter() - t0

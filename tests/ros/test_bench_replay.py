@@ -174,3 +174,31 @@ def test_loop_renumber_gives_every_pass_fresh_manoeuvre_ids(tmp_path, peer_conte
             assert msg.first_sample == want["first_sample"]
             np.testing.assert_array_equal(np.asarray(msg.equivalent_current),
                                           want["equivalent_current"])
+
+
+def test_min_subscribers_waits_for_that_many(tmp_path, peer_context, ros_env):
+    """``--min-subscribers 2`` with one subscriber: the player waits ``--wait-for-subscribers``
+    and says so, then plays; with 2 it would start as soon as both are matched."""
+    sent = _write_original(tmp_path / "bench", [(1, 300)])
+    node = rclpy.create_node("probe", context=peer_context)
+    got: list[StatorCurrents] = []
+    node.create_subscription(StatorCurrents, STATOR_CURRENTS, got.append, STATOR_CURRENTS_QOS)
+    ex = SingleThreadedExecutor(context=peer_context)
+    ex.add_node(node)
+    t0 = time.monotonic()
+    proc = subprocess.Popen([str(BIN / "bag_replay"), str(tmp_path / "bench"),
+                             "--min-subscribers", "2", "--wait-for-subscribers", "3"],
+                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    try:
+        assert spin_until(ex, lambda: len(got) >= len(sent), 30.0)
+        waited = time.monotonic() - t0
+        out, _ = proc.communicate(timeout=20.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        ex.shutdown()
+        node.destroy_node()
+    assert proc.returncode == 0, out
+    assert "fewer than 2 subscribers for /ema/stator_currents after 3 s; playing anyway" in out
+    assert waited >= 3.0
