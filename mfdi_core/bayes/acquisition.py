@@ -46,13 +46,14 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.polynomial.hermite_e import hermegauss
-from scipy.stats import norm
+from scipy.special import ndtr
 
 from mfdi_core.bayes.mfgp import AR1MFGP, PosteriorCache
 
 #: Risk-aversion constant c of the effective best solution (Huang 2006; mfpml, mlr3mbo) [C].
 RISK_AVERSION = 1.0
 _TINY = 1e-300
+_INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 
 
 def expected_improvement(mean: np.ndarray, var: np.ndarray, best: float | np.ndarray) -> np.ndarray:
@@ -62,18 +63,30 @@ def expected_improvement(mean: np.ndarray, var: np.ndarray, best: float | np.nda
     imp = best - mean
     with np.errstate(divide="ignore", invalid="ignore"):
         u = np.where(s > 0, imp / np.where(s > 0, s, 1.0), 0.0)
-        ei = np.where(s > 1e-12 * (np.abs(imp) + 1.0), imp * norm.cdf(u) + s * norm.pdf(u),
+        # Φ by scipy.special.ndtr, φ(u) = exp(−u²/2)/√(2π): the same values as scipy.stats.norm
+        # without its per-call overhead (issue 13)
+        ei = np.where(s > 1e-12 * (np.abs(imp) + 1.0),
+                      imp * ndtr(u) + s * (_INV_SQRT_2PI * np.exp(-0.5 * u * u)),
                       np.maximum(imp, 0.0))
     return np.maximum(ei, 0.0)
 
 
 def effective_best(model: AR1MFGP, c: float = RISK_AVERSION) -> tuple[np.ndarray, float]:
-    """Huang's effective best: x** = argmin over sampled x of μ_L + c s_L, y** = μ_L(x**)."""
+    """Huang's effective best: x** = argmin over sampled x of μ_L + c s_L, y** = μ_L(x**).
+
+    Cached on the model for its current data (the loop asks for it several times per
+    iteration); the cache key is the model's factor version (bumped by every fit/update) and c.
+    """
+    key = (model.n_train, model.version, float(c))
+    hit = getattr(model, "_effective_best_cache", None)
+    if hit is not None and hit[0] == key:
+        return hit[1].copy(), hit[2]
     xs = np.unique(model.train_x, axis=0)
     cache = model.precompute(xs)
     top = model.n_levels - 1
     q = cache.mean[top] + c * np.sqrt(cache.var[top])
     i = int(np.argmin(q))
+    model._effective_best_cache = (key, xs[i].copy(), float(cache.mean[top, i]))
     return xs[i], float(cache.mean[top, i])
 
 
@@ -198,7 +211,7 @@ class NonMyopicMFEI:
         top, m = self.top, self._m_inner
         c1 = self.model.precompute(x1)
         first = mfei(c1, self.y_best, self.costs, self.alpha2_std)[level1]       # (B,)
-        sigma, var_v = self.model.fantasy_cov(self.cache, x1, level1)           # (L, M, B)
+        sigma, var_v = self.model.fantasy_cov(self.cache, x1, level1, c1)       # (L, M, B)
         sv2 = np.maximum(var_v + self.noise_std[level1] ** 2, 1e-300)            # (B,)
         sv = np.sqrt(sv2)
         w = self.nodes                                                           # (N,)

@@ -5,8 +5,8 @@
 ```
 init: LHS design at every level (EGO: top level only); all of it counts in the budget
 while spent < budget and no stop rule fired:
-    fit AR1 MF-GP (joint MLE, warm start from the previous θ; full multi-start every
-    ``restart_every`` iterations)
+    model: re-estimate θ on a schedule (below), otherwise condition the cached model on the
+    new observations by a block Cholesky update at fixed θ (exact, O(N²) per point)
     method "ego":     x = argmax EI(x) with y_min = best observed f_L (Jones 1998), level L
     method "mfei":    (x, l) = argmax_l argmax_x MFEI(x, l)
     method "nm-mfei": (x, l) = argmax_l argmax_x U_NM(x, l)   (two-step lookahead)
@@ -22,6 +22,22 @@ therefore evaluates α2 with σ = max(σ_ε, ``alpha2_floor`` · s_y) (s_y the m
 floor 1e-2 by default), which makes α2 → 0 at sampled points and ≈ 1 elsewhere — the
 "stochastic simulator" reading of Huang's factor. ``alpha2_floor=0`` restores the pure formula.
 The GP itself stays noise-free (only jitter).
+
+Model schedule [A] (issue 13; the loop overhead must stay small and flat in N):
+
+* **update** (every iteration without a refit): :meth:`AR1MFGP.update` appends the new points
+  to the Cholesky factor at fixed θ and fixed output standardisation — the posterior is exactly
+  the one a fresh factorisation at that θ gives;
+* **warm refit**: θ by MLE from the previous θ (one L-BFGS-B run, ≤ 30 iterations) once the
+  data have grown by ``refit_growth`` (default 5 %, at least one point) since the last fit — every
+  iteration while N < 20, every 10th at N = 200;
+* **full refit**: warm start plus one random restart (≤ 100 iterations) once N has grown by the
+  factor ``restart_growth`` (default 1.5) since the last full refit — O(log N) of them per run.
+
+The acquisition search (EI/MFEI) evaluates the posterior of one screening set once for every
+level — ``n_random`` uniform points, local points around the incumbent and the best sampled
+points, and the best candidates of the previous iteration (carried over) — then polishes the
+best screening points of each level.
 
 Budget accounting [A] (spec §3.6 item 7): cost in **HF-equivalent** units, spent =
 Σ_i λ_{l_i} / λ_L over every evaluation *including the initial design and failed calls*. λ_l is
@@ -59,7 +75,7 @@ from mfdi_core.bayes.acquisition import (
     mfei,
 )
 from mfdi_core.bayes.mfgp import AR1MFGP
-from mfdi_core.bayes.optimize import local_points, maximize
+from mfdi_core.bayes.optimize import local_points, maximize, polish_from, polish_levels
 from mfdi_core.sampling import latin_hypercube
 
 METHODS = ("ego", "mfei", "nm-mfei")
@@ -98,7 +114,7 @@ class OptimizationResult:
     refined_x: np.ndarray | None = None
     refined_value: float | None = None
     refine_evaluations: int = 0
-    overhead: list[dict[str, float]] = field(default_factory=list)
+    overhead: list[dict[str, Any]] = field(default_factory=list)
     posterior_x: np.ndarray | None = None
     posterior_value: float | None = None
 
@@ -139,7 +155,9 @@ class MFBO:
                  acq_tol: float = 0.0, patience: int = 3, max_iter: int | None = None,
                  max_wall_s: float | None = None, timeout_s: float | None = None,
                  n_random: int | None = None, n_polish: int = 2, n_nodes: int = 10,
-                 n_inner: int = 256, n_outer: int = 24, restart_every: int = 10,
+                 n_inner: int = 128, n_outer: int = 16, n_inner_top: int = 32,
+                 refit_growth: float = 0.05,
+                 restart_growth: float = 1.5, n_carry: int = 8,
                  refine_evals: int = 0, alpha2_floor: float = 1e-2,
                  y_transform: Callable[[np.ndarray], np.ndarray] | None = None,
                  callback: Callable[[dict[str, Any]], None] | None = None) -> None:
@@ -188,12 +206,18 @@ class MFBO:
         self.max_iter = max_iter
         self.max_wall_s = max_wall_s
         self.timeout_s = timeout_s
-        self.n_random = int(n_random) if n_random is not None else max(500, 200 * self.d)
+        self.n_random = int(n_random) if n_random is not None else max(256, 64 * self.d)
         self.n_polish = int(n_polish)
         self.n_nodes = int(n_nodes)
         self.n_inner = int(n_inner)
         self.n_outer = int(n_outer)
-        self.restart_every = int(restart_every)
+        self.n_inner_top = int(n_inner_top)
+        if not (refit_growth >= 0 and restart_growth >= 1):
+            raise ValueError("refit_growth must be >= 0 and restart_growth >= 1, got "
+                             f"{refit_growth}, {restart_growth}")
+        self.refit_growth = float(refit_growth)
+        self.restart_growth = float(restart_growth)
+        self.n_carry = int(n_carry)
         self.refine_evals = int(refine_evals)
         self.alpha2_floor = float(alpha2_floor)
         self.y_transform = y_transform
@@ -208,6 +232,10 @@ class MFBO:
         self.failed_per_level = np.zeros(self.L, int)
         self.model_cost_s = 0.0
         self.theta: np.ndarray | None = None
+        self.model: AR1MFGP | None = None
+        self._n_refit = 0               # N at the last θ estimate
+        self._n_full = 0                # N at the last full (multi-start) estimate
+        self._carry = np.empty((0, self.d))   # best candidates of the previous iteration
         self._executor: cf.ThreadPoolExecutor | None = None
         self._t0 = 0.0
 
@@ -317,19 +345,40 @@ class MFBO:
 
     # ------------------------------------------------------------------ model
     def _fit(self, iteration: int) -> AR1MFGP:
+        """The model for this iteration (see "Model schedule" in the module docstring)."""
+        return self._model(iteration)[0]
+
+    def _model(self, iteration: int) -> tuple[AR1MFGP, str]:
+        """Return (model, what was done: "full" | "warm" | "update" | "none")."""
+        n = len(self.y)
+        m = self.model
+        if m is not None and m.n_train == n:
+            return m, "none"
         y = self.y if self.y_transform is None else np.asarray(self.y_transform(self.y), float)
+        full = m is None or self.theta is None or n >= self.restart_growth * self._n_full
+        warm = n - self._n_refit >= max(1.0, self.refit_growth * self._n_refit)
+        if m is not None and not (full or warm):
+            k = m.n_train
+            try:
+                m.update(self.X[k:], self.lev[k:], y[k:])
+                return m, "update"
+            except (np.linalg.LinAlgError, ValueError):
+                full = True
         model = AR1MFGP(self.L, noise_std=self._noise_in_model_units(), fit_noise=self.fit_noise,
                         seed=self.seed + iteration)
-        full = self.theta is None or (self.restart_every > 0
-                                      and iteration % self.restart_every == 0)
         nr = 3 if self.theta is None else (1 if full else 0)
         try:
             model.fit(self.X, self.lev, y, warm_start=self.theta, n_restarts=nr,
                       maxiter=100 if full else 30)
         except np.linalg.LinAlgError:
             model.fit(self.X, self.lev, y, n_restarts=3)
+            full = True
         self.theta = model.theta
-        return model
+        self.model = model
+        self._n_refit = n
+        if full:
+            self._n_full = n
+        return model, "full" if full else "warm"
 
     def _noise_in_model_units(self) -> np.ndarray:
         return self.noise_std if self.y_transform is None else np.zeros(self.L)
@@ -348,12 +397,26 @@ class MFBO:
             anchors.append(self.X[order])
         return np.vstack(anchors)
 
+    def _screen_set(self, extra: np.ndarray) -> np.ndarray:
+        parts = [self.rng.random((self.n_random, self.d)), extra]
+        if len(self._carry):
+            parts.append(self._carry)
+        return np.vstack(parts)
+
+    def _remember(self, xs: np.ndarray, fs: np.ndarray, picks: list[np.ndarray]) -> None:
+        """Carry the best screening points (per level) and the polished optima over."""
+        keep = [np.atleast_2d(p) for p in picks]
+        for f in np.atleast_2d(fs):
+            keep.append(xs[np.argsort(-f)[: self.n_carry]])
+        self._carry = np.vstack(keep)
+
     def _select(self, model: AR1MFGP, iteration: int) -> tuple[np.ndarray, int, float, float]:
         """Return (u, level, acquisition value, top-level EI at u)."""
         costs = self.costs()
         noise = np.sqrt(model.noise_variances)
         a2 = self._alpha2_std(model)
         extra = local_points(self._anchors(model), 8, self.rng)
+        xs = self._screen_set(extra)
         if self.method == "ego":
             best = self.best()
             y_min = best[1] if best is not None else float(np.min(model.train_y))
@@ -364,15 +427,21 @@ class MFBO:
                 c = model.precompute(x)
                 return expected_improvement(c.mean[0], c.var[0], y_min)
 
-            x, f, _, _ = maximize(ei, self.d, self.rng, self.n_random, extra, self.n_polish)
+            fs = ei(xs)
+            x, f = polish_from(ei, xs, fs, self.rng, self.n_polish)
+            self._remember(xs, fs, [x])
             return x, 0, f, f
         _, y_best = effective_best(model)
-        per_level: list[tuple[np.ndarray, float, np.ndarray, np.ndarray]] = []
-        for lv in range(self.L):
-            def acq(x: np.ndarray, lv: int = lv) -> np.ndarray:
-                return mfei(model.precompute(x), y_best, costs, a2)[lv]
+        # one posterior evaluation of the screening set feeds MFEI at every level
+        screen = mfei(model.precompute(xs), y_best, costs, a2)          # (L, m)
+        screen = np.where(np.isfinite(screen), screen, -np.inf)
 
-            per_level.append(maximize(acq, self.d, self.rng, self.n_random, extra, self.n_polish))
+        def acq_all(x: np.ndarray) -> np.ndarray:
+            return mfei(model.precompute(x), y_best, costs, a2)
+
+        polished = polish_levels(acq_all, xs, screen, self.rng, self.n_polish)
+        per_level = [(x, f, xs, screen[lv]) for lv, (x, f) in enumerate(polished)]
+        self._remember(xs, screen, [p[0] for p in per_level])
         if self.method == "mfei":
             lv = int(np.argmax([p[1] for p in per_level]))
             x = per_level[lv][0]
@@ -382,7 +451,7 @@ class MFBO:
         # MFEI candidates of each level + polish.
         inner_parts = [self.rng.random((self.n_inner, self.d)), extra[:: max(1, len(extra) // 64)]]
         for p in per_level:
-            top_idx = np.argsort(-p[3])[:16]
+            top_idx = np.argsort(-p[3])[: self.n_inner_top]
             inner_parts += [p[0][None], p[2][top_idx]]
         inner = np.vstack(inner_parts)
         nodes, weights = gauss_hermite(self.n_nodes)
@@ -393,12 +462,12 @@ class MFBO:
         for lv in range(self.L):
             p = per_level[lv]
             cand_idx = np.argsort(-p[3])[: self.n_outer]
-            cands = np.vstack([p[0][None], p[2][cand_idx], self.rng.random((8, self.d))])
+            cands = np.vstack([p[0][None], p[2][cand_idx], self.rng.random((4, self.d))])
 
             def un(x: np.ndarray, lv: int = lv) -> np.ndarray:
                 return u_nm(x, lv)
 
-            x, f, _, _ = maximize(un, self.d, self.rng, 0, cands, n_polish=1, rounds=3, n_local=32)
+            x, f, _, _ = maximize(un, self.d, self.rng, 0, cands, n_polish=1, rounds=2, n_local=24)
             if f > best[0]:
                 best = (f, x, lv)
         f, x, lv = best
@@ -450,7 +519,7 @@ class MFBO:
                 u = latin_hypercube(n, self.d, self.seed * 1000 + 17 * lv + 1)
                 self._evaluate(lv, u, "init", 0, t_loop)
         iteration, stall, stop = 0, 0, None
-        overhead: list[dict[str, float]] = []
+        overhead: list[dict[str, Any]] = []
         while True:
             if len(self.y) == 0:
                 stop = "no_data"
@@ -461,7 +530,7 @@ class MFBO:
             iteration += 1
             t_loop = time.perf_counter()
             try:
-                model = self._fit(iteration)
+                model, model_step = self._model(iteration)
             except (np.linalg.LinAlgError, ValueError):
                 stop = "model_error"
                 break
@@ -469,7 +538,7 @@ class MFBO:
             picks = self._select_batch(model, iteration)
             t_acq = time.perf_counter()
             overhead.append({"n": float(len(self.y)), "fit_s": t_fit - t_loop,
-                             "acq_s": t_acq - t_fit})
+                             "acq_s": t_acq - t_fit, "model": model_step})
             y_top = self.y[self.lev == self.L - 1]
             scale = float(np.ptp(y_top)) if len(y_top) > 1 else float(np.ptp(self.y) or 1.0)
             if max(p[3] for p in picks) < self.acq_tol * max(scale, 1e-300):
@@ -489,7 +558,7 @@ class MFBO:
         result.elapsed_s = time.perf_counter() - self._t0
         return result
 
-    def _result(self, stop: str, iteration: int, overhead: list[dict[str, float]]
+    def _result(self, stop: str, iteration: int, overhead: list[dict[str, Any]]
                 ) -> OptimizationResult:
         best = self.best()
         n_all = len(self.all_objectives)

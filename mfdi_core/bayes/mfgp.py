@@ -32,15 +32,28 @@ not be nested, item 4) with multi-start L-BFGS-B and the analytic gradient
 where p_j(n) = P(j, l_n) if j <= l_n else 0. With L = 1 the model is exactly
 :class:`mfdi_core.bayes.gp.GaussianProcess` (tested).
 
+Incremental conditioning (issue 13) at fixed θ **and fixed output standardisation** (m_l, s of the
+last fit): appending B observations with cross-covariance k_new = K(X, X_new) (N × B) and
+K_nn = K(X_new, X_new) + Σ_ε,new + jitter·I extends the lower factor without refactorising
+(block Cholesky; Golub & Van Loan 2013, *Matrix Computations* §4.2; GPML §A.3)::
+
+    C = L⁻¹ k_new,   D = chol(K_nn − CᵀC),   L' = [[L, 0], [Cᵀ, D]],   α' = L'⁻ᵀ L'⁻¹ ỹ'
+
+O(N² B) instead of O(N³); ``update`` returns exactly the posterior a fresh Cholesky of the
+enlarged matrix gives (tested to 1e-8). θ is re-estimated only by ``fit`` (on a schedule chosen
+by the loop, :mod:`mfdi_core.bayes.loop`).
+
 Fantasy updates (NM-MFEI, seed eqs 19–20, spec §1.2) keep θ fixed and use the Cholesky factor:
 for a candidate v = (x1, l1), the posterior cross-covariance Σ((x,l), v) with any point follows in
 O(N) per point from the cached ``L⁻¹ k_*`` (see :meth:`AR1MFGP.fantasy_cov`).
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import LinAlgError, cholesky, lapack
 
 from mfdi_core.bayes.gp import (
     LOG_LENGTHSCALE_BOUNDS,
@@ -57,6 +70,9 @@ from mfdi_core.bayes.kernels import (
     sq_dists,
     tri_solve,
 )
+
+#: Process-wide factor versions: every factorisation/update gets a fresh one (cache keys).
+_VERSIONS = itertools.count(1)
 
 #: Bounds of the AR1 scale factors ρ [A].
 RHO_BOUNDS = (-5.0, 5.0)
@@ -164,33 +180,38 @@ class AR1MFGP:
         L = self.n_levels
         ell, var, rho, nv = self._unpack(theta)
         p = self._coef_matrix(rho, lev)
+        d2f = self._sqdist_flat()
         kjs = [se_ard(u, u, ell[j], var[j]) for j in range(L)]
-        k = sum(np.outer(p[j], p[j]) * kjs[j] for j in range(L))
-        noise_diag = nv[lev]
+        k = kjs[0] * np.outer(p[0], p[0])
+        for j in range(1, L):
+            k += kjs[j] * np.outer(p[j], p[j])
+        k[np.diag_indices(n)] += nv[lev]
         try:
-            low, _ = robust_cholesky(k + np.diag(noise_diag), self.base_jitter)
+            low, _ = robust_cholesky(k, self.base_jitter)
         except np.linalg.LinAlgError:
             return 1e25, np.zeros_like(theta)
         alpha = chol_solve(low, y)
         nll = 0.5 * y @ alpha + np.sum(np.log(np.diag(low))) + 0.5 * n * np.log(2 * np.pi)
-        w = chol_solve(low, np.eye(n)) - np.outer(alpha, alpha)
+        w = _inverse_from_factor(low) - np.outer(alpha, alpha)
         grad = np.zeros_like(theta)
+        wks = [w * kj for kj in kjs]          # W ∘ K_j (symmetric)
         for j in range(L):
-            m = w * np.outer(p[j], p[j]) * kjs[j]
+            m = wks[j] * np.outer(p[j], p[j])
             off = j * (d + 1)
-            grad[off: off + d] = 0.5 * (m.reshape(-1) @ self._d2f) / ell[j] ** 2
+            grad[off: off + d] = 0.5 * (m.reshape(-1) @ d2f) / ell[j] ** 2
             grad[off + d] = np.sum(m)
         base = L * (d + 1)
         for i in range(L - 1):
-            # dp_j(n)/dρ_i = Π_{k=j..l_n-1, k != i} ρ_k  when j <= i < l_n
+            # dp_j(n)/dρ_i = Π_{k=j..l_n-1, k != i} ρ_k  when j <= i < l_n;
+            # ½ Σ W ∘ (dp p_jᵀ + p_j dpᵀ) ∘ K_j = dpᵀ (W ∘ K_j) p_j  (W, K_j symmetric)
             r = rho.copy()
             r[i] = 1.0
             gi = 0.0
             for j in range(i + 1):
                 row = np.array([self._pcoef(r, j, lv) if lv > i else 0.0 for lv in range(L)])
                 dp = row[lev]
-                gi += np.sum(w * (np.outer(dp, p[j]) + np.outer(p[j], dp)) * kjs[j])
-            grad[base + i] = 0.5 * gi
+                gi += float(dp @ (wks[j] @ p[j]))
+            grad[base + i] = gi
         if self.fit_noise:
             wd = np.diag(w)
             for j in range(L):
@@ -227,8 +248,7 @@ class AR1MFGP:
         sd = float(np.std(resid)) if len(y) > 1 else 0.0
         self.y_scale = sd if sd > 1e-12 else 1.0
         self._ytil = resid / self.y_scale
-        self._d2 = sq_dists(self._u, self._u)
-        self._d2f = self._d2.reshape(-1, self._d)
+        self._d2f = None
         if theta is not None:
             self.theta = np.asarray(theta, float)
             if self.theta.shape != (self._n_theta(),):
@@ -249,6 +269,7 @@ class AR1MFGP:
         return self
 
     def _factorise(self) -> None:
+        self._version = next(_VERSIONS)
         ell, var, rho, nv = self._unpack(self.theta)
         self._ell, self._var, self._rho, self._nv = ell, var, rho, nv
         self._p = self._coef_matrix(rho, self._lev)
@@ -274,10 +295,74 @@ class AR1MFGP:
         new._y = np.concatenate([self._y, y_new])
         new._u = new.scaling.to_unit(new._x)
         new._ytil = (new._y - new.level_means[new._lev]) / new.y_scale
-        new._d2 = sq_dists(new._u, new._u)
-        new._d2f = new._d2.reshape(-1, new._d)
+        new._d2f = None
         new._factorise()
         return new
+
+    def refactorise(self) -> AR1MFGP:
+        """Fresh Cholesky factor of the current data at the current θ (reference for ``update``)."""
+        self._factorise()
+        return self
+
+    def update(self, x_new: np.ndarray, levels_new: np.ndarray, y_new: np.ndarray) -> AR1MFGP:
+        """Append observations in place with θ and the output standardisation held fixed.
+
+        Block Cholesky extension (module docstring): ``C = L⁻¹ k_new``, ``D = chol(K_nn − CᵀC)``,
+        ``L' = [[L, 0], [Cᵀ, D]]``; cost O(N² B). The new diagonal carries the same jitter as
+        the current factor. If ``K_nn − CᵀC`` is not numerically positive definite (e.g. an
+        exact duplicate of a noise-free point), the factor is recomputed from scratch with the
+        jitter escalation of :func:`~mfdi_core.bayes.kernels.robust_cholesky`.
+        """
+        x_new = np.atleast_2d(np.asarray(x_new, float))
+        lev_new = np.asarray(levels_new, int).ravel()
+        y_new = np.asarray(y_new, float).ravel()
+        if not (x_new.shape[0] == lev_new.shape[0] == y_new.shape[0]):
+            raise ValueError(f"x, levels, y must have the same length: {x_new.shape}, "
+                             f"{lev_new.shape}, {y_new.shape}")
+        if x_new.shape[0] == 0:
+            return self
+        if x_new.shape[1] != self._d:
+            raise ValueError(f"expected points of dimension {self._d}, got {x_new.shape}")
+        if np.any(lev_new < 0) or np.any(lev_new >= self.n_levels):
+            raise ValueError(f"levels must be in 0..{self.n_levels - 1}")
+        if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(y_new))):
+            raise ValueError("AR1MFGP.update: non-finite data")
+        u_new = self.scaling.to_unit(x_new)
+        ytil_new = (y_new - self.level_means[lev_new]) / self.y_scale
+        n, b = self._u.shape[0], u_new.shape[0]
+        k_new = self._joint_k(self._ell, self._var, self._rho, self._lev, self._u, lev_new, u_new)
+        k_nn = self._joint_k(self._ell, self._var, self._rho, lev_new, u_new, lev_new, u_new)
+        k_nn[np.diag_indices(b)] += self._nv[lev_new] + self.jitter
+        c = tri_solve(self._chol, k_new)                                   # (N, B)
+        self._x = np.vstack([self._x, x_new])
+        self._lev = np.concatenate([self._lev, lev_new])
+        self._y = np.concatenate([self._y, y_new])
+        self._u = np.vstack([self._u, u_new])
+        self._ytil = np.concatenate([self._ytil, ytil_new])
+        self._p = self._ptable[:, self._lev]
+        self._d2f = None
+        try:
+            dfac = cholesky(k_nn - c.T @ c, lower=True, check_finite=True)
+            ok = bool(np.all(np.diag(dfac) > 1e-12 * np.sqrt(np.max(np.diag(k_nn)))))
+        except (LinAlgError, ValueError):
+            ok = False
+        if not ok:
+            self._factorise()
+            return self
+        low = np.zeros((n + b, n + b))
+        low[:n, :n] = self._chol
+        low[n:, :n] = c.T
+        low[n:, n:] = dfac
+        self._chol = low
+        self._alpha = chol_solve(low, self._ytil)
+        self._version = next(_VERSIONS)
+        return self
+
+    def _sqdist_flat(self) -> np.ndarray:
+        """Per-dimension squared distances of the training inputs, (N², d) (computed lazily)."""
+        if self._d2f is None or self._d2f.shape[0] != self._u.shape[0] ** 2:
+            self._d2f = sq_dists(self._u, self._u).reshape(-1, self._d)
+        return self._d2f
 
     # ------------------------------------------------------------------ properties
     @property
@@ -289,6 +374,11 @@ class AR1MFGP:
     def noise_variances(self) -> np.ndarray:
         """σ²_{ε,l} per level in output units (never includes the jitter)."""
         return self._nv * self.y_scale**2
+
+    @property
+    def version(self) -> int:
+        """Unique id of the current factor (new on every fit/update; cache key)."""
+        return int(self._version)
 
     @property
     def n_train(self) -> int:
@@ -309,11 +399,20 @@ class AR1MFGP:
     # ------------------------------------------------------------------ prediction
     def _kstar(self, u: np.ndarray, level: int) -> np.ndarray:
         """Standardised cross-covariance k((u, level), training), shape (m, N)."""
-        k = np.zeros((u.shape[0], self._u.shape[0]))
-        for j in range(level + 1):
-            kj = se_ard(u, self._u, self._ell[j], self._var[j])
-            k += self._ptable[j, level] * kj * self._p[j]
-        return k
+        return self._kstar_all(u, level)[level]
+
+    def _kstar_all(self, u: np.ndarray, top: int | None = None) -> list[np.ndarray]:
+        """k((u, l), training) for l = 0..top, each SE kernel k_j evaluated once."""
+        top = self.n_levels - 1 if top is None else top
+        kjp = [se_ard(u, self._u, self._ell[j], self._var[j]) * self._p[j]
+               for j in range(top + 1)]
+        out = []
+        for lv in range(top + 1):
+            k = self._ptable[0, lv] * kjp[0]
+            for j in range(1, lv + 1):
+                k = k + self._ptable[j, lv] * kjp[j]
+            out.append(k)
+        return out
 
     def _prior_cross(self, la: int, lb: int) -> float:
         """Standardised prior cov[f_la(x), f_lb(x)] at the same x."""
@@ -328,8 +427,9 @@ class AR1MFGP:
         v = np.empty((L, self._u.shape[0], u.shape[0]))
         mean = np.empty((L, u.shape[0]))
         var = np.empty((L, u.shape[0]))
+        kall = self._kstar_all(u)
         for lv in range(L):
-            ks = self._kstar(u, lv)
+            ks = kall[lv]
             mean[lv] = self.level_means[lv] + s * (ks @ self._alpha)
             v[lv] = tri_solve(self._chol, ks.T)
             var[lv] = np.maximum(self._prior_cross(lv, lv) - np.sum(v[lv] ** 2, axis=0), 0.0)
@@ -357,8 +457,8 @@ class AR1MFGP:
         vb = tri_solve(self._chol, self._kstar(ub, lb).T)
         return (prior - va.T @ vb) * self.y_scale**2
 
-    def fantasy_cov(self, cache: PosteriorCache, x1: np.ndarray, level1: int
-                    ) -> tuple[np.ndarray, np.ndarray]:
+    def fantasy_cov(self, cache: PosteriorCache, x1: np.ndarray, level1: int,
+                    x1_cache: PosteriorCache | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Posterior cross-covariances with candidate observations v_b = (x1_b, level1).
 
         Returns ``sigma`` of shape ``(L, m, B)`` with ``sigma[l, i, b] = Σ_z((E_i, l), v_b)`` and
@@ -366,12 +466,17 @@ class AR1MFGP:
 
             c = L_K⁻¹ k_v,    Σ_z((x,l), v) = k((x,l), v) − (L_K⁻¹ k_{(x,l)})ᵀ c
 
-        Cost O(N (m + N) B): no refactorisation (spec mfbo.md §1.2).
+        Cost O(N (m + N) B): no refactorisation (spec mfbo.md §1.2). ``x1_cache`` (the
+        :meth:`precompute` of ``x1``) supplies ``c`` and s²_z(v) when the caller has it already.
         """
         u1 = self.scaling.to_unit(np.atleast_2d(x1))
-        kv = self._kstar(u1, level1)                       # (B, N)
-        c = tri_solve(self._chol, kv.T)                    # (N, B)
-        var_v = np.maximum(self._prior_cross(level1, level1) - np.sum(c**2, axis=0), 0.0)
+        if x1_cache is not None:
+            c = x1_cache.v[level1]                         # (N, B) = L_K⁻¹ k_v
+            var_v = x1_cache.var[level1] / self.y_scale**2
+        else:
+            kv = self._kstar(u1, level1)                   # (B, N)
+            c = tri_solve(self._chol, kv.T)                # (N, B)
+            var_v = np.maximum(self._prior_cross(level1, level1) - np.sum(c**2, axis=0), 0.0)
         L = self.n_levels
         kj_e = [se_ard(cache.u, u1, self._ell[j], self._var[j]) for j in range(L)]
         sigma = np.empty((L, cache.u.shape[0], u1.shape[0]))
@@ -382,3 +487,13 @@ class AR1MFGP:
             sigma[lv] = prior - cache.v[lv].T @ c
         s2 = self.y_scale**2
         return sigma * s2, var_v * s2
+
+
+def _inverse_from_factor(low: np.ndarray) -> np.ndarray:
+    """(L Lᵀ)⁻¹ from the lower Cholesky factor (LAPACK ``dpotri``; ~3× cheaper than two
+    triangular solves against the identity)."""
+    inv, info = lapack.dpotri(low, lower=1)
+    if info != 0:
+        return chol_solve(low, np.eye(low.shape[0]))
+    inv = np.tril(inv)
+    return inv + np.tril(inv, -1).T
