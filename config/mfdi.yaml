@@ -59,6 +59,10 @@ mfdi_diagnosis:
     local_budget: 300                     # HF runs of the local stage
     sensor_noise: 0.02                    # A, current-sensor noise of the actuator
     fuse_manoeuvres: 1                    # diagnose the latest M manoeuvres together (1 = alone)
+    queue_depth: 1                        # complete manoeuvres waiting for the diagnosis; a full
+                                          # queue skips its oldest waiting one (counted in
+                                          # "mfdi_diagnosis: queue", docs/load.md)
+    skip_log_period_s: 10.0               # WARN line about skips at most this often
     timeouts.base_s: 2.0                  # model call timeout = base + n_vectors * per_vector
     timeouts.lf_per_vector_s: 5.0
     timeouts.hf_per_vector_s: 30.0
