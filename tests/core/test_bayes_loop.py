@@ -152,3 +152,32 @@ def test_noisy_objective_reports_the_posterior_mean_minimiser():
         d_post.append(abs(r.posterior_x[0] - 0.3))
         d_best.append(abs(r.x[0] - 0.3))
     assert np.median(d_post) <= np.median(d_best)
+
+
+def test_benchmark_ranges_and_variants_for_the_range_target():
+    """f_max (recomputed) bounds a dense random sample; target = f* + 1 % of the range."""
+    rng = np.random.default_rng(0)
+    for b in BENCHMARKS.values():
+        u = rng.random((20000, b.dim))
+        y = b.levels[-1](b.bounds[:, 0] + u * (b.bounds[:, 1] - b.bounds[:, 0]))
+        assert np.max(y) <= b.f_max + 1e-5 and np.min(y) >= b.f_opt - 1e-5, b.name
+        from scipy.optimize import minimize
+
+        lo, hi = b.bounds[:, 0], b.bounds[:, 1]
+        def neg(v, b=b, lo=lo, hi=hi):
+            return -b.levels[-1]((lo + v * (hi - lo))[None])[0]
+
+        res = minimize(neg, u[np.argmax(y)], method="L-BFGS-B", bounds=[(0.0, 1.0)] * b.dim)
+        assert -res.fun == pytest.approx(b.f_max, abs=1e-4 * (b.f_max - b.f_opt)), b.name
+        assert b.target() == pytest.approx(b.f_opt + 0.01 * (b.f_max - b.f_opt))
+    x = np.array([[0.3]])
+    f = BENCHMARKS["forrester_m5"]
+    assert f.levels[0](x)[0] == pytest.approx(0.5 * f.levels[1](x)[0] + 10 * (0.3 - 0.5) - 5)
+    assert BENCHMARKS["forrester"].levels[0](x)[0] == pytest.approx(f.levels[0](x)[0] + 10)
+    p = BENCHMARKS["park91a"]
+    xp = np.array([[0.4, 0.3, 0.2, 0.6]])
+    hf = p.levels[1](xp)[0]
+    assert hf == pytest.approx(0.2 * (np.sqrt(1 + (0.3 + 0.04) * 0.6 / 0.16) - 1)
+                               + (0.4 + 1.8) * np.exp(1 + np.sin(0.2)))
+    assert p.levels[0](xp)[0] == pytest.approx((1 + np.sin(0.4) / 10) * hf - 0.8 + 0.09 + 0.04
+                                               + 0.5)
