@@ -61,6 +61,12 @@ class EmaSimulatorNode(Node):
         p.declare("manoeuvre", "default", "diagnostic manoeuvre name or key (e.g. default@1)",
                   validate=_check_manoeuvre)
         p.declare("fidelity", "hf", "model that plays the real actuator", choices=FIDELITIES)
+        p.declare("params_path", "", "EMA parameter YAML of the simulated unit ('' = the "
+                  "nominal set)", read_only=True)
+        from mfdi_core.ema.params import EMAParameters
+
+        path = str(p.value("params_path"))
+        self.unit_params = EMAParameters.from_yaml(path) if path else None
         p.declare("period_s", 0.0, "start a manoeuvre every period_s seconds; 0 = only on "
                   "~/run_manoeuvre", float_range=(0.0, 86400.0), on_change=self._reset_timer)
         p.declare("start_delay_s", 1.0, "delay before the first timed manoeuvre",
@@ -86,7 +92,8 @@ class EmaSimulatorNode(Node):
                      "offering ~/run_manoeuvre", read_only=True):
             from mfdi_core.ema import simulate
 
-            simulate(np.zeros(7), fidelity=p.value("fidelity"), manoeuvre=p.value("manoeuvre"))
+            simulate(np.zeros(7), fidelity=p.value("fidelity"), manoeuvre=p.value("manoeuvre"),
+                     params=self.unit_params)
         self._pub = self.create_publisher(StatorCurrents, STATOR_CURRENTS, STATOR_CURRENTS_QOS)
         self._group = MutuallyExclusiveCallbackGroup()
         self.create_service(Trigger, "~/run_manoeuvre", self._on_trigger,
@@ -170,7 +177,7 @@ class EmaSimulatorNode(Node):
         try:
             t0 = time.monotonic()
             sim = simulate(k, fidelity=p.value("fidelity"), manoeuvre=p.value("manoeuvre"),
-                           noise_std=float(p.value("noise_std")),
+                           params=self.unit_params, noise_std=float(p.value("noise_std")),
                            seed=None if seed < 0 else seed + self.count, realisation=real)
             sim_s = time.monotonic() - t0
             chunks = chunk_signal(sim, int(p.value("chunk_size")), manoeuvre_id=mid,

@@ -42,11 +42,11 @@ class RealisationModel:
 
     accepts_realisations = True
 
-    def __init__(self, encoding_map: Any, fidelity: str) -> None:
+    def __init__(self, encoding_map: Any, fidelity: str, params: Any = None) -> None:
         from mfdi_core.fdi.identifiability import ObservedModel
 
         self.fidelity = fidelity
-        self.inner = ObservedModel(encoding_map, fidelity, workers=1)
+        self.inner = ObservedModel(encoding_map, fidelity, params=params, workers=1)
 
     def __call__(self, K: Any, realisations: Any = None) -> np.ndarray:
         K = np.atleast_2d(np.asarray(K, dtype=np.float64))
@@ -55,11 +55,12 @@ class RealisationModel:
         return self.inner(K, r)
 
 
-def make_model(encoding_map: Any, fidelity: str) -> RealisationModel:
-    """The in-process model of one fidelity, ``K (n, 7) [, realisations (n,)] -> (n, len(x̂))``."""
+def make_model(encoding_map: Any, fidelity: str, params: Any = None) -> RealisationModel:
+    """The in-process model of one fidelity, ``K (n, 7) [, realisations (n,)] -> (n, len(x̂))``,
+    with the unit's ``params`` (``EMAParameters``; None = nominal)."""
     if fidelity not in FIDELITIES:
         raise ValueError(f"fidelity must be one of {', '.join(FIDELITIES)}, got {fidelity!r}")
-    return RealisationModel(encoding_map, fidelity)
+    return RealisationModel(encoding_map, fidelity, params)
 
 
 def check_realisations(realisations: Any, n: int) -> tuple[np.ndarray | None, str]:
@@ -129,13 +130,24 @@ class ModelServerNode(Node):
                   read_only=True)
         p.declare("map_path", "", "encoding map file ('' = the packaged default map)",
                   read_only=True)
+        p.declare("params_path", "", "EMA parameter YAML of the unit (mfdi calibrate; '' = "
+                  "the nominal set); the map must have been built with the same parameters",
+                  read_only=True)
         p.declare("max_batch", 512, "most fault vectors in one request",
                   int_range=(1, 100_000))
         p.declare("emulated_cost_s", 0.0, "benchmarks only: each request takes at least this "
                   "long per fault vector (emulates a costlier model; 0 = off)",
                   float_range=(0.0, 3600.0))
         self.map = encoding_map if encoding_map is not None else load_map(p.value("map_path"))
-        self.model = model if model is not None else make_model(self.map, self.fidelity)
+        from mfdi_core.ema.params import EMAParameters
+        from mfdi_core.fdi.calibration import check_map_parameters
+
+        path = str(p.value("params_path"))
+        self.unit_params = EMAParameters.from_yaml(path) if path else None
+        check_map_parameters(self.map, self.unit_params, f"map {self.map.map_id}",
+                             f"parameters {path}" if path else "the nominal parameters")
+        self.model = model if model is not None else make_model(self.map, self.fidelity,
+                                                                self.unit_params)
         self.service_name = p.value("service_name") or MODEL_SERVICE[self.fidelity]
         if p.declare("warm_up", True, "evaluate once at start-up (JIT compilation) before "
                      "offering the service, so the first request is not slow", read_only=True):

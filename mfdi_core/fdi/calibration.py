@@ -80,6 +80,10 @@ MAX_DEVIATION = 0.5
 #: correlation above which a parameter is not told apart from the others.
 MAX_REL_SD = 0.02
 MAX_CORR = 0.95
+#: The fit's central-difference step per parameter, in its Cramér–Rao sd, within
+#: [MIN_STEP, STEP] (relative).
+STEP_PER_SD = 25.0
+MIN_STEP = 0.002
 
 
 def deviation_bounds(base: EMAParameters, names: Sequence[str],
@@ -401,41 +405,66 @@ def calibrate(Y: np.ndarray, observation: Any, *, base: EMAParameters | None = N
     idx = [cands.index(nm_) for nm_ in names]
     model = ParameterModel(observation, names, base, workers=workers)
     lo, hi = lo_c[idx], hi_c[idx]
+    # the fit's J: a step per parameter of STEP_PER_SD Cramér–Rao sd (a 5 % secant of a
+    # parameter known to 0.01 % spans a curved, commutation-changing stretch of μ)
+    h = np.clip(STEP_PER_SD * np.array([sel.rel_sd_kept[nm_] for nm_ in names]), MIN_STEP,
+                step)
     # 2. bounded Gauss–Newton from θ = 0 (the selection's J, restricted, is the first J)
     c = np.zeros(len(names))
     mu = expected(model, c[None], model_runs, reals)[0]
     chi2 = float(np.sum(((y - mu) / sd_fit) ** 2))
     chi2_start = chi2
     path = [chi2]
-    J = Jc[:, idx]
-    stop, it = "max_iter", 0
+    J = central_jacobian(model, c, h, jacobian_runs, reals, bounds=(lo, hi))
+    stop, it, runs_j = "max_iter", 0, jacobian_runs
+
+    def damped_step(J: np.ndarray, lam: float) -> np.ndarray:
+        W = J / sd_fit[:, None]
+        r = (y - mu) / sd_fit
+        if lam > 0:  # Levenberg–Marquardt: rows sqrt(λ diag(WᵀW)) below W
+            D = np.sqrt(lam * np.maximum(np.sum(W ** 2, axis=0), 1e-300))
+            W, r = np.vstack([W, np.diag(D)]), np.concatenate([r, np.zeros(len(D))])
+        sol = optimize.lsq_linear(W, r, bounds=(lo - c, hi - c + 1e-15), method="bvls")
+        return np.asarray(sol.x, float)
+
     while it < max_iter:
         it += 1
-        W = J / sd_fit[:, None]
-        F = fisher_information(J, sd_fit)
-        s_theta, _ = _crlb(F)
-        sol = optimize.lsq_linear(W, (y - mu) / sd_fit, bounds=(lo - c, hi - c + 1e-15),
-                                  method="bvls")
-        delta = np.asarray(sol.x, float)
+        s_theta, _ = _crlb(fisher_information(J, sd_fit))
+        delta = damped_step(J, 0.0)
         if np.all(np.abs(delta) <= s_theta):
             stop = "converged"
             break
-        for frac in (1.0, 0.5):
-            trial = np.clip(c + frac * delta, lo, hi)
+        accepted = False
+        for lam in (0.0, 0.1, 1.0, 10.0):
+            trial = np.clip(c + (delta if lam == 0.0 else damped_step(J, lam)), lo, hi)
             mu_t = expected(model, trial[None], model_runs, reals)[0]
             chi2_t = float(np.sum(((y - mu_t) / sd_fit) ** 2))
             if chi2_t < chi2:
                 c, mu, chi2 = trial, mu_t, chi2_t
                 path.append(chi2)
+                accepted = True
                 break
-        else:
+        if not accepted and runs_j >= final_jacobian_runs:
             stop = "stalled"
             break
+        if not accepted:  # J noise may be what stalls: measure it again with more runs
+            runs_j = final_jacobian_runs
         if it < max_iter:
-            J = central_jacobian(model, c, step, jacobian_runs, reals, bounds=(lo, hi))
-    # 3.–4. adequacy against the noise measured at θ̂, sensor noise, covariance
+            J = central_jacobian(model, c, h, runs_j, reals, bounds=(lo, hi))
+    # the linearised estimate from the last centre with a well-measured J, kept if a fresh
+    # χ² (``adequacy_runs`` runs, both points) confirms it; then 3.–4.: adequacy against the
+    # noise measured at θ̂, sensor noise, covariance
+    Jf = central_jacobian(model, c, h, final_jacobian_runs, reals, bounds=(lo, hi))
     S = np.asarray(model(np.repeat(c[None], adequacy_runs, axis=0),
                          reals.take(adequacy_runs)), float)
+    last = np.clip(c + damped_step(Jf, 0.0), lo, hi)
+    if np.any(last != c):
+        S_l = np.asarray(model(np.repeat(last[None], adequacy_runs, axis=0),
+                               reals.take(adequacy_runs)), float)
+        sd_l = noise_sd(adequacy_runs, sw_model)
+        if np.sum(((y - S_l.mean(0)) / sd_l) ** 2) < np.sum(((y - S.mean(0)) / sd_l) ** 2):
+            c, S = last, S_l
+            Jf = central_jacobian(model, c, h, final_jacobian_runs, reals, bounds=(lo, hi))
     var = S.var(axis=0, ddof=1)
     ch = np.asarray(chans)
     sw_hat = {cl: float(np.sqrt(var[ch == cl].mean())) for cl in np.unique(ch)}
@@ -444,8 +473,7 @@ def calibrate(Y: np.ndarray, observation: Any, *, base: EMAParameters | None = N
     dof = n - len(names)
     sensor = {cl: float(np.sqrt(max(0.0, ref_sd[cl] ** 2 - sw_hat[cl] ** 2)))
               for cl in ref_sd} if M >= 2 else {cl: float(sensor_sd) for cl in ref_sd}
-    Jf = central_jacobian(model, c, step, final_jacobian_runs, reals, bounds=(lo, hi))
-    span = np.clip(c + step, lo, hi) - np.clip(c - step, lo, hi)
+    span = np.clip(c + h, lo, hi) - np.clip(c - h, lo, hi)
     nm_hat = replace(nm, switching_sd=sw_hat.get("current", nm.switching_sd),
                      phase_switching_sd=sw_hat.get("phase", nm.phase_switching_sd))
     jv = jacobian_noise_var(chans, final_jacobian_runs, span, nm_hat)

@@ -1,0 +1,101 @@
+"""``params_path`` on the simulator and model-server nodes (issue 14 item 2): real nodes, real
+messages; the unit's parameters reach the simulation, a map of other parameters is refused."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from mfdi_msgs.msg import StatorCurrents
+from mfdi_msgs.srv import EvaluateModel
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from std_srvs.srv import Trigger
+
+from mfdi_core.ema import default_parameters, parameter_hash, simulate
+from mfdi_ros.testing import Collector, StandInMap, spin_until
+from mfdi_ros.topics import MODEL_SERVICE, STATOR_CURRENTS, STATOR_CURRENTS_QOS
+
+NOM = default_parameters()
+#: A unit 4 % stronger in back-EMF and 8 % higher in Coulomb friction than nominal.
+UNIT = dataclasses.replace(NOM, ke0=NOM.ke0 * 1.04, fd0=NOM.fd0 * 1.08)
+
+
+@pytest.fixture
+def unit_yaml(tmp_path):
+    p = tmp_path / "unit.yaml"
+    UNIT.to_yaml(p)
+    return p
+
+
+@pytest.fixture
+def probe(ros_context):
+    node = __import__("rclpy").create_node("probe_unit", context=ros_context)
+    yield node
+    node.destroy_node()
+
+
+def test_ema_simulator_plays_the_unit_of_params_path(ros_context, probe, unit_yaml):
+    from mfdi_ros.ema_simulator import EmaSimulatorNode
+
+    node = EmaSimulatorNode(context=ros_context, parameter_overrides=[
+        Parameter("fidelity", value="lf"), Parameter("rate_factor", value=0.0),
+        Parameter("chunk_size", value=100), Parameter("params_path", value=str(unit_yaml)),
+        Parameter("realisation", value=3)])
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(probe)
+    got = Collector()
+    probe.create_subscription(StatorCurrents, STATOR_CURRENTS, got, STATOR_CURRENTS_QOS)
+    cli = probe.create_client(Trigger, "/mfdi_ema_simulator/run_manoeuvre")
+    try:
+        assert spin_until(ex, cli.service_is_ready, 5)
+        assert not node.set_parameters([Parameter("params_path", value="")])[0].successful
+        fut = cli.call_async(Trigger.Request())
+        assert spin_until(ex, fut.done, 5) and fut.result().success
+        assert spin_until(ex, lambda: len(got.msgs) >= 12, 30)
+        i_pub = np.concatenate([np.asarray(m.equivalent_current) for m in got.msgs[:12]])
+        unit = simulate(np.zeros(7), "lf", params=UNIT, realisation=3).current
+        nominal = simulate(np.zeros(7), "lf", realisation=3).current
+        assert np.max(np.abs(i_pub - unit)) < 1e-3          # float32 on the wire
+        assert np.sqrt(np.mean((i_pub - nominal) ** 2)) > 0.05
+    finally:
+        node.close()
+        ex.shutdown()
+        node.destroy_node()
+
+
+def test_model_server_serves_the_unit_and_refuses_a_map_of_other_parameters(
+        ros_context, probe, unit_yaml):
+    from mfdi_core.compression import load_default_map
+    from mfdi_core.fdi.identifiability import ObservedModel
+    from mfdi_ros.model_server import ModelServerNode
+
+    overrides = [Parameter("fidelity", value="lf"), Parameter("warm_up", value=False),
+                 Parameter("params_path", value=str(unit_yaml))]
+    # the packaged map is built with the nominal set: refused at start-up, one clear line
+    with pytest.raises(ValueError, match="parameter mismatch"):
+        ModelServerNode(encoding_map=load_default_map(), context=ros_context,
+                        parameter_overrides=overrides)
+    m = StandInMap()
+    m.params_hash = parameter_hash(UNIT)  # a map built with the unit's parameters
+    node = ModelServerNode(encoding_map=m, context=ros_context, parameter_overrides=overrides)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(probe)
+    cli = probe.create_client(EvaluateModel, MODEL_SERVICE["lf"])
+    try:
+        assert spin_until(ex, cli.service_is_ready, 5)
+        K = np.zeros((1, 7))
+        K[0, 0] = 0.2
+        fut = cli.call_async(EvaluateModel.Request(k=list(K.ravel()), map_id=m.map_id,
+                                                   realisations=[]))
+        assert spin_until(ex, fut.done, 30) and fut.result().success
+        served = np.asarray(fut.result().values)
+        unit = ObservedModel(m, "lf", params=UNIT, workers=1)(K, [0])[0]
+        nominal = ObservedModel(m, "lf", workers=1)(K, [0])[0]
+        np.testing.assert_allclose(served, unit, atol=1e-9)
+        assert np.max(np.abs(served - nominal)) > 0.05
+    finally:
+        ex.shutdown()
+        node.destroy_node()
