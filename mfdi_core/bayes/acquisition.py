@@ -48,7 +48,7 @@ import numpy as np
 from numpy.polynomial.hermite_e import hermegauss
 from scipy.special import ndtr
 
-from mfdi_core.bayes.mfgp import AR1MFGP, PosteriorCache
+from mfdi_core.bayes.mfgp import AR1MFGP, PosteriorCache, _concat
 
 #: Risk-aversion constant c of the effective best solution (Huang 2006; mfpml, mlr3mbo) [C].
 RISK_AVERSION = 1.0
@@ -71,23 +71,27 @@ def expected_improvement(mean: np.ndarray, var: np.ndarray, best: float | np.nda
     return np.maximum(ei, 0.0)
 
 
+def sampled_posterior(model: AR1MFGP) -> tuple[np.ndarray, PosteriorCache]:
+    """The distinct sampled points (any level) and their posterior (kept by the model)."""
+    return model.sampled_posterior()
+
+
 def effective_best(model: AR1MFGP, c: float = RISK_AVERSION) -> tuple[np.ndarray, float]:
     """Huang's effective best: x** = argmin over sampled x of μ_L + c s_L, y** = μ_L(x**).
 
-    Cached on the model for its current data (the loop asks for it several times per
-    iteration); the cache key is the model's factor version (bumped by every fit/update) and c.
+    The posterior of the sampled set is kept by the model for its current factor (updated, not
+    recomputed, by :meth:`AR1MFGP.update`; :func:`sampled_posterior`).
     """
-    key = (model.n_train, model.version, float(c))
-    hit = getattr(model, "_effective_best_cache", None)
-    if hit is not None and hit[0] == key:
-        return hit[1].copy(), hit[2]
-    xs = np.unique(model.train_x, axis=0)
-    cache = model.precompute(xs)
+    xs, cache = sampled_posterior(model)
     top = model.n_levels - 1
     q = cache.mean[top] + c * np.sqrt(cache.var[top])
     i = int(np.argmin(q))
-    model._effective_best_cache = (key, xs[i].copy(), float(cache.mean[top, i]))
-    return xs[i], float(cache.mean[top, i])
+    return xs[i].copy(), float(cache.mean[top, i])
+
+
+def _subset_cache(a: PosteriorCache, keep: np.ndarray) -> PosteriorCache:
+    return PosteriorCache(u=a.u[keep], mean=a.mean[:, keep], var=a.var[:, keep],
+                          cov_top=a.cov_top[:, keep], v=a.v[:, :, keep])
 
 
 def alpha1(cache: PosteriorCache, level: int) -> np.ndarray:
@@ -153,6 +157,9 @@ class NonMyopicMFEI:
         λ_l and σ_{ε,l} per level (σ_ε sets the fantasy spread S_v).
     alpha2_std:
         σ used by α2 (default: ``noise_std``).
+    prune:
+        Drop sampled points that cannot be the incumbent x** in any fantasy (exact; see
+        ``__init__``). ``False`` keeps all of them (reference for the tests).
     min_first:
         Actions whose one-step MFEI is <= ``min_first`` score only that one-step value (guard
         against "useless first step, best second step" picks; None: the pure formula).
@@ -164,7 +171,8 @@ class NonMyopicMFEI:
     def __init__(self, model: AR1MFGP, inner: np.ndarray, costs: np.ndarray,
                  noise_std: np.ndarray, nodes: np.ndarray | None = None,
                  weights: np.ndarray | None = None, c: float = RISK_AVERSION,
-                 alpha2_std: np.ndarray | None = None, min_first: float | None = None) -> None:
+                 alpha2_std: np.ndarray | None = None, min_first: float | None = None,
+                 prune: bool = True) -> None:
         self.model = model
         self.min_first = min_first
         self.costs = np.asarray(costs, float)
@@ -177,10 +185,21 @@ class NonMyopicMFEI:
         self.weights = (np.full(len(self.nodes), 1.0 / len(self.nodes)) if weights is None
                         else np.asarray(weights, float))
         self.inner = np.atleast_2d(np.asarray(inner, float))
-        self.sampled = np.unique(model.train_x, axis=0)
-        self._m_inner = self.inner.shape[0]
-        self.cache = model.precompute(np.vstack([self.inner, self.sampled]))
         self.top = model.n_levels - 1
+        xs_all, c_all = sampled_posterior(model)
+        # Exact pruning of the per-fantasy incumbent set [A] (issue 13): in a fantasy
+        # |Δμ_L(x)| = |Σ((x,L),v)| |ω| / S_v <= s_L(x) |ω| (Cauchy–Schwarz, S_v >= s(v)) and
+        # 0 <= s_{z+1} <= s_z, so q_{z+1}(x) = μ + c s lies in [μ − ω̄ s, μ + (ω̄ + c) s] with
+        # ω̄ = max |ω_i|. A sampled x whose lower bound exceeds the smallest upper bound can
+        # never be x** in any fantasy and is dropped; the result is unchanged.
+        wmax = float(np.max(np.abs(self.nodes))) if len(self.nodes) else 0.0
+        mu_s, sd_s = c_all.mean[self.top], np.sqrt(c_all.var[self.top])
+        keep = mu_s - wmax * sd_s <= np.min(mu_s + (wmax + self.c) * sd_s)
+        if not prune:
+            keep = np.ones_like(keep)
+        self.sampled = xs_all[keep]
+        self._m_inner = self.inner.shape[0]
+        self.cache = _concat(model.precompute(self.inner), _subset_cache(c_all, keep))
         xs, self.y_best = effective_best(model, self.c)
 
     def one_step(self, x1: np.ndarray, level1: int) -> np.ndarray:

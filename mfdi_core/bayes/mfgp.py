@@ -53,7 +53,7 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import LinAlgError, cholesky, lapack
+from scipy.linalg import LinAlgError, cholesky, lapack, solve_triangular
 
 from mfdi_core.bayes.gp import (
     LOG_LENGTHSCALE_BOUNDS,
@@ -276,6 +276,7 @@ class AR1MFGP:
         k = self._joint_k(ell, var, rho, self._lev, self._u, self._lev, self._u)
         self._chol, self.jitter = robust_cholesky(k + np.diag(nv[self._lev]), self.base_jitter)
         self._alpha = chol_solve(self._chol, self._ytil)
+        self._beta = tri_solve(self._chol, self._ytil)
         L = self.n_levels
         self._ptable = np.array([[self._pcoef(rho, j, lv) for lv in range(L)] for j in range(L)])
 
@@ -349,14 +350,70 @@ class AR1MFGP:
         if not ok:
             self._factorise()
             return self
+        beta_new = solve_triangular(dfac, ytil_new - c.T @ self._beta, lower=True,
+                                    check_finite=False)
+        sampled = getattr(self, "_sampled", None)
+        if sampled is not None and sampled[0] == self._version:
+            sampled = self._update_cache(sampled[1], sampled[2], lev_new, u_new, c, dfac,
+                                         beta_new)
         low = np.zeros((n + b, n + b))
         low[:n, :n] = self._chol
         low[n:, :n] = c.T
         low[n:, n:] = dfac
         self._chol = low
+        self._beta = np.concatenate([self._beta, beta_new])
         self._alpha = chol_solve(low, self._ytil)
         self._version = next(_VERSIONS)
+        if sampled is not None:
+            xs, cache = sampled
+            fresh = ~np.any(np.all(x_new[:, None, :] == xs[None, :, :], axis=2), axis=1)
+            x_add = np.unique(x_new[fresh], axis=0)
+            if len(x_add):
+                xs = np.vstack([xs, x_add])
+                cache = _concat(cache, self.precompute(x_add))
+            self._sampled = (self._version, xs, cache)
         return self
+
+    def _update_cache(self, xs: np.ndarray, cache: PosteriorCache, lev_new: np.ndarray,
+                      u_new: np.ndarray, c: np.ndarray, dfac: np.ndarray, beta_new: np.ndarray
+                      ) -> tuple[np.ndarray, PosteriorCache]:
+        """Rank-B update of a point set's posterior for the block extension of the factor.
+
+        With v' = L'⁻¹ k' = [v; w], w_l = D⁻¹ (k((E,l), new)ᵀ − Cᵀ v_l) and β' = L'⁻¹ ỹ'
+        = [β; β_n], β_n = D⁻¹ (ỹ_n − Cᵀ β) (standardised units)::
+
+            μ_l' = μ_l + s w_lᵀ β_n,   s_l'² = s_l² − s² Σ w_l²,   cov_lL' = cov_lL − s² Σ w_l w_L
+
+        — O(N m B) instead of the O(N² m) of a fresh :meth:`precompute`.
+        """
+        s = self.y_scale
+        m = cache.u.shape[0]
+        w = np.empty((self.n_levels, u_new.shape[0], m))
+        for lv in range(self.n_levels):
+            kn = self._joint_k(self._ell, self._var, self._rho, lev_new, u_new,
+                               np.full(m, lv), cache.u)                      # (B, m)
+            w[lv] = solve_triangular(dfac, kn - c.T @ cache.v[lv], lower=True,
+                                     check_finite=False)
+        top = self.n_levels - 1
+        mean = cache.mean + s * np.einsum("lbm,b->lm", w, beta_new)
+        var = np.maximum(cache.var - s**2 * np.sum(w**2, axis=1), 0.0)
+        cov_top = cache.cov_top - s**2 * np.sum(w * w[top][None], axis=1)
+        return xs, PosteriorCache(u=cache.u, mean=mean, var=var, cov_top=cov_top,
+                                  v=np.concatenate([cache.v, w], axis=1))
+
+    def sampled_posterior(self) -> tuple[np.ndarray, PosteriorCache]:
+        """The distinct training inputs (any level) and their posterior cache.
+
+        Kept current by :meth:`update` (rank-B update plus the new points), recomputed after
+        a fit; used for Huang's effective best and the NM-MFEI incumbent.
+        """
+        hit = getattr(self, "_sampled", None)
+        if hit is not None and hit[0] == self._version:
+            return hit[1], hit[2]
+        xs = np.unique(self._x, axis=0)
+        cache = self.precompute(xs)
+        self._sampled = (self._version, xs, cache)
+        return xs, cache
 
     def _sqdist_flat(self) -> np.ndarray:
         """Per-dimension squared distances of the training inputs, (N², d) (computed lazily)."""
@@ -497,3 +554,10 @@ def _inverse_from_factor(low: np.ndarray) -> np.ndarray:
         return chol_solve(low, np.eye(low.shape[0]))
     inv = np.tril(inv)
     return inv + np.tril(inv, -1).T
+
+
+def _concat(a: PosteriorCache, b: PosteriorCache) -> PosteriorCache:
+    """Posterior caches of two point sets side by side."""
+    return PosteriorCache(u=np.vstack([a.u, b.u]), mean=np.hstack([a.mean, b.mean]),
+                          var=np.hstack([a.var, b.var]), cov_top=np.hstack([a.cov_top, b.cov_top]),
+                          v=np.concatenate([a.v, b.v], axis=2))

@@ -124,3 +124,34 @@ def test_polish_levels_improves_every_level_from_one_shared_screening():
         assert f >= fs[lv].max()
         assert f == pytest.approx(fn_all(x[None])[lv, 0])
         assert np.linalg.norm(x - centres[lv]) < 0.05
+
+
+def test_nm_mfei_incumbent_pruning_is_exact():
+    from mfdi_core.bayes.acquisition import NonMyopicMFEI, gauss_hermite
+
+    x, lev, y = _data(60, 2, 2, seed=3)
+    m = AR1MFGP(2, seed=0).fit(x, lev, y, n_restarts=1)
+    inner = np.random.default_rng(1).random((50, 2))
+    nodes, weights = gauss_hermite(10)
+    a = NonMyopicMFEI(m, inner, np.array([0.1, 1.0]), np.zeros(2), nodes, weights)
+    b = NonMyopicMFEI(m, inner, np.array([0.1, 1.0]), np.zeros(2), nodes, weights, prune=False)
+    assert len(a.sampled) < len(b.sampled)          # the bound removes points here
+    x1 = np.random.default_rng(2).random((25, 2))
+    for lv in (0, 1):
+        np.testing.assert_allclose(a(x1, lv), b(x1, lv), rtol=1e-12, atol=1e-15)
+
+
+def test_sampled_posterior_is_updated_not_recomputed_and_equals_a_fresh_one():
+    x, lev, y = _data(40, 3, 2, seed=4)
+    m = AR1MFGP(2, fit_noise=True, seed=0).fit(x[:25], lev[:25], y[:25], n_restarts=1)
+    m.sampled_posterior()
+    for i in range(25, 40, 2):
+        m.update(x[i:i + 2], lev[i:i + 2], y[i:i + 2])
+    m.update(x[:1], [1 - lev[0]], [y[0] + 0.1])       # same x at the other level: no new point
+    xs, cache = m.sampled_posterior()
+    assert m._sampled[0] == m.version                  # kept current by update()
+    assert len(xs) == 40 and {tuple(r) for r in xs} == {tuple(r) for r in x}
+    fresh = m.precompute(xs)
+    for a, b in ((cache.mean, fresh.mean), (cache.var, fresh.var),
+                 (cache.cov_top, fresh.cov_top), (cache.v, fresh.v)):
+        np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-8)
