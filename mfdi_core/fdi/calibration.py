@@ -52,7 +52,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import optimize, stats
+from scipy import stats
 
 from mfdi_core.ema.params import EMAParameters, default_parameters, parameter_hash
 from mfdi_core.fdi.identifiability import (
@@ -77,12 +77,16 @@ STEP = 0.05
 #: Bounds of a relative deviation θ_i (a unit more than 50 % off nominal is another design).
 MAX_DEVIATION = 0.5
 #: Selection thresholds [A]: relative Cramér–Rao sd (with the M manoeuvres of the data) and
-#: correlation above which a parameter is not told apart from the others.
-MAX_REL_SD = 0.02
-MAX_CORR = 0.95
+#: correlation above which a parameter is not told apart from the others. Measured on a
+#: synthetic unit (4 manoeuvres, I only, 15 candidates): at 2 % / 0.95, 10 were kept and the
+#: fit wandered along the ill-conditioned directions (cu +50 %, χ²/ν 2.0 after 6 iterations);
+#: at 0.5 % / 0.9, 4 were kept and χ²/ν reached 0.85. A tolerance of several percent is only
+#: worth calibrating if the data pin it to a fraction of a percent.
+MAX_REL_SD = 0.005
+MAX_CORR = 0.9
 #: The fit's central-difference step per parameter, in its Cramér–Rao sd, within
 #: [MIN_STEP, STEP] (relative).
-STEP_PER_SD = 25.0
+STEP_PER_SD = 300.0
 MIN_STEP = 0.002
 
 
@@ -405,8 +409,9 @@ def calibrate(Y: np.ndarray, observation: Any, *, base: EMAParameters | None = N
     idx = [cands.index(nm_) for nm_ in names]
     model = ParameterModel(observation, names, base, workers=workers)
     lo, hi = lo_c[idx], hi_c[idx]
-    # the fit's J: a step per parameter of STEP_PER_SD Cramér–Rao sd (a 5 % secant of a
-    # parameter known to 0.01 % spans a curved, commutation-changing stretch of μ)
+    # the fit's J: a step per parameter of STEP_PER_SD Cramér–Rao sd, at most STEP (a 5 %
+    # secant of a parameter known to 0.005 % spans a curved stretch of μ; the J noise of a
+    # column relative to its signal is ≈ √(2n/R) σ_sw sd_i / (σ · span_i), ≈ 10 % at 300 sd)
     h = np.clip(STEP_PER_SD * np.array([sel.rel_sd_kept[nm_] for nm_ in names]), MIN_STEP,
                 step)
     # 2. bounded Gauss–Newton from θ = 0 (the selection's J, restricted, is the first J)
@@ -415,28 +420,48 @@ def calibrate(Y: np.ndarray, observation: Any, *, base: EMAParameters | None = N
     chi2 = float(np.sum(((y - mu) / sd_fit) ** 2))
     chi2_start = chi2
     path = [chi2]
-    J = central_jacobian(model, c, h, jacobian_runs, reals, bounds=(lo, hi))
-    stop, it, runs_j = "max_iter", 0, jacobian_runs
+    # J pooled over every centre within one step of the current one (runs-weighted): the
+    # weak parameters' columns are noise-dominated at a few runs per side, and μ is close to
+    # linear in them over a step
+    pool: list[tuple[np.ndarray, np.ndarray, int]] = []
 
-    def damped_step(J: np.ndarray, lam: float) -> np.ndarray:
-        W = J / sd_fit[:, None]
-        r = (y - mu) / sd_fit
-        if lam > 0:  # Levenberg–Marquardt: rows sqrt(λ diag(WᵀW)) below W
-            D = np.sqrt(lam * np.maximum(np.sum(W ** 2, axis=0), 1e-300))
-            W, r = np.vstack([W, np.diag(D)]), np.concatenate([r, np.zeros(len(D))])
-        sol = optimize.lsq_linear(W, r, bounds=(lo - c, hi - c + 1e-15), method="bvls")
-        return np.asarray(sol.x, float)
+    def measure_j(runs: int) -> None:
+        pool.append((c.copy(), central_jacobian(model, c, h, runs, reals, bounds=(lo, hi)),
+                     int(runs)))
 
+    def pooled() -> tuple[np.ndarray, int]:
+        near = [(Jp, r) for cp, Jp, r in pool if np.max(np.abs(cp - c) / h) <= 1.0]
+        near = near or [(pool[-1][1], pool[-1][2])]
+        R = sum(r for _, r in near)
+        return sum(Jp * r for Jp, r in near) / R, R
+
+    def damped_step(lam: float) -> np.ndarray:
+        # Gauss–Newton / Levenberg–Marquardt normal equations with the J-noise term taken
+        # out of JᵀΣ⁻¹J (as in the Fisher information): a noisy J otherwise shortens every
+        # step along the weak directions (errors-in-variables attenuation)
+        J, runs = pooled()
+        span = np.clip(c + h, lo, hi) - np.clip(c - h, lo, hi)
+        Fc = fisher_information(J, sd_fit, jacobian_noise_var(chans, runs, span, nm))
+        g = J.T @ ((y - mu) / sd_fit ** 2)
+        A = Fc + lam * np.diag(np.diag(Fc))
+        try:
+            d = np.linalg.solve(A, g)
+        except np.linalg.LinAlgError:
+            d = np.linalg.lstsq(A, g, rcond=None)[0]
+        return np.clip(c + d, lo, hi) - c
+
+    stop, it = "max_iter", 0
+    measure_j(jacobian_runs)
     while it < max_iter:
         it += 1
-        s_theta, _ = _crlb(fisher_information(J, sd_fit))
-        delta = damped_step(J, 0.0)
+        s_theta, _ = _crlb(fisher_information(pooled()[0], sd_fit))
+        delta = damped_step(0.0)
         if np.all(np.abs(delta) <= s_theta):
             stop = "converged"
             break
         accepted = False
         for lam in (0.0, 0.1, 1.0, 10.0):
-            trial = np.clip(c + (delta if lam == 0.0 else damped_step(J, lam)), lo, hi)
+            trial = np.clip(c + (delta if lam == 0.0 else damped_step(lam)), lo, hi)
             mu_t = expected(model, trial[None], model_runs, reals)[0]
             chi2_t = float(np.sum(((y - mu_t) / sd_fit) ** 2))
             if chi2_t < chi2:
@@ -444,27 +469,26 @@ def calibrate(Y: np.ndarray, observation: Any, *, base: EMAParameters | None = N
                 path.append(chi2)
                 accepted = True
                 break
-        if not accepted and runs_j >= final_jacobian_runs:
+        if not accepted and pooled()[1] >= 2 * final_jacobian_runs:
             stop = "stalled"
             break
-        if not accepted:  # J noise may be what stalls: measure it again with more runs
-            runs_j = final_jacobian_runs
-        if it < max_iter:
-            J = central_jacobian(model, c, h, runs_j, reals, bounds=(lo, hi))
+        if it < max_iter:  # a fresh J here (more runs if the last step failed)
+            measure_j(jacobian_runs if accepted else final_jacobian_runs)
     # the linearised estimate from the last centre with a well-measured J, kept if a fresh
     # χ² (``adequacy_runs`` runs, both points) confirms it; then 3.–4.: adequacy against the
     # noise measured at θ̂, sensor noise, covariance
-    Jf = central_jacobian(model, c, h, final_jacobian_runs, reals, bounds=(lo, hi))
+    measure_j(final_jacobian_runs)
     S = np.asarray(model(np.repeat(c[None], adequacy_runs, axis=0),
                          reals.take(adequacy_runs)), float)
-    last = np.clip(c + damped_step(Jf, 0.0), lo, hi)
+    last = np.clip(c + damped_step(0.0), lo, hi)
     if np.any(last != c):
         S_l = np.asarray(model(np.repeat(last[None], adequacy_runs, axis=0),
                                reals.take(adequacy_runs)), float)
         sd_l = noise_sd(adequacy_runs, sw_model)
         if np.sum(((y - S_l.mean(0)) / sd_l) ** 2) < np.sum(((y - S.mean(0)) / sd_l) ** 2):
             c, S = last, S_l
-            Jf = central_jacobian(model, c, h, final_jacobian_runs, reals, bounds=(lo, hi))
+            path.append(float(np.sum(((y - S.mean(0)) / sd_fit) ** 2)))
+    Jf, runs_f = pooled()
     var = S.var(axis=0, ddof=1)
     ch = np.asarray(chans)
     sw_hat = {cl: float(np.sqrt(var[ch == cl].mean())) for cl in np.unique(ch)}
@@ -476,7 +500,7 @@ def calibrate(Y: np.ndarray, observation: Any, *, base: EMAParameters | None = N
     span = np.clip(c + h, lo, hi) - np.clip(c - h, lo, hi)
     nm_hat = replace(nm, switching_sd=sw_hat.get("current", nm.switching_sd),
                      phase_switching_sd=sw_hat.get("phase", nm.phase_switching_sd))
-    jv = jacobian_noise_var(chans, final_jacobian_runs, span, nm_hat)
+    jv = jacobian_noise_var(chans, runs_f, span, nm_hat)
     sd_cov = noise_sd(model_runs, sw_hat)
     F = fisher_information(Jf, sd_cov, jv)
     try:

@@ -137,10 +137,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="candidate parameters (default: "
                      "r0,l0,ke0,hyst_band,jm,cm,fs0,fd0,kt,ct,backlash0,efficiency,ju,cu,"
                      "hinge_hq)")
-    cal.add_argument("--max-rel-sd", type=float, default=0.02,
-                     help="keep a parameter if its relative Cramér-Rao sd is below (0.02)")
-    cal.add_argument("--max-corr", type=float, default=0.95,
-                     help="... and its |correlation| with every kept one below (0.95)")
+    cal.add_argument("--channels", default="current", metavar="C[,C]",
+                     help="signals fitted: current (default: I is smooth in the parameters), "
+                     "phase_a, phase_b, phase_c (their commutation edges make the fit rugged)")
+    cal.add_argument("--max-rel-sd", type=float, default=0.005,
+                     help="keep a parameter if its relative Cramér-Rao sd is below (0.005)")
+    cal.add_argument("--max-corr", type=float, default=0.9,
+                     help="... and its |correlation| with every kept one below (0.9)")
     cal.add_argument("--sensor-noise", type=float, default=0.02, metavar="A",
                      help="sensor noise sd, used only with a single manoeuvre (else measured)")
     cal.add_argument("--no-map", action="store_true", help="do not build <stem>.map.json")
@@ -285,7 +288,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     if len(keys) != 1:
         raise ValueError(f"the manoeuvres are of several profiles ({', '.join(keys)}); "
                          "calibrate one profile at a time")
-    obs = FullSignal.of(keys[0].split("@")[0])
+    obs = FullSignal.of(keys[0].split("@")[0], args.channels)
     Y = np.array([local_values(m, obs) for _, m in mans])
     cands = CANDIDATES if args.candidates is None else tuple(
         c.strip() for c in args.candidates.split(",") if c.strip())

@@ -1,0 +1,124 @@
+"""Unit calibration (issue 14 item 2): mfdi_core.fdi.calibration and ``mfdi calibrate``."""
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from mfdi_core.cli import main
+from mfdi_core.compression import load_map
+from mfdi_core.compression.channels import FullSignal
+from mfdi_core.ema import simulate
+from mfdi_core.ema.params import EMAParameters, default_parameters, parameter_hash
+from mfdi_core.fdi import in_process_local_stage
+from mfdi_core.fdi.calibration import (
+    calibrate,
+    check_map_parameters,
+    deviation_bounds,
+    load_unit,
+    select_identifiable,
+    unit_files,
+)
+from mfdi_core.fdi.identifiability import observe
+
+NOM = default_parameters()
+#: The unit of the test: back-EMF −3 %, hinge load +4 % (what the healthy current pins) and
+#: phase resistance +5 % (which it does not: the current loop hides R).
+UNIT = dataclasses.replace(NOM, ke0=NOM.ke0 * 0.97, hinge_hq=NOM.hinge_hq * 1.04,
+                           r0=NOM.r0 * 1.05)
+CANDIDATES = ("r0", "ke0", "jm", "efficiency", "hinge_hq")
+
+
+def test_selection_drops_the_weak_and_the_confounded():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(2, 400))
+    J = np.column_stack([a, b, 1.001 * a + 0.01 * rng.normal(size=400), 1e-3 * b])
+    sel = select_identifiable(J, np.full(400, 0.1), ("p", "q", "p_twin", "weak"),
+                              max_rel_sd=0.02, max_corr=0.9)
+    assert len(sel.kept) == 2 and "q" in sel.kept and "weak" not in sel.kept
+    assert "Cramér–Rao" in sel.dropped["weak"]
+    assert ("p" in sel.dropped) != ("p_twin" in sel.dropped)   # one of the twins stays
+    # the correlation rule alone (no sd limit): the twin goes, naming its partner
+    sel = select_identifiable(J[:, :3], np.full(400, 0.1), ("p", "q", "p_twin"),
+                              max_rel_sd=1e9, max_corr=0.9)
+    gone = next(iter(sel.dropped))
+    assert len(sel.kept) == 2 and "correlation" in sel.dropped[gone] and "q" in sel.kept
+
+
+def test_deviation_bounds_respect_the_parameter_ranges():
+    lo, hi = deviation_bounds(NOM, ("efficiency", "ke0"))
+    assert lo.tolist() == [-0.5, -0.5]
+    assert NOM.efficiency * (1 + hi[0]) <= 1.0 and hi[1] == 0.5
+    with pytest.raises(ValueError, match="unknown parameter"):
+        deviation_bounds(NOM, ("nope",))
+
+
+def test_calibrated_unit_is_recovered_and_diagnoses_as_well_as_the_nominal_one():
+    """Done-when of issue 14 item 2: 4 healthy manoeuvres of a perturbed unit; each calibrated
+    parameter within 3 of its reported sd; a friction fault on that unit diagnosed with the
+    calibrated set at least as accurately as on the nominal unit with the nominal set; without
+    calibration the adequacy check fires."""
+    obs = FullSignal.of("default", ("current",))
+    Y = np.array([observe(simulate(np.zeros(7), params=UNIT, realisation=50 + i,
+                                   noise_std=0.02, seed=70 + i), obs) for i in range(4)])
+    cal = calibrate(Y, obs, candidates=CANDIDATES, workers=2)
+    assert set(cal.names) == {"ke0", "hinge_hq"}           # r0, jm, efficiency stay nominal
+    assert "correlation" in cal.selection.dropped["jm"]     # jm and ke0 look alike in I
+    for name, value in cal.values().items():
+        truth = getattr(UNIT, name)
+        assert abs(value - truth) <= 3 * cal.sd()[name], (name, value, truth, cal.sd()[name])
+    assert cal.chi2_ratio < 1.1 < cal.chi2_start / cal.dof  # 0.98 vs 35 measured
+    for n in ("r0", "jm", "efficiency"):
+        assert getattr(cal.params, n) == getattr(NOM, n)
+
+    full = FullSignal.of("default")
+    k = np.array([0.2, 0, 0, 0, 0, 0, 0.0])
+    out = {}
+    for label, unit, model in (("calibrated", UNIT, cal.params), ("nominal", NOM, NOM),
+                               ("uncalibrated", UNIT, NOM)):
+        y = observe(simulate(k, params=unit, realisation=999, noise_std=0.02, seed=998), full)
+        stage = in_process_local_stage(full, params=model, sensor_sd=0.02, max_evals=200,
+                                       workers=2)
+        fit, _, _ = stage.run(y, [np.zeros(7)], seed=1)
+        out[label] = (np.abs(fit.k - k)[:6].max(), fit.adequacy["chi2_ratio"],
+                      fit.adequacy["p_value"])
+    assert out["calibrated"][0] <= out["nominal"][0] + 0.01, out
+    assert out["calibrated"][2] > 1e-3, out                 # the models explain the data
+    assert out["uncalibrated"][2] < 1e-6 and out["uncalibrated"][1] > out["calibrated"][1]
+
+
+def test_calibrate_command_on_the_bench_bag_and_the_mismatch_refusal(tmp_path, capsys):
+    out = tmp_path / "unit.yaml"
+    rc = main(["calibrate", "--bag", "bags/bench_unit", "--out", str(out), "--candidates",
+               "ke0,hinge_hq", "--map-samples", "12", "--workers", "2"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "calibrated 2 of 2 parameters from 6 healthy manoeuvres" in text
+    params = EMAParameters.from_yaml(out)                   # the existing loader, unchanged
+    head = out.read_text(encoding="utf-8").splitlines()
+    assert head[0].startswith("# mfdi unit calibration") and any("ke0:" in h and "+-" in h
+                                                                 for h in head[:5])
+    files = unit_files(out)
+    side = json.loads(files["calibration"].read_text(encoding="utf-8"))
+    assert side["parameter_hash"] == parameter_hash(params)
+    assert set(side["calibrated"]) == {"ke0", "hinge_hq"}
+    assert side["noise"]["sensor_noise"] > 0
+    emap = load_map(files["map"])
+    assert emap.params_hash == parameter_hash(params)
+    unit = load_unit(out)                                   # the map beside the YAML
+    assert unit.map_path == str(files["map"]) and unit.sensor_sd == side["noise"]["sensor_noise"]
+    # a map of other parameters is refused, by the library and by the command line
+    with pytest.raises(ValueError, match="parameter mismatch"):
+        check_map_parameters(emap, None)
+    rc = main(["diagnose", "--bag", "bags/bench_unit", "--params", str(out), "--map",
+               "mfdi_core/data/encoding_map_default.json"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "parameter mismatch" in err and len(err.strip().splitlines()) == 1
+    rc = main(["diagnose", "--bag", "bags/bench_unit", "--map", str(files["map"])])
+    assert rc == 2 and "parameter mismatch" in capsys.readouterr().err
+    other = tmp_path / "other.yaml"
+    NOM.to_yaml(other)
+    rc = main(["diagnose", "--bag", "bags/bench_unit", "--params", str(other)])
+    assert rc == 2 and "no encoding map for the unit" in capsys.readouterr().err
