@@ -15,8 +15,8 @@ joint AR1 MF-GP, and every operation of one loop iteration is timed (median of `
   default settings (EGO: on the HF third of the points with an HF-only GP).
 
 ``per_iteration_s`` is the amortised cost with the loop's schedule (``mfdi_core.bayes.loop``):
-``acq + update + refit_warm / w + refit_full / f`` with a warm refit every w = max(1, 0.05 N)
-iterations and a full one every f = N (1 − 1/1.5) iterations (restart growth 1.5). ``loop`` runs
+``acq + update + refit_warm / w + refit_full / f`` with a warm refit every w = max(1, 0.1 N)
+iterations and a full one every f = N (1 − 1/2) iterations (restart growth 2). ``loop`` runs
 the real loop from an N-point initial design for ``--loop-iters`` iterations and reports the
 median and mean of the recorded per-iteration overhead (fit + acquisition), first iteration
 (a cold fit) excluded. The load average (``os.getloadavg()``) before and after is recorded: the
@@ -104,8 +104,9 @@ def measure(n: int, reps: int) -> dict[str, float]:
     opt.X, opt.lev, opt.y = x[top], np.zeros(top.sum(), int), y[top]
     opt._select(m1, 1)
     out["acq_ego_s"] = _median_time(lambda: opt._select(m1, 1), reps)
-    w = max(1.0, 0.05 * n)
-    f = n * (1.0 - 1.0 / 1.5)
+    opt = MFBO([f_lo, f_hi], BOUNDS, method="mfei", budget=1e9)
+    w = max(1.0, opt.refit_growth * n)
+    f = n * (1.0 - 1.0 / opt.restart_growth)
     model_s = out["update_s"] + out["refit_warm_s"] / w + out["refit_full_s"] / f
     out["model_per_iteration_s"] = model_s
     for method in ("ego", "mfei", "nm-mfei"):

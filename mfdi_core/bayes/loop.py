@@ -29,10 +29,10 @@ Model schedule [A] (issue 13; the loop overhead must stay small and flat in N):
   to the Cholesky factor at fixed θ and fixed output standardisation — the posterior is exactly
   the one a fresh factorisation at that θ gives;
 * **warm refit**: θ by MLE from the previous θ (one L-BFGS-B run, ≤ 30 iterations) once the
-  data have grown by ``refit_growth`` (default 5 %, at least one point) since the last fit — every
-  iteration while N < 20, every 10th at N = 200;
+  data have grown by ``refit_growth`` (default 10 %, at least one point) since the last fit —
+  every iteration while N < 10, every 20th at N = 200;
 * **full refit**: warm start plus one random restart (≤ 100 iterations) once N has grown by the
-  factor ``restart_growth`` (default 1.5) since the last full refit — O(log N) of them per run.
+  factor ``restart_growth`` (default 2) since the last full refit — O(log N) of them per run.
 
 The acquisition search (EI/MFEI) evaluates the posterior of one screening set once for every
 level — ``n_random`` uniform points, local points around the incumbent and the best sampled
@@ -156,8 +156,9 @@ class MFBO:
                  max_wall_s: float | None = None, timeout_s: float | None = None,
                  n_random: int | None = None, n_polish: int = 2, n_nodes: int = 10,
                  n_inner: int = 128, n_outer: int = 16, n_inner_top: int = 32,
-                 refit_growth: float = 0.05,
-                 restart_growth: float = 1.5, n_carry: int = 8,
+                 refit_growth: float = 0.1,
+                 restart_growth: float = 2.0, n_carry: int = 8,
+                 polish_rounds: int = 3, polish_points: int = 32,
                  refine_evals: int = 0, alpha2_floor: float = 1e-2,
                  y_transform: Callable[[np.ndarray], np.ndarray] | None = None,
                  callback: Callable[[dict[str, Any]], None] | None = None) -> None:
@@ -218,6 +219,8 @@ class MFBO:
         self.refit_growth = float(refit_growth)
         self.restart_growth = float(restart_growth)
         self.n_carry = int(n_carry)
+        self.polish_rounds = int(polish_rounds)
+        self.polish_points = int(polish_points)
         self.refine_evals = int(refine_evals)
         self.alpha2_floor = float(alpha2_floor)
         self.y_transform = y_transform
@@ -428,7 +431,8 @@ class MFBO:
                 return expected_improvement(c.mean[0], c.var[0], y_min)
 
             fs = ei(xs)
-            x, f = polish_from(ei, xs, fs, self.rng, self.n_polish)
+            x, f = polish_from(ei, xs, fs, self.rng, self.n_polish, rounds=self.polish_rounds,
+                               n_local=self.polish_points)
             self._remember(xs, fs, [x])
             return x, 0, f, f
         _, y_best = effective_best(model)
@@ -439,7 +443,8 @@ class MFBO:
         def acq_all(x: np.ndarray) -> np.ndarray:
             return mfei(model.precompute(x), y_best, costs, a2)
 
-        polished = polish_levels(acq_all, xs, screen, self.rng, self.n_polish)
+        polished = polish_levels(acq_all, xs, screen, self.rng, self.n_polish,
+                                 rounds=self.polish_rounds, n_local=self.polish_points)
         per_level = [(x, f, xs, screen[lv]) for lv, (x, f) in enumerate(polished)]
         self._remember(xs, screen, [p[0] for p in per_level])
         if self.method == "mfei":

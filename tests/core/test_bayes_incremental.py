@@ -73,12 +73,12 @@ def test_loop_model_schedule_updates_between_refits_and_matches_a_fresh_factor()
     r = opt.run()
     steps = [o["model"] for o in r.overhead]
     assert steps[0] == "full" and "update" in steps and "warm" in steps
-    # refits only on the schedule: a warm refit needs 5 % more data than the previous fit
+    # refits only on the schedule: a warm refit needs refit_growth more data than the last fit
     ns = [o["n"] for o in r.overhead]
     last = None
     for n, s in zip(ns, steps, strict=True):
         if s in ("warm", "full") and last is not None:
-            assert s == "full" or n - last >= max(1.0, 0.05 * last)
+            assert s == "full" or n - last >= max(1.0, opt.refit_growth * last)
         if s in ("warm", "full"):
             last = n
     m = opt.model
