@@ -17,7 +17,7 @@ summary (per method: median and IQR of e(k_i) per parameter and of δ*, median w
 evaluations, speed-ups versus EGO in wall clock and HF-equivalent cost).
 
     .venv/bin/python benchmarks/fdi.py --projection [--out benchmarks/results/fdi]
-        [--overhead benchmarks/results/overhead.json] [--hf-s 60]
+        [--overhead benchmarks/results/overhead.json] [--hf-s 60] [--diagnosis DIAG.json ...]
 
 computes, without running anything, the **paper-regime projection** (:func:`paper_projection`)
 from the recorded evaluations of OUT/runs.jsonl and the measured loop overhead, writes
@@ -130,6 +130,38 @@ def paper_projection(out_dir: str, overhead_path: str, hf_s: float = PAPER_HF_S)
     return out
 
 
+def diagnosis_projection(diag_json: str, overhead_path: str, hf_s: float = PAPER_HF_S) -> list:
+    """The same PROJECTION for the results of ``mfdi diagnose --bag ... --json`` (one per
+    manoeuvre): global stage n_HF t_HF + n_LF r t_HF + loop overhead, local stage HF runs t_HF."""
+    import numpy as np
+
+    with open(diag_json) as fh:
+        d = json.load(fh)
+    with open(overhead_path) as fh:
+        rows = sorted(json.load(fh)["overhead_vs_n"], key=lambda r: r["n"])
+    ns = np.array([r["n"] for r in rows], float)
+    out = []
+    for r in d.get("results", []):
+        n_lf, n_hf = (float(r["evaluations"][0]), float(r["evaluations"][-1]))
+        ratio = float(r["costs"][0]) / float(r["costs"][-1])
+        it = int(r["iterations"])
+        key = f"per_iteration_{r['method']}_s"
+        o = np.interp(n_lf + n_hf - it + np.arange(1, it + 1), ns,
+                      np.array([x[key] for x in rows], float))
+        glob = (n_hf + n_lf * ratio) * hf_s
+        out.append({"label": "PROJECTION - not a measurement", "source": diag_json,
+                    "manoeuvre_id": r.get("manoeuvre_id"), "method": r["method"],
+                    "measured_elapsed_s": r.get("elapsed_s"),
+                    "measured_model_cost_s": r.get("model_cost_s"),
+                    "evaluations": r["evaluations"], "iterations": it,
+                    "local_evaluations": r.get("local_evaluations"),
+                    "lf_hf_cost_ratio": ratio, "projected_global_model_s": glob,
+                    "projected_global_loop_overhead_s": float(np.sum(o)),
+                    "projected_global_s": glob + float(np.sum(o)),
+                    "projected_local_stage_s": float(r.get("local_evaluations") or 0) * hf_s})
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--faults", type=int, default=50)
@@ -147,9 +179,13 @@ def main() -> int:
                     help="only compute the paper-regime projection of OUT (no runs)")
     ap.add_argument("--overhead", default=os.path.join("benchmarks", "results", "overhead.json"))
     ap.add_argument("--hf-s", type=float, default=PAPER_HF_S)
+    ap.add_argument("--diagnosis", nargs="*", default=[],
+                    help="with --projection: also project these `mfdi diagnose --json` outputs")
     args = ap.parse_args()
     if args.projection:
         proj = paper_projection(args.out, args.overhead, args.hf_s)
+        proj["diagnoses"] = [p for f in args.diagnosis
+                             for p in diagnosis_projection(f, args.overhead, args.hf_s)]
         proj["command"] = " ".join(["benchmarks/fdi.py", *sys.argv[1:]])
         with open(os.path.join(args.out, "projection.json"), "w") as fh:
             fh.write(json.dumps(proj, indent=2) + "\n")
