@@ -56,6 +56,7 @@ from mfdi_core.fdi.identifiability import (  # noqa: F401 - Realisations, expect
     fisher_information,
     value_channels,
 )
+from mfdi_core.fdi.noise_profile import NoiseProfile
 
 
 @dataclass
@@ -123,7 +124,8 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
               radius: float = 0.15, max_iter: int = 8, max_evals: int = 400,
               tol: float = 1.0, jacobian: np.ndarray | None = None,
               pool_radius: float = 0.02, switching_var: np.ndarray | None = None,
-              jacobian_noise_var: np.ndarray | None = None) -> LocalFit:
+              jacobian_noise_var: np.ndarray | None = None, polish_iter: int = 0,
+              polish_step: float | None = None) -> LocalFit:
     """Bounded Gauss–Newton from ``start`` on the HF ``model`` (see module doc).
 
     ``sd`` is the per-value noise of reference minus a ``model_runs``-run mean
@@ -134,6 +136,11 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
     at the final centre, e.g. shared by many references of one start; its noise variance
     ``jacobian_noise_var``, if known). ``switching_var`` (σ_sw² per value) lets the final
     covariance take the noise of the measured J out (errors-in-variables correction).
+    ``polish_iter`` plain Gauss–Newton steps then follow, each with a fresh
+    ``final_jacobian_runs`` J at ``polish_step`` pooled with the previous ones (the expected
+    signal curves on the scale of ``step``: measured on the campaign, a J at step 0.05 leaves
+    short-circuit estimates 5–13 sd from the truth that 0.025 removes in 2–3 steps; the
+    final covariance uses the pooled polish J).
     """
     y = np.asarray(reference, float).ravel()
     sd = np.broadcast_to(np.asarray(sd, float), y.shape)
@@ -145,10 +152,10 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
         evals += model_runs
         return expected(model, k[None], model_runs, reals)[0]
 
-    def jac_at(k: np.ndarray, R: int) -> np.ndarray:
+    def jac_at(k: np.ndarray, R: int, h: float = step) -> np.ndarray:
         nonlocal evals
         evals += 2 * N_FAULTS * R
-        return central_jacobian(model, k, step, R, reals)
+        return central_jacobian(model, k, h, R, reals)
 
     mu = mean_at(c)
     chi2 = float(np.sum(((y - mu) / sd) ** 2)) if np.all(np.isfinite(mu)) else np.inf
@@ -177,8 +184,11 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
     h = float(step)
     refreshed = False
     it = 0
+    # the polish's runs are kept back from the iterations
+    reserve = int(polish_iter) * (2 * N_FAULTS * final_jacobian_runs + model_runs) \
+        if jacobian is None else 0
     while it < max_iter:
-        if evals + 2 * N_FAULTS * jacobian_runs + model_runs > max_evals:
+        if evals + 2 * N_FAULTS * jacobian_runs + model_runs + reserve > max_evals:
             stop = "budget"
             break
         Jn = central_jacobian(model, c, h, jacobian_runs, reals)
@@ -228,8 +238,33 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
             h = 0.5 * step
             pool.clear()
             rho = max(rho, 4.0 * float(np.max(k_sd)))
+    # polish: plain Gauss–Newton steps with a J of the shorter polish_step, pooled over the
+    # polish iterations (no χ² comparison: near the minimum its noise exceeds the decrease)
+    polish: list[np.ndarray] = []
+    hp = float(polish_step) if polish_step else float(step)
+    before = (c, mu, chi2)
+    dof = y.size - N_FAULTS
+    for _ in range(polish_iter if jacobian is None and final_jacobian_runs > 0 else 0):
+        if evals + 2 * N_FAULTS * final_jacobian_runs + model_runs > max_evals \
+                or not np.all(np.isfinite(mu)):
+            break
+        Jn = jac_at(c, final_jacobian_runs, hp)
+        if not np.all(np.isfinite(Jn)):
+            break
+        polish.append(Jn)
+        Jp = np.mean(polish, axis=0)
+        sd_p = np.sqrt(np.maximum(np.diag(laplace_covariance(Jp, sd, 0.0, dof)), 0.0))
+        c = np.clip(c + _gn_step(Jp, (y - mu) / sd, sd, c, max(4.0 * float(np.max(sd_p)),
+                                                                 1e-4)), 0.0, 1.0)
+        mu = mean_at(c)
+        chi2 = chi2_of(mu)
+        path.append(c.tolist())
+    if polish and not chi2 <= before[2] + 4.0 * np.sqrt(2.0 * dof):
+        c, mu, chi2 = before  # the polish went astray (not near a minimum): undo it
     # covariance and the linearised estimate at the final centre, with a better J
-    if jacobian is not None:
+    if polish:
+        Jf = np.mean(polish, axis=0)
+    elif jacobian is not None:
         Jf = np.asarray(jacobian, float)
     elif final_jacobian_runs > 0 and evals + 2 * N_FAULTS * final_jacobian_runs <= max_evals:
         pool.append((c.copy(), jac_at(c, final_jacobian_runs), final_jacobian_runs))
@@ -244,9 +279,11 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
                         start=np.asarray(start, float), path=path)
     dof = y.size - N_FAULTS
     jv = jacobian_noise_var
-    if jv is None and switching_var is not None and jacobian is None and pool:
-        span = np.clip(c + step, 0.0, 1.0) - np.clip(c - step, 0.0, 1.0)
-        jv = (2.0 * np.asarray(switching_var, float) / max(pooled_runs(c), 1))[:, None] \
+    if jv is None and switching_var is not None and jacobian is None and (pool or polish):
+        h_f, runs_f = (hp, final_jacobian_runs * len(polish)) if polish \
+            else (step, pooled_runs(c))
+        span = np.clip(c + h_f, 0.0, 1.0) - np.clip(c - h_f, 0.0, 1.0)
+        jv = (2.0 * np.asarray(switching_var, float) / max(runs_f, 1))[:, None] \
             / span[None, :] ** 2
     cov0 = laplace_covariance(Jf, sd, 0.0, dof, jv)
     rho_f = max(4.0 * float(np.max(np.sqrt(np.maximum(np.diag(cov0), 0.0)))), 1e-4)
@@ -307,6 +344,12 @@ class LocalStage:
     the answer (spec §5: search on or restart); if none passes, the result says so through its
     adequacy.
 
+    With ``profile_runs`` > 0 and a full-signal observation, the fine fits, the adequacy and the
+    absent-fault check weigh the residual by the switching noise measured along the manoeuvre
+    (:class:`~mfdi_core.fdi.noise_profile.NoiseProfile`: per-sample channel covariance from
+    ``profile_runs`` HF runs at the coarse estimate, generalised least squares); else by the
+    noise model's one σ per channel.
+
     With ``cartesian_eccentricity`` (default) every fit iterates in the coordinates of
     :mod:`mfdi_core.fdi.fit_coordinates` (eccentricity as (k6 cos 2πk7, k6 sin 2πk7)) and its
     estimate and covariance are returned in fault coordinates.
@@ -319,6 +362,8 @@ class LocalStage:
     jacobian_runs: int = 3
     final_jacobian_runs: int = 6
     step: float = 0.05
+    polish_iter: int = 2
+    polish_step: float = 0.025
     max_iter: int = 8
     max_fits: int = 2
     coarse_fits: int = 3
@@ -332,6 +377,8 @@ class LocalStage:
     screen_points: int = 48
     first_realisation: int = 1_000
     cartesian_eccentricity: bool = True
+    profile_runs: int = 8
+    profile_window: int = 50
 
     def sd(self) -> np.ndarray:
         """Per-value noise sd of reference minus a ``model_runs`` mean."""
@@ -385,22 +432,31 @@ class LocalStage:
                 spent += used
                 coarse += more
         queue = [f.k for f in sorted(coarse, key=lambda f: f.chi2)] or order
+        fine = _Residual(self.model, y, sd, self.switching_var(), None)  # in fault coordinates
+        if self.profile_runs > 1 and self._profiled():
+            fine, used = self._profile_residual(y, to_fault(queue[0])
+                                                if self.cartesian_eccentricity else queue[0],
+                                                reals)
+            spent += used
+        fine_model = model_in_fit_coordinates(fine.model) if self.cartesian_eccentricity \
+            else fine.model
         # ... fine fits (pooled, realisation-averaged J) find the point, with a χ² stop rule
         while queue and len(fits) < self.max_fits:
             left = self.max_evals - spent
             if left < 2 * N_FAULTS * self.final_jacobian_runs + self.model_runs:
                 break
-            fit = local_fit(model, y, sd, queue.pop(0), reals=reals,
+            fit = local_fit(fine_model, fine.y, fine.sd, queue.pop(0), reals=reals,
                             model_runs=self.model_runs, jacobian_runs=self.jacobian_runs,
                             final_jacobian_runs=self.final_jacobian_runs, step=self.step,
                             max_iter=self.max_iter, max_evals=left,
-                            switching_var=self.switching_var())
+                            switching_var=fine.switching_var, polish_iter=self.polish_iter,
+                            polish_step=self.polish_step)
             self._to_fault_coordinates(fit)
             spent += fit.evaluations
             fits.append(fit)
             if self.adequacy_runs > 1 and spent + self.adequacy_runs <= self.max_evals \
                     and np.all(np.isfinite(fit.k)):
-                fit.adequacy = self.adequacy_at(y, fit.k, reals)
+                fit.adequacy = self.adequacy_at(y, fit.k, reals, fine.profile)
                 spent += self.adequacy_runs
             if _ratio(fit) <= self.accept_ratio:
                 break
@@ -417,8 +473,34 @@ class LocalStage:
             best.cov = best.cov * scale
             best.k_std = np.sqrt(np.maximum(np.diag(best.cov), 0.0))
         if self.boundary_runs > 0:
-            spent += self._boundary_check(y, sd, best, reals)
+            spent += self._boundary_check(fine, best, reals)
         return best, fits, spent
+
+    def _profiled(self) -> bool:
+        """A channel-major full signal (the layout :class:`NoiseProfile` reads)."""
+        return hasattr(self.observation, "channels") and hasattr(self.observation, "n_samples")
+
+    def _profile_residual(self, y: np.ndarray, k: np.ndarray, reals: Realisations
+                          ) -> tuple[_Residual, int]:
+        """The whitened residual of the fine stage: profile measured at k (fault coordinates)
+        by ``profile_runs`` runs, W_t = L_t⁻¹ for a ``model_runs`` mean; returns it and the
+        runs spent."""
+        R = int(self.profile_runs)
+        S = np.asarray(self.model(np.repeat(np.asarray(k, float)[None], R, axis=0),
+                                  reals.take(R)), float)
+        profile = NoiseProfile.measure(S, len(self.observation.channels), self.profile_window)
+        W = self._whitener(profile, self.model_runs)
+
+        def whitened(K: np.ndarray, realisations: np.ndarray) -> np.ndarray:
+            return profile.apply(W, self.model(K, realisations))
+
+        return _Residual(whitened, profile.apply(W, y), np.ones(y.size),
+                         profile.switching_var(W), profile), R
+
+    def _whitener(self, profile: NoiseProfile, model_runs: int) -> np.ndarray:
+        return profile.whitener(model_runs, float(getattr(self.noise, "sensor_sd", 0.0)),
+                                int(getattr(self.noise, "reference_manoeuvres", 1)),
+                                bool(getattr(self.noise, "reference_switching", True)))
 
     def _fit_model(self) -> RealisationModel:
         """The model as the fits see it (in fit coordinates, or k itself)."""
@@ -439,8 +521,7 @@ class LocalStage:
         fit.start = to_fault(fit.start)
         fit.path = to_fault(np.asarray(fit.path, float)).tolist() if fit.path else fit.path
 
-    def _boundary_check(self, y: np.ndarray, sd: np.ndarray, fit: LocalFit,
-                        reals: Realisations) -> int:
+    def _boundary_check(self, fine: _Residual, fit: LocalFit, reals: Realisations) -> int:
         """Which faults the data cannot tell from absent: the Laplace interval of a fault
         near 0 is not to be trusted where J vanishes at the bound (a one-sided, non-Gaussian
         likelihood). For each fault whose 95 % lower bound is above 0, χ² at k̂ with k_i = 0
@@ -464,9 +545,10 @@ class LocalStage:
             p = fit.k.copy()
             p[i] = 0.0
             pts.append(p)
-        mu = expected(self.model, np.array(pts), R, reals)
+        y, sd = fine.y, fine.sd
+        mu = expected(fine.model, np.array(pts), R, reals)
         chi2 = np.sum(((y - mu) / sd) ** 2, axis=1)
-        sw = self.switching_var()
+        sw = fine.switching_var
         sw = np.full(y.size, float(np.mean(sd ** 2)) / 2) if sw is None else sw
         r = y - mu[0]
         sigma = 2.0 * np.sqrt(np.sum(r ** 2 * sw / R / sd ** 4))
@@ -476,12 +558,16 @@ class LocalStage:
                                if not c - chi2[0] >= limit]
         return len(pts) * R
 
-    def adequacy_at(self, y: np.ndarray, k: np.ndarray, reals: Realisations) -> dict:
+    def adequacy_at(self, y: np.ndarray, k: np.ndarray, reals: Realisations,
+                    profile: NoiseProfile | None = None) -> dict:
         """χ² at k against the noise *measured* there: ``adequacy_runs`` HF runs give μ̂ and
         the switching variance of each channel (their pooled sample variance), so a noise
         model off by a few percent for this fault does not decide the test.
 
             σ_j² = σ̂_sw,c(j)² (1/M + 1/R_a) + σ_sensor²/M,   χ² = Σ_j (y_j − μ̂_j)² / σ_j²
+
+        With a ``profile``, χ² = Σ_t ||W_t (y_t − μ̂_t)||², W_t its whitener for an R_a-run
+        mean (the switching noise along the manoeuvre, channels correlated).
         """
         R = int(self.adequacy_runs)
         S = np.asarray(self.model(np.repeat(np.asarray(k, float)[None], R, axis=0),
@@ -497,6 +583,8 @@ class LocalStage:
         sensor = float(getattr(self.noise, "sensor_sd", 0.0))
         sd2 = sw2 * (ref_sw / m + 1.0 / R) + sensor ** 2 / m
         chi2 = float(np.sum((y - mu) ** 2 / sd2))
+        if profile is not None:  # the noise along the manoeuvre, channels correlated
+            chi2 = float(np.sum(profile.apply(self._whitener(profile, R), y - mu) ** 2))
         dof = y.size - N_FAULTS
         return {"chi2": chi2, "dof": dof, "chi2_ratio": chi2 / dof,
                 "p_value": float(stats.chi2.sf(chi2, dof)),
@@ -537,6 +625,19 @@ class LocalStage:
         chi2 = np.sum(((y - S) / sd) ** 2, axis=1)
         chi2 = np.where(np.isfinite(chi2), chi2, np.inf)
         return [self._to_fit(pts[i]) for i in np.argsort(chi2)[: self.coarse_fits]], len(pts)
+
+
+@dataclass
+class _Residual:
+    """What a fine fit sees: the model (in fault coordinates) and the reference, whitened or
+    not, per-value sd, one run's switching variance per value, and the noise profile when there
+    is one."""
+
+    model: RealisationModel
+    y: np.ndarray
+    sd: np.ndarray
+    switching_var: np.ndarray | None
+    profile: NoiseProfile | None
 
 
 def _ratio(fit: LocalFit) -> float:

@@ -67,15 +67,33 @@ def make_reference(k_true: np.ndarray, observations: dict[str, Any], kind: str =
 
 def crlb_for(k_true: np.ndarray, observation: Any, noise: NoiseModel,
              realisations: int = 6, step: float = 0.05, params: Any = None,
-             workers: int | None = None) -> np.ndarray:
-    """Cramér–Rao sd at k* for ``observation`` under ``noise`` (identifiability tools)."""
-    from mfdi_core.fdi.identifiability import crlb_sd
+             workers: int | None = None, profile_runs: int = 16) -> np.ndarray:
+    """Cramér–Rao sd at k* for ``observation`` under ``noise`` (identifiability tools).
+
+    For a full signal (channels × samples) the noise is the one measured along the manoeuvre
+    (:class:`~mfdi_core.fdi.noise_profile.NoiseProfile` from ``profile_runs`` HF runs at k*,
+    channels correlated), the same weighting the local stage uses; else the noise model's one
+    σ per channel.
+    """
+    from mfdi_core.fdi.identifiability import ObservedModel, crlb_sd
+    from mfdi_core.fdi.noise_profile import NoiseProfile
 
     J = jacobian(k_true, step=step, realisations=realisations, encoding_map=observation,
                  params=params, workers=workers)
+    spans = difference_spans(k_true, step)
+    m = max(int(noise.reference_manoeuvres), 1)
+    if profile_runs > 1 and hasattr(observation, "channels") \
+            and hasattr(observation, "n_samples"):
+        model = ObservedModel(observation, "hf", params, workers=workers)
+        K = np.repeat(np.asarray(k_true, float)[None], int(profile_runs), axis=0)
+        runs = model(K, REFERENCE_REALISATION - 1_000 - np.arange(int(profile_runs)))
+        profile = NoiseProfile.measure(runs, len(observation.channels))
+        W = profile.whitener(noise.model_realisations, noise.sensor_sd, 1,
+                             noise.reference_switching)
+        return crlb_sd(profile.fisher(J, W, realisations, spans), m)
     chans = value_channels(observation, J.shape[0])
     sd = noise.value_sd(chans)
-    v = jacobian_noise_var(chans, realisations, difference_spans(k_true, step), noise)
+    v = jacobian_noise_var(chans, realisations, spans, noise)
     return crlb_sd(fisher_information(J, sd, v), max(int(noise.reference_manoeuvres), 1))
 
 

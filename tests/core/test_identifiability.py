@@ -274,7 +274,7 @@ def test_diagnoser_local_stage_fuses_manoeuvres_and_reports_intervals():
 def test_boundary_check_keeps_absent_faults_possible():
     """A fault whose effect vanishes at 0 (here quadratic, tiny) gets lower bound 0 even when
     its Laplace interval sits above 0; a clearly present fault keeps its interval."""
-    from mfdi_core.fdi.local_stage import LocalFit
+    from mfdi_core.fdi.local_stage import LocalFit, _Residual
 
     class Quadratic(LinearModel):
         def mean(self, K):
@@ -293,10 +293,12 @@ def test_boundary_check_keeps_absent_faults_possible():
                    dof=293, p_value=0.4, evaluations=0, iterations=0, stop_reason="test",
                    start=k_hat)
     stage = LocalStage(model=m, observation=_Obs(m.a.size), noise=NoiseModel(switching_sd=0.02))
-    spent = stage._boundary_check(y, sd, fit, Realisations(77))
+    fine = _Residual(m, y, sd, stage.switching_var(), None)
+    spent = stage._boundary_check(fine, fit, Realisations(77))
     assert 5 in fit.zero_compatible
     assert not {0, 1, 2, 6} & set(fit.zero_compatible)
-    assert spent == 6 * stage.boundary_runs  # k̂ and the five faults with k_low > 0
+    # k̂ and the four amplitudes with k_low > 0 (k7 = 0 is a phase, not an absent fault)
+    assert spent == 5 * stage.boundary_runs
 
 
 def test_local_stage_too_small_a_budget_keeps_the_global_result():
