@@ -70,7 +70,10 @@ from mfdi_core.fdi.identifiability import (
 #: manufacturing or temperature tolerance moves (not the controller gains, which are software,
 #: nor the F-16 coefficients, nor numerics and fault-mapping constants).
 CANDIDATES: tuple[str, ...] = ("r0", "l0", "ke0", "hyst_band", "jm", "cm", "fs0", "fd0", "kt",
-                               "ct", "backlash0", "efficiency", "ju", "cu", "hinge_hq")
+                               "ct", "backlash0", "efficiency", "ju", "cu", "hinge_hq",
+                               "c_h_alpha")
+#: (The hinge moment is Hq (C_hα α + C_hδ δ): of Hq, C_hα, C_hδ only the two products act, so
+#: hinge_hq and c_h_alpha span the load; c_h_delta would make the set exactly degenerate.)
 #: Relative central-difference step of J (5 %: large against the switching floor, small
 #: against the curvature of μ in a parameter).
 STEP = 0.05
@@ -84,6 +87,11 @@ MAX_DEVIATION = 0.5
 #: worth calibrating if the data pin it to a fraction of a percent.
 MAX_REL_SD = 0.005
 MAX_CORR = 0.9
+#: Score test of a parameter left nominal, at the estimate: the χ² it would remove (1 expected
+#: under "not needed"); above SCORE_LIMIT it is added back and the fit repeated, at most
+#: MAX_ADDED times [A: 5 sd of a χ²_1 score, a few candidates tested].
+SCORE_LIMIT = 25.0
+MAX_ADDED = 3
 #: The fit's central-difference step per parameter, in its Cramér–Rao sd, within
 #: [MIN_STEP, STEP] (relative).
 STEP_PER_SD = 300.0
@@ -101,11 +109,11 @@ def deviation_bounds(base: EMAParameters, names: Sequence[str],
             raise ValueError(f"unknown parameter {n!r}; candidates are EMAParameters fields "
                              f"such as {', '.join(CANDIDATES)}")
         v = float(getattr(base, n))
-        if not v > 0:
+        if v == 0 or not np.isfinite(v):
             raise ValueError(f"parameter {n} = {v} of the base set: a relative deviation needs "
-                             "a value > 0")
+                             "a finite value other than 0")
         top = meta[n].get("hi")
-        if top is not None:  # stay inside the allowed range (e.g. efficiency <= 1)
+        if top is not None and v > 0:  # stay inside the allowed range (e.g. efficiency <= 1)
             hi[i] = min(hi[i], float(top) / v - 1.0 - 1e-9)
     return lo, hi
 
@@ -293,7 +301,7 @@ class Calibration:
 
     def sd(self) -> dict[str, float]:
         """Calibrated parameter → absolute sd."""
-        return {n: float(getattr(self.nominal, n)) * float(s)
+        return {n: abs(float(getattr(self.nominal, n))) * float(s)
                 for n, s in zip(self.names, self.theta_sd, strict=True)}
 
     def to_dict(self) -> dict[str, Any]:
@@ -402,93 +410,137 @@ def calibrate(Y: np.ndarray, observation: Any, *, base: EMAParameters | None = N
     jv_c = jacobian_noise_var(chans, jacobian_runs, span_c, nm)
     sel = select_identifiable(Jc, sd_fit, cands, jacobian_noise=jv_c, max_rel_sd=max_rel_sd,
                               max_corr=max_corr)
-    names = sel.kept
-    if not names:
+    def _fit(names: tuple[str, ...], c_init: np.ndarray) -> dict[str, Any]:
+        idx = [cands.index(nm_) for nm_ in names]
+        model = ParameterModel(observation, names, base, workers=workers)
+        lo, hi = lo_c[idx], hi_c[idx]
+        # the fit's J: a step per parameter of STEP_PER_SD Cramér–Rao sd, at most STEP (a 5 %
+        # secant of a parameter known to 0.005 % spans a curved stretch of μ; the J noise of a
+        # column relative to its signal is ≈ √(2n/R) σ_sw sd_i / (σ · span_i), ≈ 10 % at 300 sd)
+        rel = sel.rel_sd_kept
+        h = np.clip(STEP_PER_SD * np.array([rel.get(nm_, step / STEP_PER_SD) for nm_ in names]),
+                    MIN_STEP, step)
+        # 2. bounded Gauss–Newton from θ = 0 (the selection's J, restricted, is the first J)
+        c = np.asarray(c_init, float)
+        mu = expected(model, c[None], model_runs, reals)[0]
+        chi2 = float(np.sum(((y - mu) / sd_fit) ** 2))
+        path = [chi2]
+        # J pooled over every centre within one step of the current one (runs-weighted): the
+        # weak parameters' columns are noise-dominated at a few runs per side, and μ is close to
+        # linear in them over a step
+        pool: list[tuple[np.ndarray, np.ndarray, int]] = []
+
+        def measure_j(runs: int) -> None:
+            pool.append((c.copy(), central_jacobian(model, c, h, runs, reals, bounds=(lo, hi)),
+                         int(runs)))
+
+        def pooled() -> tuple[np.ndarray, int]:
+            near = [(Jp, r) for cp, Jp, r in pool if np.max(np.abs(cp - c) / h) <= 1.0]
+            near = near or [(pool[-1][1], pool[-1][2])]
+            R = sum(r for _, r in near)
+            return sum(Jp * r for Jp, r in near) / R, R
+
+        def damped_step(lam: float) -> np.ndarray:
+            # Gauss–Newton / Levenberg–Marquardt normal equations with the J-noise term taken
+            # out of JᵀΣ⁻¹J (as in the Fisher information): a noisy J otherwise shortens every
+            # step along the weak directions (errors-in-variables attenuation)
+            J, runs = pooled()
+            span = np.clip(c + h, lo, hi) - np.clip(c - h, lo, hi)
+            Fc = fisher_information(J, sd_fit, jacobian_noise_var(chans, runs, span, nm))
+            g = J.T @ ((y - mu) / sd_fit ** 2)
+            A = Fc + lam * np.diag(np.diag(Fc))
+            try:
+                d = np.linalg.solve(A, g)
+            except np.linalg.LinAlgError:
+                d = np.linalg.lstsq(A, g, rcond=None)[0]
+            return np.clip(c + d, lo, hi) - c
+
+        stop, it = "max_iter", 0
+        measure_j(jacobian_runs)
+        while it < max_iter:
+            it += 1
+            s_theta, _ = _crlb(fisher_information(pooled()[0], sd_fit))
+            delta = damped_step(0.0)
+            if np.all(np.abs(delta) <= s_theta):
+                stop = "converged"
+                break
+            accepted = False
+            for lam in (0.0, 0.1, 1.0, 10.0):
+                trial = np.clip(c + (delta if lam == 0.0 else damped_step(lam)), lo, hi)
+                mu_t = expected(model, trial[None], model_runs, reals)[0]
+                chi2_t = float(np.sum(((y - mu_t) / sd_fit) ** 2))
+                if chi2_t < chi2:
+                    c, mu, chi2 = trial, mu_t, chi2_t
+                    path.append(chi2)
+                    accepted = True
+                    break
+            if not accepted and pooled()[1] >= 2 * final_jacobian_runs:
+                stop = "stalled"
+                break
+            if it < max_iter:  # a fresh J here (more runs if the last step failed)
+                measure_j(jacobian_runs if accepted else final_jacobian_runs)
+        # the linearised estimate from the last centre with a well-measured J, kept if a fresh
+        # χ² (``adequacy_runs`` runs, both points) confirms it; then 3.–4.: adequacy against the
+        # noise measured at θ̂, sensor noise, covariance
+        measure_j(final_jacobian_runs)
+        S = np.asarray(model(np.repeat(c[None], adequacy_runs, axis=0),
+                             reals.take(adequacy_runs)), float)
+        last = np.clip(c + damped_step(0.0), lo, hi)
+        if np.any(last != c):
+            S_l = np.asarray(model(np.repeat(last[None], adequacy_runs, axis=0),
+                                   reals.take(adequacy_runs)), float)
+            sd_l = noise_sd(adequacy_runs, sw_model)
+            if np.sum(((y - S_l.mean(0)) / sd_l) ** 2) < np.sum(((y - S.mean(0)) / sd_l) ** 2):
+                c, S = last, S_l
+                path.append(float(np.sum(((y - S.mean(0)) / sd_fit) ** 2)))
+        J, runs = pooled()
+        return {"model": model, "c": c, "S": S, "path": path, "it": it,
+                "stop": stop, "h": h, "lo": lo, "hi": hi, "J": J, "runs": runs}
+
+    if not sel.kept:
         raise ValueError("no candidate parameter is identifiable from these manoeuvres "
                          f"(relative Cramér–Rao sd: {sel.rel_sd_all})")
-    idx = [cands.index(nm_) for nm_ in names]
-    model = ParameterModel(observation, names, base, workers=workers)
-    lo, hi = lo_c[idx], hi_c[idx]
-    # the fit's J: a step per parameter of STEP_PER_SD Cramér–Rao sd, at most STEP (a 5 %
-    # secant of a parameter known to 0.005 % spans a curved stretch of μ; the J noise of a
-    # column relative to its signal is ≈ √(2n/R) σ_sw sd_i / (σ · span_i), ≈ 10 % at 300 sd)
-    h = np.clip(STEP_PER_SD * np.array([sel.rel_sd_kept[nm_] for nm_ in names]), MIN_STEP,
-                step)
-    # 2. bounded Gauss–Newton from θ = 0 (the selection's J, restricted, is the first J)
-    c = np.zeros(len(names))
-    mu = expected(model, c[None], model_runs, reals)[0]
-    chi2 = float(np.sum(((y - mu) / sd_fit) ** 2))
-    chi2_start = chi2
-    path = [chi2]
-    # J pooled over every centre within one step of the current one (runs-weighted): the
-    # weak parameters' columns are noise-dominated at a few runs per side, and μ is close to
-    # linear in them over a step
-    pool: list[tuple[np.ndarray, np.ndarray, int]] = []
-
-    def measure_j(runs: int) -> None:
-        pool.append((c.copy(), central_jacobian(model, c, h, runs, reals, bounds=(lo, hi)),
-                     int(runs)))
-
-    def pooled() -> tuple[np.ndarray, int]:
-        near = [(Jp, r) for cp, Jp, r in pool if np.max(np.abs(cp - c) / h) <= 1.0]
-        near = near or [(pool[-1][1], pool[-1][2])]
-        R = sum(r for _, r in near)
-        return sum(Jp * r for Jp, r in near) / R, R
-
-    def damped_step(lam: float) -> np.ndarray:
-        # Gauss–Newton / Levenberg–Marquardt normal equations with the J-noise term taken
-        # out of JᵀΣ⁻¹J (as in the Fisher information): a noisy J otherwise shortens every
-        # step along the weak directions (errors-in-variables attenuation)
-        J, runs = pooled()
-        span = np.clip(c + h, lo, hi) - np.clip(c - h, lo, hi)
-        Fc = fisher_information(J, sd_fit, jacobian_noise_var(chans, runs, span, nm))
-        g = J.T @ ((y - mu) / sd_fit ** 2)
-        A = Fc + lam * np.diag(np.diag(Fc))
-        try:
-            d = np.linalg.solve(A, g)
-        except np.linalg.LinAlgError:
-            d = np.linalg.lstsq(A, g, rcond=None)[0]
-        return np.clip(c + d, lo, hi) - c
-
-    stop, it = "max_iter", 0
-    measure_j(jacobian_runs)
-    while it < max_iter:
-        it += 1
-        s_theta, _ = _crlb(fisher_information(pooled()[0], sd_fit))
-        delta = damped_step(0.0)
-        if np.all(np.abs(delta) <= s_theta):
-            stop = "converged"
+    chi2_start = None
+    added: dict[str, float] = {}
+    names = sel.kept
+    c_init = np.zeros(len(names))
+    runs_before = 0
+    while True:
+        st = _fit(names, c_init)
+        if chi2_start is None:
+            chi2_start = st["path"][0]
+        runs_before += st["model"].runs
+        # score test of every parameter left nominal at θ̂: the χ² it could remove, with J at
+        # nominal (Jc) orthogonalised against the kept columns [A: added back if > SCORE_LIMIT
+        # and |C| stays below max_corr; then refit]
+        r = (y - st["S"].mean(axis=0)) / sd_fit
+        W = st["J"] / sd_fit[:, None]
+        Q, _ = np.linalg.qr(W)
+        best, best_score = None, SCORE_LIMIT
+        for j, nm_ in enumerate(cands):
+            if nm_ in names:
+                continue
+            g = Jc[:, j] / sd_fit
+            g = g - Q @ (Q.T @ g)
+            gg = float(g @ g) - float(np.sum(jv_c[:, j] / sd_fit ** 2))
+            if gg <= 0:
+                continue
+            score = float(g @ r) ** 2 / gg
+            if score > best_score:
+                ii = [cands.index(x) for x in names] + [j]
+                _, corr_t = _crlb(fisher_information(Jc[:, ii], sd_fit, jv_c[:, ii]))
+                if np.max(np.abs(corr_t - np.eye(len(ii)))) <= max_corr:
+                    best, best_score = nm_, score
+        if best is None or len(added) >= MAX_ADDED:
             break
-        accepted = False
-        for lam in (0.0, 0.1, 1.0, 10.0):
-            trial = np.clip(c + (delta if lam == 0.0 else damped_step(lam)), lo, hi)
-            mu_t = expected(model, trial[None], model_runs, reals)[0]
-            chi2_t = float(np.sum(((y - mu_t) / sd_fit) ** 2))
-            if chi2_t < chi2:
-                c, mu, chi2 = trial, mu_t, chi2_t
-                path.append(chi2)
-                accepted = True
-                break
-        if not accepted and pooled()[1] >= 2 * final_jacobian_runs:
-            stop = "stalled"
-            break
-        if it < max_iter:  # a fresh J here (more runs if the last step failed)
-            measure_j(jacobian_runs if accepted else final_jacobian_runs)
-    # the linearised estimate from the last centre with a well-measured J, kept if a fresh
-    # χ² (``adequacy_runs`` runs, both points) confirms it; then 3.–4.: adequacy against the
-    # noise measured at θ̂, sensor noise, covariance
-    measure_j(final_jacobian_runs)
-    S = np.asarray(model(np.repeat(c[None], adequacy_runs, axis=0),
-                         reals.take(adequacy_runs)), float)
-    last = np.clip(c + damped_step(0.0), lo, hi)
-    if np.any(last != c):
-        S_l = np.asarray(model(np.repeat(last[None], adequacy_runs, axis=0),
-                               reals.take(adequacy_runs)), float)
-        sd_l = noise_sd(adequacy_runs, sw_model)
-        if np.sum(((y - S_l.mean(0)) / sd_l) ** 2) < np.sum(((y - S.mean(0)) / sd_l) ** 2):
-            c, S = last, S_l
-            path.append(float(np.sum(((y - S.mean(0)) / sd_fit) ** 2)))
-    Jf, runs_f = pooled()
+        added[best] = best_score
+        sel.dropped[best] += f"; added back: score Δχ² {best_score:.0f} > {SCORE_LIMIT:g} at θ̂"
+        names = tuple(list(names) + [best])
+        c_init = np.concatenate([st["c"], [0.0]])
+    model, c, S, path, it, stop = (st["model"], st["c"], st["S"], st["path"], st["it"],
+                                   st["stop"])
+    h, lo, hi = st["h"], st["lo"], st["hi"]
+    Jf, runs_f = st["J"], st["runs"]
     var = S.var(axis=0, ddof=1)
     ch = np.asarray(chans)
     sw_hat = {cl: float(np.sqrt(var[ch == cl].mean())) for cl in np.unique(ch)}
@@ -515,7 +567,7 @@ def calibrate(Y: np.ndarray, observation: Any, *, base: EMAParameters | None = N
     return Calibration(params=model.params_at(c), nominal=base, names=names, theta=c,
                        theta_sd=s_theta, corr=corr, selection=sel, chi2=chi2_hat, dof=dof,
                        chi2_start=chi2_start, reference_sd=ref_sd, switching_sd=sw_hat,
-                       sensor_sd=sensor, manoeuvres=M, runs=full.runs + model.runs,
+                       sensor_sd=sensor, manoeuvres=M, runs=full.runs + runs_before,
                        wall_s=time.perf_counter() - t0, iterations=it, stop_reason=stop,
                        sources=list(sources), counts=counts,
                        path=path)

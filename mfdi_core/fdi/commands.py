@@ -136,7 +136,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     cal.add_argument("--candidates", default=None, metavar="P[,P]",
                      help="candidate parameters (default: "
                      "r0,l0,ke0,hyst_band,jm,cm,fs0,fd0,kt,ct,backlash0,efficiency,ju,cu,"
-                     "hinge_hq)")
+                     "hinge_hq,c_h_alpha)")
     cal.add_argument("--channels", default="current", metavar="C[,C]",
                      help="signals fitted: current (default: I is smooth in the parameters), "
                      "phase_a, phase_b, phase_c (their commutation edges make the fit rugged)")

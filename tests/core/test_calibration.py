@@ -24,8 +24,8 @@ from mfdi_core.fdi.calibration import (
 from mfdi_core.fdi.identifiability import observe
 
 NOM = default_parameters()
-#: The unit of the test: back-EMF −3 %, hinge load +4 % (what the healthy current pins) and
-#: phase resistance +5 % (which it does not: the current loop hides R).
+#: The unit of the test: back-EMF −3 %, hinge load +4 % (what the healthy current pins at
+#: nominal) and phase resistance +5 % (weakly seen: the current loop hides most of R).
 UNIT = dataclasses.replace(NOM, ke0=NOM.ke0 * 0.97, hinge_hq=NOM.hinge_hq * 1.04,
                            r0=NOM.r0 * 1.05)
 CANDIDATES = ("r0", "ke0", "jm", "efficiency", "hinge_hq")
@@ -64,13 +64,16 @@ def test_calibrated_unit_is_recovered_and_diagnoses_as_well_as_the_nominal_one()
     Y = np.array([observe(simulate(np.zeros(7), params=UNIT, realisation=50 + i,
                                    noise_std=0.02, seed=70 + i), obs) for i in range(4)])
     cal = calibrate(Y, obs, candidates=CANDIDATES, workers=2)
-    assert set(cal.names) == {"ke0", "hinge_hq"}           # r0, jm, efficiency stay nominal
+    # selection at nominal keeps ke0 and hinge_hq; the score test at the estimate adds r0
+    # back (its +5 % leaves a residual the others cannot absorb); jm and efficiency stay
+    assert set(cal.names) == {"ke0", "hinge_hq", "r0"}
+    assert "added back" in cal.selection.dropped["r0"]
     assert "correlation" in cal.selection.dropped["jm"]     # jm and ke0 look alike in I
     for name, value in cal.values().items():
         truth = getattr(UNIT, name)
         assert abs(value - truth) <= 3 * cal.sd()[name], (name, value, truth, cal.sd()[name])
     assert cal.chi2_ratio < 1.1 < cal.chi2_start / cal.dof  # 0.98 vs 35 measured
-    for n in ("r0", "jm", "efficiency"):
+    for n in ("jm", "efficiency"):
         assert getattr(cal.params, n) == getattr(NOM, n)
 
     full = FullSignal.of("default")
