@@ -62,8 +62,9 @@ def n_init_for(name: str, method: str, d: int) -> list[int]:
     return [int(lf), int(hf)]
 
 
-def run_one(task: tuple[str, str, int]) -> dict:
-    name, method, seed = task
+def run_one(task: tuple) -> dict:
+    name, method, seed = task[:3]
+    schedule = task[3] if len(task) > 3 else {}
     b = get_benchmark(name)
     target = b.target(0.01)
     levels = b.levels[-1:] if method == "ego" else b.levels
@@ -71,7 +72,7 @@ def run_one(task: tuple[str, str, int]) -> dict:
     n_init = n_init_for(name, method, b.dim)
     t0 = time.perf_counter()
     r = MFBO(levels, b.bounds, method=method, budget=B_MAX.get(name, 40.0), costs=costs,
-             seed=seed, n_init=n_init, target=target).run()
+             seed=seed, n_init=n_init, target=target, **schedule).run()
     wall = time.perf_counter() - t0
     top = len(levels) - 1
     reach = next((h["spent"] for h in r.history
@@ -122,7 +123,13 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default=os.path.join("benchmarks", "results", "benchfuncs.json"))
+    ap.add_argument("--refit-growth", type=float, default=None,
+                    help="MFBO refit_growth (default: the loop's)")
+    ap.add_argument("--restart-growth", type=float, default=None,
+                    help="MFBO restart_growth (default: the loop's)")
     args = ap.parse_args()
+    schedule = {k: v for k, v in (("refit_growth", args.refit_growth),
+                                  ("restart_growth", args.restart_growth)) if v is not None}
     runs_path = os.path.splitext(args.out)[0] + "_runs.jsonl"
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     done: list[dict] = []
@@ -130,8 +137,8 @@ def main() -> int:
         with open(runs_path) as fh:
             done = [json.loads(line) for line in fh if line.strip()]
     have = {(r["benchmark"], r["method"], r["seed"]) for r in done}
-    tasks = [(b, m, s) for b in args.benchmarks.split(",") for m in args.methods.split(",")
-             for s in range(args.seeds) if (b, m, s) not in have]
+    tasks = [(b, m, s, schedule) for b in args.benchmarks.split(",")
+             for m in args.methods.split(",") for s in range(args.seeds) if (b, m, s) not in have]
     load0 = os.getloadavg()
     t0 = time.perf_counter()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
@@ -141,7 +148,7 @@ def main() -> int:
         keep = [r for r in done if r["benchmark"] in args.benchmarks.split(",")
                 and r["method"] in args.methods.split(",") and r["seed"] < args.seeds]
         summary = {"command": " ".join(["benchmarks/benchfuncs.py", *sys.argv[1:]]),
-                   "commit": commit, "seeds": args.seeds,
+                   "commit": commit, "seeds": args.seeds, "schedule": schedule,
                    "protocol": "median HF-equivalent cost (LF 0.1, HF 1, initial design "
                                "included) until an HF evaluation is <= f* + 0.01 (f_max - f*) "
                                "(best HF-observed value); +inf if not reached within B_max",
