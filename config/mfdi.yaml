@@ -11,6 +11,7 @@ mfdi_ema_simulator:
     fault: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # injected k (friction, backlash, sc A/B/C, ecc, ecc phase)
     manoeuvre: default                    # diagnostic manoeuvre (name or key, e.g. default@1)
     fidelity: hf                          # the model that plays the actuator
+    params_path: ""                       # EMA parameter YAML of the simulated unit; "" = nominal
     period_s: 0.0                         # 0 = run only on ~/run_manoeuvre (std_srvs/Trigger)
     start_delay_s: 2.0
     max_manoeuvres: 0                     # 0 = no limit
@@ -32,12 +33,15 @@ mfdi_model_lf:
     fidelity: lf
     service_name: ""                      # "" = /mfdi/model/<fidelity>/evaluate; one name per
                                           # instance (e.g. /mfdi/model/hf_1/evaluate) to share load
+    params_path: ""                       # the unit's calibrated YAML (mfdi calibrate); "" = nominal;
+                                          # map_path must then be its map (<stem>.map.json)
     max_batch: 512
 
 mfdi_model_hf:
   ros__parameters:
     fidelity: hf
     service_name: ""
+    params_path: ""
     max_batch: 512
 
 mfdi_diagnosis:
