@@ -2,7 +2,10 @@
 
 A bench unit is not the nominal parameter set (``spec/identifiability.md`` §6); uncorrected, the
 difference reads as faults. Given M healthy manoeuvres y_1 … y_M (k = 0) in an observation
-(by default the local stage's: full I + phases A, B, :class:`FullSignal`), the unit's
+(a :class:`FullSignal`; ``mfdi calibrate`` uses the full I: the phase currents' commutation
+edges make χ² rugged in the parameters — measured on a synthetic unit, χ²/ν along the straight
+line from a stalled estimate to the truth went 1.23, 1.13, 1.29, 1.06, 0.92 with the phases and
+fell monotonically, 1.10 → 0.89, on I alone), the unit's
 parameters are p_i = p_i⁰ (1 + θ_i), θ the relative deviations of a candidate set
 (:data:`CANDIDATES`), and
 
@@ -21,12 +24,21 @@ of the R-run model mean.
    some kept θ_i has sd > ``max_rel_sd`` or |C_ij| > ``max_corr``, drop the one of largest sd
    (of the most correlated pair, if that is the reason) and recompute on the rest. The dropped
    parameters stay nominal: the healthy current cannot tell them apart.
-2. **Fit** (:func:`calibrate`). Bounded Gauss–Newton on the whitened residual
-   r(θ) = Σ^{-1/2} (ȳ − μ̂(θ)), from θ = 0: Δ = argmin ||Σ^{-1/2}(ȳ − μ̂(c) − J Δ)||² within
-   the bounds (``scipy.optimize.lsq_linear``), accepted when the measured χ² = ||r||² falls
-   (else halved once), stopped when every |Δ_i| is below its sd. (``least_squares`` would
-   difference a noisy μ̂ itself or compare noisy χ² in its trust-region ratio; the explicit
-   step keeps the number of HF runs fixed and small.)
+2. **Fit** (:func:`calibrate`). Gauss–Newton / Levenberg–Marquardt on the whitened residual
+   r(θ) = Σ^{-1/2} (ȳ − μ̂(θ)), from θ = 0, within the bounds:
+   Δ = (F_c + λ diag F_c)⁻¹ Jᵀ Σ⁻¹ (ȳ − μ̂(c)), λ = 0, 0.1, 1, 10 until the measured
+   χ² = ||r||² falls, with F_c the Fisher information without the J-noise term (a noisy J
+   otherwise shortens the steps along the weak directions) and J pooled, runs-weighted, over
+   every centre within one step (per parameter :data:`STEP_PER_SD` Cramér–Rao sd, within
+   [:data:`MIN_STEP`, :data:`STEP`]); stopped when every |Δ_i| is below its sd, after
+   ``max_iter`` iterations, or when no step helps even with a J of twice the final runs. A last
+   linearised step with the best J is kept if a fresh χ² confirms it. (``least_squares`` would
+   difference the noisy μ̂ itself, or judge its trust region on noisy χ² ratios; the explicit
+   iteration keeps the HF runs few and fixed.) Then a **score test** at θ̂ for every
+   parameter left nominal: the χ² its column (J at nominal, orthogonalised against the kept
+   ones) could remove, ((gᵀr)² / gᵀg, 1 expected when it is not needed); above
+   :data:`SCORE_LIMIT`, the largest is added back (if its correlations stay below
+   ``max_corr``) and the fit repeated, at most :data:`MAX_ADDED` times.
 3. **Uncertainty** (Laplace, Kay 1993 eq. 3.30): Cov(θ̂) = (Jᵀ Σ⁻¹ J)⁻¹ · max(1, χ²/ν),
    ν = n − p, J re-measured at θ̂ with more runs; the Birge factor χ²/ν inflates the sd when
    the residual is not at the noise level (model-form error the kept parameters cannot absorb).
