@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/fdi.py [--faults 50] [--budget 30] [--workers 2]
         [--methods ego,ego+local,mfei+local,least-squares] [--reference independent|same]
-        [--sensor-noise 0.02] [--local-budget 600] [--out benchmarks/results/fdi_independent]
+        [--sensor-noise 0.02] [--local-budget 800] [--out benchmarks/results/fdi_independent]
         [--max-runs N]
 
 Default protocol: independent references (another switching realisation plus 0.02 A sensor
@@ -172,7 +172,7 @@ def main() -> int:
     ap.add_argument("--reference", choices=("independent", "same"), default="independent")
     ap.add_argument("--sensor-noise", type=float, default=0.02)
     ap.add_argument("--local-observation", choices=("full", "current", "map"), default="full")
-    ap.add_argument("--local-budget", type=int, default=600)
+    ap.add_argument("--local-budget", type=int, default=800)
     ap.add_argument("--max-runs", type=int, default=None)
     ap.add_argument("--out", default=os.path.join("benchmarks", "results", "fdi_independent"))
     ap.add_argument("--projection", action="store_true",

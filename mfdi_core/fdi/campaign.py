@@ -133,7 +133,7 @@ def _run_one(item: dict[str, Any]) -> dict[str, Any]:
         stage = None
         if local:
             stage = in_process_local_stage(obs[local_obs], workers=1, sensor_sd=sensor,
-                                           max_evals=int(item.get("local_budget", 600)))
+                                           max_evals=int(item.get("local_budget", 800)))
             stage.noise = replace(stage.noise, reference_switching=indep)
         diag = Diagnoser(emap, models, method=base, budget=item["budget"],
                          seed=item["run_seed"], local_stage=stage, **item["options"])
@@ -234,7 +234,7 @@ def run_campaign(out_dir: str | os.PathLike, n_faults: int = 50,
                  options: dict[str, Any] | None = None, max_runs: int | None = None,
                  progress: bool = False, scheduler: str | None = None,
                  reference: str = "independent", sensor_noise: float = 0.02,
-                 local_observation: str = "full", local_budget: int = 600
+                 local_observation: str = "full", local_budget: int = 800
                  ) -> list[dict[str, Any]]:
     """Run (or resume) a campaign; return every finished run (see module docstring).
 

@@ -52,7 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--local", choices=LOCAL_OBSERVATIONS, default="full",
                    help="local stage on full I + phases (default), full I, the map's values, "
                    "or none (the paper's scheme alone, no uncertainty)")
-    p.add_argument("--local-budget", type=int, default=600, help="HF runs of the local stage")
+    p.add_argument("--local-budget", type=int, default=800, help="HF runs of the local stage")
     p.add_argument("--reference", choices=("independent", "same"), default="independent",
                    help="independent: another switching realisation plus --sensor-noise "
                    "(default); same: the model's own run (the paper's numerical case)")
@@ -76,7 +76,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     c.add_argument("--local-observation", choices=("full", "current", "map"), default="full",
                    help="what the local stage compares: full I + phases (default), full I, "
                    "or the map's values")
-    c.add_argument("--local-budget", type=int, default=600,
+    c.add_argument("--local-budget", type=int, default=800,
                    help="HF runs of the local stage (and extra budget of least-squares)")
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--budget", type=_positive, default=60.0)

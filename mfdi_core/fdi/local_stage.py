@@ -100,6 +100,24 @@ def laplace_covariance(J: np.ndarray, sd: np.ndarray, chi2: float, dof: int,
     return cov * model_error_inflation(chi2, dof)
 
 
+def solver_covariance(cov0: np.ndarray, sd: np.ndarray, jacobian_noise_var: np.ndarray | None
+                      ) -> np.ndarray:
+    """What the estimate owes to the measured J, beyond the Laplace covariance F⁻¹:
+
+        F⁻¹ D F⁻¹,     D = diag(Σ_j v_ji / σ_j²),
+
+    the noise J = J₀ + N (Var N_ji = v_ji) passes on to the step F⁻¹ Jᵀ Σ⁻¹ r when r is about
+    the reference's noise (Var(Nᵀ Σ⁻¹ r) ≈ D; first-order propagation of the errors in the
+    variables, Fuller 1987, §1.2). Zero for a noise-free J. [A]
+    """
+    if jacobian_noise_var is None:
+        return np.zeros_like(cov0)
+    v = np.asarray(jacobian_noise_var, float)
+    w = 1.0 / np.broadcast_to(np.asarray(sd, float), (v.shape[0],)) ** 2
+    D = np.sum(v * w[:, None], axis=0)
+    return cov0 @ np.diag(D) @ cov0
+
+
 def model_error_inflation(chi2: float, dof: int) -> float:
     """1 + E/3.84 with E = max(0, χ² − ν − 3√(2ν)), the unexplained residual energy (module
     doc); 1 at the noise level; ∞ for a non-finite χ²."""
@@ -293,7 +311,8 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
     chi2_hat = chi2_of(mean_at(k_hat)) if np.any(delta != 0) else chi2
     if not chi2_hat <= chi2 + 4.0 * np.sqrt(2.0 * dof):
         k_hat, chi2_hat = c, chi2
-    cov = laplace_covariance(Jf, sd, chi2_hat, dof, jv)
+    cov = laplace_covariance(Jf, sd, chi2_hat, dof, jv) \
+        + solver_covariance(cov0, sd, jv)
     return LocalFit(k=k_hat, cov=cov, k_std=np.sqrt(np.maximum(np.diag(cov), 0.0)),
                     chi2=chi2_hat, dof=dof, p_value=float(stats.chi2.sf(chi2_hat, dof)),
                     evaluations=evals, iterations=it, stop_reason=stop,
@@ -370,7 +389,7 @@ class LocalStage:
     coarse_step: float = 0.08
     coarse_iter: int = 4
     coarse_share: float = 0.5
-    max_evals: int = 600
+    max_evals: int = 800
     accept_ratio: float = 1.1
     adequacy_runs: int = 6
     boundary_runs: int = 4
