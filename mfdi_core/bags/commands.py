@@ -3,8 +3,11 @@ sub-commands.
 
 The ``mfdi bag`` command group has one home, :mod:`mfdi_ros.bag_commands` (it also holds
 ``record`` and ``replay``, which need rclpy at run time); it takes the argument definitions and
-``run_*`` functions of ``info`` and ``from-csv`` from here. This module registers only
-``diagnose`` (listed in ``mfdi_core.cli.CORE_COMMANDS``).
+``run_*`` functions of ``info`` and ``from-csv`` from here. This module registers
+``diagnose`` and ``calibrate`` (listed in ``mfdi_core.cli.CORE_COMMANDS``).
+
+``mfdi calibrate --bag HEALTHY --out unit.yaml`` calibrates a unit on the healthy manoeuvres of
+its bags (:mod:`mfdi_core.fdi.calibration`) and builds the unit's encoding map.
 
 ``mfdi diagnose --bag DIR`` works offline: it reads every manoeuvre of the bag's
 ``/ema/stator_currents`` topic, reassembles it with
@@ -465,12 +468,102 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serializable: {type(obj).__name__}")
 
 
+def run_calibrate(args: argparse.Namespace) -> int:
+    """``mfdi calibrate``: healthy bags -> unit YAML, side-car and the unit's map."""
+    import time
+
+    from mfdi_core.compression import DEFAULT_N_POINTS, DEFAULT_SELECTOR, EncodingMap
+    from mfdi_core.compression.channels import FullSignal
+    from mfdi_core.compression.database import build_database
+    from mfdi_core.fdi.calibration import CANDIDATES, calibrate, unit_files
+
+    mans = []
+    for bag in args.bag:
+        found = bag_manoeuvres(bag, manoeuvre=args.manoeuvre)
+        for b in found.bad:
+            print(f"{bag}: manoeuvre {b.manoeuvre_id} skipped: {b.reason}", file=sys.stderr)
+        mans += [(bag, m) for m in found.complete]
+    if not mans:
+        raise ValueError(f"no complete manoeuvre in {', '.join(args.bag)}")
+    keys = sorted({m.manoeuvre for _, m in mans})
+    if len(keys) != 1:
+        raise ValueError(f"the manoeuvres are of several profiles ({', '.join(keys)}); "
+                         "calibrate one profile at a time")
+    obs = FullSignal.of(keys[0].split("@")[0], args.channels)
+    Y = np.array([local_values(m, obs) for _, m in mans])
+    cands = CANDIDATES if args.candidates is None else tuple(
+        c.strip() for c in args.candidates.split(",") if c.strip())
+    cal = calibrate(Y, obs, candidates=cands, sensor_sd=args.sensor_noise,
+                    max_rel_sd=args.max_rel_sd, max_corr=args.max_corr, workers=args.workers,
+                    sources=list(dict.fromkeys(str(b) for b, _ in mans)))
+    yaml_path, side = cal.write(args.out)
+    msg = [f"calibrated {len(cal.names)} of {len(cands)} parameters from {cal.manoeuvres} "
+           f"healthy manoeuvres ({cal.runs} HF runs, {cal.wall_s:.1f} s): chi2/nu "
+           f"{cal.chi2_ratio:.3f} (nominal set {cal.chi2_start / max(cal.dof, 1):.3f}); "
+           f"sensor noise {cal.sensor_noise:.4f} A"]
+    for n, v, s, t, ts in zip(cal.names, cal.values().values(), cal.sd().values(), cal.theta,
+                              cal.theta_sd, strict=True):
+        msg.append(f"  {n:<11} {v:12.6g} ± {s:9.2g}   ({100 * t:+6.2f} % ± {100 * ts:.2f} %)")
+    for n, why in cal.to_dict()["left_nominal"].items():
+        msg.append(f"  {n:<11} nominal: {why}")
+    msg.append(f"-> {yaml_path}, {side}")
+    if not args.no_map:
+        t0 = time.perf_counter()
+        db = build_database(obs.manoeuvre.split("@")[0], args.map_samples, 0,
+                            workers=args.workers, params=cal.params)
+        emap = EncodingMap(DEFAULT_SELECTOR, DEFAULT_N_POINTS).fit(db)
+        out = unit_files(yaml_path)["map"]
+        emap.save(out)
+        msg.append(f"-> {out} (map_id {emap.map_id}, {args.map_samples} HF runs, "
+                   f"{time.perf_counter() - t0:.1f} s)")
+    if args.json:
+        print(json.dumps(cal.to_dict(), indent=2))
+        print("\n".join(msg), file=sys.stderr)
+    else:
+        print("\n".join(msg))
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``diagnose`` to the ``mfdi`` command line.
+    """Add ``diagnose`` and ``calibrate`` to the ``mfdi`` command line.
 
     If another module registered a ``diagnose`` command first, this one is not added (argparse
     would refuse the duplicate and break the whole command line); a warning says so.
     """
+    cal = subparsers.add_parser(
+        "calibrate", help="calibrate a unit's nominal parameters from healthy manoeuvres",
+        description="Estimate the identifiable nominal parameters of one unit (k = 0) from the "
+        "healthy manoeuvres of one or more bags: Fisher-information selection of the "
+        "parameters the healthy current tells apart, Gauss-Newton on the full I (--channels), "
+        "a score test for those left nominal, Laplace sd inflated by chi2/nu "
+        "(mfdi_core/fdi/calibration.py; docs/bags.md, 'Bench workflow'). "
+        "Writes OUT (an EMAParameters YAML, header comments say what was calibrated and what "
+        "stayed nominal), OUT's <stem>.calibration.json side-car, and <stem>.map.json, the "
+        "encoding map built with the unit's parameters.")
+    cal.add_argument("--bag", action="append", required=True, metavar="DIR",
+                     help="bag of healthy manoeuvres (repeatable)")
+    cal.add_argument("--out", required=True, metavar="YAML", help="unit parameter file")
+    cal.add_argument("--manoeuvre", type=bagfile.manoeuvre_option, default=None, metavar="NAME",
+                     help="manoeuvre profile of chunks that name none (default: the default)")
+    cal.add_argument("--candidates", default=None, metavar="P[,P]",
+                     help="candidate parameters (default: "
+                     "r0,l0,ke0,hyst_band,jm,cm,fs0,fd0,kt,ct,backlash0,efficiency,ju,cu,"
+                     "hinge_hq,c_h_alpha)")
+    cal.add_argument("--channels", default="current", metavar="C[,C]",
+                     help="signals fitted: current (default: I is smooth in the parameters), "
+                     "phase_a, phase_b, phase_c (their commutation edges make the fit rugged)")
+    cal.add_argument("--max-rel-sd", type=float, default=0.005,
+                     help="keep a parameter if its relative Cramér-Rao sd is below (0.005)")
+    cal.add_argument("--max-corr", type=float, default=0.9,
+                     help="... and its |correlation| with every kept one below (0.9)")
+    cal.add_argument("--sensor-noise", type=float, default=0.02, metavar="A",
+                     help="sensor noise sd, used only with a single manoeuvre (else measured)")
+    cal.add_argument("--no-map", action="store_true", help="do not build <stem>.map.json")
+    cal.add_argument("--map-samples", type=int, default=100,
+                     help="HF runs of the unit's map database (100, as the shipped map)")
+    cal.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
+    cal.add_argument("--json", action="store_true", help="print the side-car JSON")
+    cal.set_defaults(func=run_calibrate)
     if "diagnose" in subparsers.choices:
         print("mfdi: warning: 'diagnose' is already registered by another module; "
               "'mfdi diagnose --bag' is unavailable (use mfdi_core.bags.commands.diagnose_bag)",
