@@ -121,6 +121,15 @@ def test_calibrate_command_on_the_bench_bag_and_the_mismatch_refusal(tmp_path, c
     assert rc == 2 and "parameter mismatch" in err and len(err.strip().splitlines()) == 1
     rc = main(["diagnose", "--bag", "bags/bench_unit", "--map", str(files["map"])])
     assert rc == 2 and "parameter mismatch" in capsys.readouterr().err
+    # build-map --params records the unit's hash; identify --params refuses the shipped map
+    rebuilt = tmp_path / "rebuilt.map.json"
+    assert main(["build-map", "--params", str(out), "--samples", "12", "--workers", "2",
+                 "--out", str(rebuilt)]) == 0
+    assert load_map(rebuilt).params_hash == parameter_hash(params)
+    capsys.readouterr()
+    rc = main(["identify", "--k", "0.2,0,0,0,0,0,0", "--params", str(out), "--map",
+               "mfdi_core/data/encoding_map_default.json", "--local", "none"])
+    assert rc == 2 and "parameter mismatch" in capsys.readouterr().err
     other = tmp_path / "other.yaml"
     NOM.to_yaml(other)
     rc = main(["diagnose", "--bag", "bags/bench_unit", "--params", str(other)])
