@@ -316,7 +316,7 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
                  diagnoser_factory: Callable[..., Any] | None = None,
                  progress: Callable[[str], None] | None = None,
                  history: bool = False, costs: Sequence[float] | None = None,
-                 local: str = "full", local_budget: int = 600, sensor_noise: float = 0.02,
+                 local: str = "full", local_budget: int = 800, sensor_noise: float = 0.02,
                  fuse: bool = False, manoeuvre: str | None = None,
                  params: Any = None) -> BagDiagnosis:
     """Diagnose every manoeuvre of a bag offline (no ROS), one result per good manoeuvre.
@@ -587,7 +587,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--local", choices=LOCAL_OBSERVATIONS, default="full",
                    help="local stage on the full I + phases (default), full I, the map's "
                    "values, or none (the paper's scheme alone: no sd, no adequacy)")
-    p.add_argument("--local-budget", type=int, default=600, help="HF runs of the local stage")
+    p.add_argument("--local-budget", type=int, default=800, help="HF runs of the local stage")
     p.add_argument("--sensor-noise", type=float, default=None, metavar="A",
                    help="current-sensor noise sd of the recording [A] (default: the unit's "
                    "calibrated one with --params, else 0.02)")

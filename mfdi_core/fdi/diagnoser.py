@@ -238,7 +238,10 @@ class Diagnoser:
         y, m_local = _references(local_ref, n_local, "local reference")
         if m_local != m:
             raise ValueError(f"{m} references but {m_local} local references")
-        stage = replace(stage, noise=replace(stage.noise, reference_manoeuvres=m))
+        # M fused references: σ²/M of their own; a model mean of 2M runs keeps its share of the
+        # residual noise what it is for one manoeuvre (1/3), so the sd can fall as 1/√M
+        stage = replace(stage, noise=replace(stage.noise, reference_manoeuvres=m),
+                        model_runs=stage.model_runs * m)
         cands = [np.asarray(x, float) for x in (res.posterior_x, res.x) if x is not None]
         model_s0 = float(getattr(stage.model, "model_s", 0.0))
         try:

@@ -244,7 +244,8 @@ def test_diagnoser_local_stage_fuses_manoeuvres_and_reports_intervals():
     four = Diagnoser(_Obs(200), [hf], method="ego", budget=10, seed=0, local_stage=stage,
                      costs=[1.0]).diagnose(refs)
     assert four.manoeuvres == 4 and one.manoeuvres == 1
-    expected = np.sqrt((1 / 4 + 1 / 2) / (1 + 1 / 2))
+    # σ² = σ_ref²/M + σ_ref²/R with R = 2 model runs per manoeuvre (2M for M fused)
+    expected = np.sqrt((1 / 4 + 1 / 8) / (1 + 1 / 2))
     np.testing.assert_allclose(four.k_std / one.k_std, expected, rtol=0.2)
     for r in (one, four):
         assert np.all(np.abs(r.k - k_true) <= 4 * r.k_std)
