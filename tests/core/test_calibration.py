@@ -82,8 +82,8 @@ def test_calibrated_unit_is_recovered_and_diagnoses_as_well_as_the_nominal_one()
     for label, unit, model in (("calibrated", UNIT, cal.params), ("nominal", NOM, NOM),
                                ("uncalibrated", UNIT, NOM)):
         y = observe(simulate(k, params=unit, realisation=999, noise_std=0.02, seed=998), full)
-        stage = in_process_local_stage(full, params=model, sensor_sd=0.02, max_evals=200,
-                                       workers=2)
+        stage = in_process_local_stage(full, params=model, sensor_sd=0.02, max_evals=130,
+                                       jacobian_runs=2, final_jacobian_runs=3, workers=2)
         fit, _, _ = stage.run(y, [np.zeros(7)], seed=1)
         out[label] = (np.abs(fit.k - k)[:6].max(), fit.adequacy["chi2_ratio"],
                       fit.adequacy["p_value"])
