@@ -500,7 +500,9 @@ def test_deeper_queue_with_fusion_keeps_the_backlog_in_the_diagnosis(rig_factory
                       50), r.node.counters()
     c = r.node.counters()
     assert _balanced(c) and c["failed"] == 0 and c["skipped_fused"] == 2
-    assert [e.manoeuvre_id for e in r.est.msgs] == [201, 205, 206]
+    # the node counts a diagnosis once published; the probe gets the estimate a moment later
+    assert wait_until(lambda: [e.manoeuvre_id for e in r.est.msgs] == [201, 205, 206], 5), \
+        [e.manoeuvre_id for e in r.est.msgs]
     assert len(r.node._window) == 3 and len(r.node._queue) == 0
     # lowering the depth at run time skips (and counts) the oldest that no longer fits
     for mid in (207, 208, 209):
