@@ -7,7 +7,8 @@ realisation, 0.02 A sensor noise, the sample bags' recipe in ``bags/make_samples
 temporary directory, then runs ``mfdi diagnose --bag DIR --json`` (each manoeuvre alone) and
 ``mfdi diagnose --bag DIR --fuse --json`` (one diagnosis of all M). Prints JSON: the single
 manoeuvres' and the fused k, k_std, wall time, and the ratio fused / median single sd per
-fault (expected ≈ sqrt((1/M + 1/R)/(1 + 1/R)) with R = 2 model runs, 0.71 for M = 4).
+fault (expected ≈ sqrt((1/M + 1/(2M))/(1 + 1/2)) with a 2-run model mean for one manoeuvre and
+2M runs for M fused, 0.5 for M = 4, when both fits reach the noise level).
 """
 from __future__ import annotations
 
@@ -68,7 +69,7 @@ def main() -> int:
                "fused": {"k": f["k"], "k_std": f["k_std"],
                          "adequacy": (f.get("adequacy") or {}).get("chi2_ratio")},
                "sd_ratio_fused_over_single_median": ratio,
-               "expected_ratio": float(np.sqrt((1 / args.manoeuvres + 0.5) / 1.5)),
+               "expected_ratio": float(np.sqrt(1.5 / args.manoeuvres / 1.5)),
                "wall_s": {"single_all": t_single, "fused": t_fused},
                "command": " ".join(sys.argv)}
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
