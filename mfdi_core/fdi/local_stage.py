@@ -202,9 +202,12 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
     h = float(step)
     refreshed = False
     it = 0
-    # the polish's runs are kept back from the iterations
+    # the polish's runs are kept back from the iterations when they are at most half of the
+    # budget; a smaller budget goes to the iterations, the polish gets what they leave
     reserve = int(polish_iter) * (2 * N_FAULTS * final_jacobian_runs + model_runs) \
         if jacobian is None else 0
+    if 2 * reserve > max_evals:
+        reserve = 0
     while it < max_iter:
         if evals + 2 * N_FAULTS * jacobian_runs + model_runs + reserve > max_evals:
             stop = "budget"
