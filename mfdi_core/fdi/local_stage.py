@@ -309,6 +309,8 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
     cov0 = laplace_covariance(Jf, sd, 0.0, dof, jv)
     rho_f = max(4.0 * float(np.max(np.sqrt(np.maximum(np.diag(cov0), 0.0)))), 1e-4)
     delta = _gn_step(Jf, (y - mu) / sd, sd, c, rho_f)
+    if evals + model_runs > max_evals:  # no runs left to confirm the step: stay at c
+        delta = np.zeros_like(delta)
     k_hat = np.clip(c + delta, 0.0, 1.0)
     # the reported χ² is measured (a fresh mean at the estimate), never the linear prediction
     chi2_hat = chi2_of(mean_at(k_hat)) if np.any(delta != 0) else chi2
@@ -464,7 +466,8 @@ class LocalStage:
             else fine.model
         # ... fine fits (pooled, realisation-averaged J) find the point, with a χ² stop rule
         while queue and len(fits) < self.max_fits:
-            left = self.max_evals - spent
+            # the adequacy's runs are kept back: every answer says how well it explains the data
+            left = self.max_evals - spent - (self.adequacy_runs if self.adequacy_runs > 1 else 0)
             if left < 2 * N_FAULTS * self.final_jacobian_runs + self.model_runs:
                 break
             fit = local_fit(fine_model, fine.y, fine.sd, queue.pop(0), reals=reals,
