@@ -182,9 +182,9 @@ def error_metrics(k_true: np.ndarray, k_est: np.ndarray | None, k_std: np.ndarra
     if k_est is None:
         return {"abs_error": None, "e_k": None, "error_over_crlb": None, "covered": None,
                 "k_std": None, "crlb_sd": None}
-    err = np.abs(circular_difference(k_est, k_true))  # k7 is an angle: wrapped
-    with np.errstate(divide="ignore", invalid="ignore"):
-        e = np.where(k_true > E_K_FLOOR, err / np.abs(k_true) * 100.0, np.nan)  # paper eq. 22
+    diff = circular_difference(k_est, k_true)  # k7 is an angle: wrapped
+    err = np.abs(diff)
+    e = np.where(k_true > E_K_FLOOR, relative_error(k_true, k_true + diff), np.nan)
     out: dict[str, Any] = {"abs_error": err.tolist(), "e_k": e.tolist(),
                            "crlb_sd": None if crlb is None else crlb.tolist(),
                            "error_over_crlb": None if crlb is None else (err / crlb).tolist(),

@@ -607,8 +607,9 @@ class LocalStage:
         ref_sw = 1.0 if getattr(self.noise, "reference_switching", True) else 0.0
         sensor = float(getattr(self.noise, "sensor_sd", 0.0))
         sd2 = sw2 * (ref_sw / m + 1.0 / R) + sensor ** 2 / m
-        chi2 = float(np.sum((y - mu) ** 2 / sd2))
-        if profile is not None:  # the noise along the manoeuvre, channels correlated
+        if profile is None:
+            chi2 = float(np.sum((y - mu) ** 2 / sd2))
+        else:  # the noise along the manoeuvre, channels correlated
             chi2 = float(np.sum(profile.apply(self._whitener(profile, R), y - mu) ** 2))
         dof = y.size - N_FAULTS
         return {"chi2": chi2, "dof": dof, "chi2_ratio": chi2 / dof,
