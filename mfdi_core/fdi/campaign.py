@@ -477,9 +477,52 @@ def plot_campaign(out_dir: str | os.PathLike) -> dict[str, Any]:
     fig.tight_layout()
     fig.savefig(out / "fig_campaign.png", dpi=110)
     plt.close(fig)
+    if any(r.get("error_over_crlb") for r in runs):
+        plot_estimates(runs, out / "fig_estimates.png")
     (out / "summary.json").write_text(json.dumps(_json_safe(summary), indent=2))
     (out / "table.md").write_text(format_table(summary))
     return summary
+
+
+def plot_estimates(runs: list[dict[str, Any]], path: str | os.PathLike) -> None:
+    """The final estimates against the bound: per fault component, the empirical distribution
+    over faults of |error| / CRLB for each method (the target 2 dashed), and in the last panel
+    the share of k1–k6 components whose 95 % interval covers the truth."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = next(r["names"] for r in runs if r.get("names"))
+    methods = list(dict.fromkeys(r["method"] for r in runs))
+    fig, axes = plt.subplots(2, 4, figsize=(16, 7))
+    for i, (ax, name) in enumerate(zip(axes.ravel(), names, strict=False)):
+        for m in methods:
+            v = np.sort([_num(r["error_over_crlb"][i]) for r in runs if r["method"] == m
+                         and r.get("error_over_crlb")])
+            v = v[np.isfinite(v)]
+            if v.size:
+                ax.step(np.maximum(v, 1e-2), np.arange(1, v.size + 1) / v.size, where="post",
+                        label=m)
+        ax.axvline(2.0, color="k", ls="--", lw=0.8)
+        ax.set_xscale("log")
+        ax.set_ylim(0, 1)
+        ax.set_title(f"{name}: |error| / CRLB")
+        ax.set_ylabel("share of faults ≤ x")
+    ax = axes.ravel()[-1]
+    cov = [np.mean([bool(c) for r in runs if r["method"] == m and r.get("covered")
+                    for c in r["covered"][:6] if c is not None] or [np.nan]) for m in methods]
+    ax.barh(range(len(methods)), 100 * np.asarray(cov, float))
+    ax.axvline(90, color="k", ls="--", lw=0.8)
+    ax.set_yticks(range(len(methods)), methods)
+    ax.set_xlim(0, 100)
+    ax.set_title("95 % interval coverage, k1–k6 (%)")
+    axes.ravel()[0].legend(fontsize=8)
+    n = len({r["fault"] for r in runs})
+    fig.suptitle(f"mfdi campaign: final estimates against the Cramér–Rao bound, {n} faults")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def format_table(summary: dict[str, Any]) -> str:

@@ -5,14 +5,16 @@ works on the whitened residual of every observed value,
 
     r(k) = Σ^{-1/2} (y − μ̂(k)),     μ̂(k) = mean of R HF runs at k (independent realisations),
 
-not on δ = ||y − s||, with the Jacobian J of the *expected* signal (central differences, each
-side a realisation average, :func:`mfdi_core.fdi.identifiability.jacobian`'s rule): a single HF
-run is μ plus a switching realisation that changes with any change of k
-(``spec/identifiability.md`` §1), so finite differences of single runs at small steps are noise.
-Each iteration solves the bounded, box-trust-region Gauss–Newton subproblem (Nocedal & Wright,
-*Numerical Optimization*, 2006, §10.3 and §4; bounds by ``scipy.optimize.lsq_linear``),
-with J the run-weighted mean of every Jacobian measured within ``pool_radius`` of the centre
-(the problem is ill-conditioned, so J noise would stall the iteration along its valleys)
+not on δ = ||y − s||, with the Jacobian J of the *expected* signal: a single HF run is μ plus a
+switching realisation that changes with any change of k (``spec/identifiability.md`` §1), so
+J is regressed on runs of a folded-over two-level design around the centre
+(:func:`mfdi_core.fdi.identifiability.regression_jacobian`: every run informs every column,
+3.5× less variance than central differences of the same runs). Each iteration solves the
+bounded, box-trust-region Gauss–Newton subproblem (Nocedal & Wright, *Numerical Optimization*,
+2006, §10.3 and §4; bounds by ``scipy.optimize.lsq_linear``), with J regressed on every design
+run drawn within ``pool_radius`` of the centre and the normal matrix corrected for J's noise
+(:func:`_gn_step`; the problem is ill-conditioned, so J noise would stall and shorten the
+steps along its valleys)
 
     Δ = argmin_{c+Δ ∈ [0,1]^7, |Δ|∞ ≤ ρ} || Σ^{-1/2} (y − μ̂(c) − J Δ) ||²,
 
@@ -49,11 +51,13 @@ from mfdi_core.fdi.fit_coordinates import (
     to_fit,
 )
 from mfdi_core.fdi.identifiability import (  # noqa: F401 - Realisations, expected re-exported
+    DesignRuns,
     RealisationModel,
     Realisations,
-    central_jacobian,
+    design_runs,
     expected,
     fisher_information,
+    regression_jacobian,
     value_channels,
 )
 from mfdi_core.fdi.noise_profile import NoiseProfile
@@ -127,12 +131,27 @@ def model_error_inflation(chi2: float, dof: int) -> float:
     return 1.0 + max(0.0, float(chi2) - nu - 3.0 * np.sqrt(2.0 * nu)) / 3.84
 
 
-def _gn_step(J: np.ndarray, r: np.ndarray, sd: np.ndarray, c: np.ndarray, rho: float
-             ) -> np.ndarray:
-    W = J / sd[:, None]
+def _gn_step(J: np.ndarray, r: np.ndarray, sd: np.ndarray, c: np.ndarray, rho: float,
+             jacobian_noise_var: np.ndarray | None = None) -> np.ndarray:
+    """The bounded Gauss–Newton step argmin ½ΔᵀFΔ − bᵀΔ, c + Δ ∈ [0, 1]^d, |Δ|∞ ≤ ρ, with
+    b = Jᵀ Σ^{-1/2} r and F = JᵀΣ⁻¹J.
+
+    With the noise variance of a measured J, F is the corrected normal matrix of
+    :func:`fisher_information` (JᵀΣ⁻¹J less E[NᵀΣ⁻¹N]): the plain one is inflated by J's noise
+    in the weak directions, which shrinks the step there (errors-in-variables attenuation,
+    Fuller 1987, §1.1.1; measured on the EMA: a short-circuit error of 9 sd fell only to 4.7
+    in one step). Solved as the bounded least-squares problem ||LᵀΔ − L⁻¹b||², F = LLᵀ.
+    """
     lo = np.maximum(-c, -rho)
     hi = np.minimum(1.0 - c, rho)
-    sol = optimize.lsq_linear(W, r, bounds=(lo, hi + 1e-15), method="bvls")
+    W = J / sd[:, None]
+    if jacobian_noise_var is None:
+        A, rhs = W, r
+    else:
+        F = fisher_information(J, sd, jacobian_noise_var)
+        L = np.linalg.cholesky(F + 1e-12 * np.trace(F) * np.eye(len(F)))
+        A, rhs = L.T, np.linalg.solve(L, W.T @ r)
+    sol = optimize.lsq_linear(A, rhs, bounds=(lo, hi + 1e-15), method="bvls")
     return np.asarray(sol.x, float)
 
 
@@ -149,7 +168,8 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
     ``sd`` is the per-value noise of reference minus a ``model_runs``-run mean
     (``NoiseModel(model_realisations=model_runs).value_sd``). ``max_iter = 0`` only measures
     the covariance and adequacy at ``start`` (and takes the linearised step from it). Runs per
-    iteration: 14·``jacobian_runs`` for J plus ``model_runs`` per tried centre; the final
+    iteration: ≈ 14·``jacobian_runs`` design runs for J (:func:`design_runs`, blocks of 16) plus
+    ``model_runs`` per tried centre; the final
     covariance uses ``final_jacobian_runs``, or ``jacobian`` when given (a J already measured
     at the final centre, e.g. shared by many references of one start; its noise variance
     ``jacobian_noise_var``, if known). ``switching_var`` (σ_sw² per value) lets the final
@@ -170,10 +190,12 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
         evals += model_runs
         return expected(model, k[None], model_runs, reals)[0]
 
-    def jac_at(k: np.ndarray, R: int, h: float = step) -> np.ndarray:
+    def measure(k: np.ndarray, R: int, h: float) -> DesignRuns:
+        """J's runs at k: 2·7·R of them (a central difference's cost), fold-over design."""
         nonlocal evals
-        evals += 2 * N_FAULTS * R
-        return central_jacobian(model, k, h, R, reals)
+        runs = design_runs(model, k, h, 2 * N_FAULTS * R, reals)
+        evals += len(runs.K)
+        return runs
 
     mu = mean_at(c)
     chi2 = float(np.sum(((y - mu) / sd) ** 2)) if np.all(np.isfinite(mu)) else np.inf
@@ -183,17 +205,16 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
     if max_iter <= 0 and jacobian is None:
         final_jacobian_runs = max(final_jacobian_runs, jacobian_runs)
     J = None
-    pool: list[tuple[np.ndarray, np.ndarray, int]] = []  # (centre, J, runs per side)
+    pool: DesignRuns | None = None  # every J run of the iterations
+    last: DesignRuns | None = None  # the latest batch
 
-    def pooled(k: np.ndarray) -> np.ndarray:
-        near = [(Jp, r) for cp, Jp, r in pool if np.max(np.abs(cp - k)) <= pool_radius]
-        if not near:  # the centre moved on: the latest J is the nearest one
-            return pool[-1][1]
-        return sum(Jp * r for Jp, r in near) / sum(r for _, r in near)
-
-    def pooled_runs(k: np.ndarray) -> int:
-        n = sum(r for cp, _, r in pool if np.max(np.abs(cp - k)) <= pool_radius)
-        return n if n > 0 else pool[-1][2]
+    def pooled(k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """J at k (and its variance factors) from every run drawn within pool_radius of k;
+        the latest batch alone when the centre moved on."""
+        near = np.max(np.abs(pool.centre - k), axis=1) <= pool_radius + 1e-12
+        if near.sum() > N_FAULTS + 1:
+            return regression_jacobian(pool, k, pool_radius)
+        return regression_jacobian(last, k)
 
     def chi2_of(m: np.ndarray) -> float:
         return float(np.sum(((y - m) / sd) ** 2)) if np.all(np.isfinite(m)) else np.inf
@@ -212,19 +233,20 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
         if evals + 2 * N_FAULTS * jacobian_runs + model_runs + reserve > max_evals:
             stop = "budget"
             break
-        Jn = central_jacobian(model, c, h, jacobian_runs, reals)
-        evals += 2 * N_FAULTS * jacobian_runs
-        if not np.all(np.isfinite(Jn)):
+        last = measure(c, jacobian_runs, h)
+        if not np.all(np.isfinite(last.S)):
             stop = "failed_runs"
             break
-        pool.append((c.copy(), Jn, jacobian_runs))
-        J = pooled(c)
+        pool = last if pool is None else pool + last
+        J, g = pooled(c)
+        jv_it = None if switching_var is None else np.asarray(switching_var, float)[:, None] \
+            * g[None, :]
         it += 1
-        cov = laplace_covariance(J, sd, 0.0, y.size - N_FAULTS)  # the bound's scale
+        cov = laplace_covariance(J, sd, 0.0, y.size - N_FAULTS, jv_it)  # the bound's scale
         k_sd = np.sqrt(np.maximum(np.diag(cov), 1e-12))
         accepted = False
         while not accepted:
-            delta = _gn_step(J, (y - mu) / sd, sd, c, rho)
+            delta = _gn_step(J, (y - mu) / sd, sd, c, rho, jv_it)
             if np.all(np.abs(delta) <= tol * k_sd):
                 break
             trial = np.clip(c + delta, 0.0, 1.0)
@@ -257,11 +279,11 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
             # stalled above the noise level: a local J of half the step, fresh pool
             refreshed = True
             h = 0.5 * step
-            pool.clear()
+            pool = None
             rho = max(rho, 4.0 * float(np.max(k_sd)))
-    # polish: plain Gauss–Newton steps with a J of the shorter polish_step, pooled over the
-    # polish iterations (no χ² comparison: near the minimum its noise exceeds the decrease)
-    polish: list[np.ndarray] = []
+    # polish: plain Gauss–Newton steps with a J of the shorter polish_step, regressed on every
+    # polish run (no χ² comparison: near the minimum its noise exceeds the decrease)
+    polish: DesignRuns | None = None
     hp = float(polish_step) if polish_step else float(step)
     before = (c, mu, chi2)
     dof = y.size - N_FAULTS
@@ -269,29 +291,35 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
         if evals + 2 * N_FAULTS * final_jacobian_runs + model_runs > max_evals \
                 or not np.all(np.isfinite(mu)):
             break
-        Jn = jac_at(c, final_jacobian_runs, hp)
-        if not np.all(np.isfinite(Jn)):
+        batch = measure(c, final_jacobian_runs, hp)
+        if not np.all(np.isfinite(batch.S)):
             break
-        polish.append(Jn)
-        Jp = np.mean(polish, axis=0)
-        sd_p = np.sqrt(np.maximum(np.diag(laplace_covariance(Jp, sd, 0.0, dof)), 0.0))
-        c = np.clip(c + _gn_step(Jp, (y - mu) / sd, sd, c, max(4.0 * float(np.max(sd_p)),
-                                                                 1e-4)), 0.0, 1.0)
+        polish = batch if polish is None else polish + batch
+        Jp, gp = regression_jacobian(polish, c)
+        jv_p = None if switching_var is None else np.asarray(switching_var, float)[:, None] \
+            * gp[None, :]
+        sd_p = np.sqrt(np.maximum(np.diag(laplace_covariance(Jp, sd, 0.0, dof, jv_p)), 0.0))
+        c = np.clip(c + _gn_step(Jp, (y - mu) / sd, sd, c,
+                                 max(4.0 * float(np.max(sd_p)), 1e-4), jv_p), 0.0, 1.0)
         mu = mean_at(c)
         chi2 = chi2_of(mu)
         path.append(c.tolist())
-    if polish and not chi2 <= before[2] + 4.0 * np.sqrt(2.0 * dof):
+    if polish is not None and not chi2 <= before[2] + 4.0 * np.sqrt(2.0 * dof):
         c, mu, chi2 = before  # the polish went astray (not near a minimum): undo it
     # covariance and the linearised estimate at the final centre, with a better J
-    if polish:
-        Jf = np.mean(polish, axis=0)
+    g = None  # variance factors of the measured J's columns
+    if polish is not None:
+        Jf, g = regression_jacobian(polish, c)
     elif jacobian is not None:
         Jf = np.asarray(jacobian, float)
     elif final_jacobian_runs > 0 and evals + 2 * N_FAULTS * final_jacobian_runs <= max_evals:
-        pool.append((c.copy(), jac_at(c, final_jacobian_runs), final_jacobian_runs))
-        Jf = pooled(c)
+        last = measure(c, final_jacobian_runs, step)
+        pool = last if pool is None else pool + last
+        Jf, g = pooled(c)
+    elif pool is not None:
+        Jf, g = pooled(c)
     else:
-        Jf = pooled(c) if pool else J
+        Jf = J
     if Jf is None or not np.all(np.isfinite(Jf)) or not np.all(np.isfinite(mu)):
         nan = np.full(N_FAULTS, np.nan)
         return LocalFit(k=c, cov=np.full((N_FAULTS, N_FAULTS), np.nan), k_std=nan,
@@ -300,15 +328,11 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
                         start=np.asarray(start, float), path=path)
     dof = y.size - N_FAULTS
     jv = jacobian_noise_var
-    if jv is None and switching_var is not None and jacobian is None and (pool or polish):
-        h_f, runs_f = (hp, final_jacobian_runs * len(polish)) if polish \
-            else (step, pooled_runs(c))
-        span = np.clip(c + h_f, 0.0, 1.0) - np.clip(c - h_f, 0.0, 1.0)
-        jv = (2.0 * np.asarray(switching_var, float) / max(runs_f, 1))[:, None] \
-            / span[None, :] ** 2
+    if jv is None and switching_var is not None and g is not None:
+        jv = np.asarray(switching_var, float)[:, None] * g[None, :]
     cov0 = laplace_covariance(Jf, sd, 0.0, dof, jv)
     rho_f = max(4.0 * float(np.max(np.sqrt(np.maximum(np.diag(cov0), 0.0)))), 1e-4)
-    delta = _gn_step(Jf, (y - mu) / sd, sd, c, rho_f)
+    delta = _gn_step(Jf, (y - mu) / sd, sd, c, rho_f, jv)
     if evals + model_runs > max_evals:  # no runs left to confirm the step: stay at c
         delta = np.zeros_like(delta)
     k_hat = np.clip(c + delta, 0.0, 1.0)
@@ -466,8 +490,10 @@ class LocalStage:
             else fine.model
         # ... fine fits (pooled, realisation-averaged J) find the point, with a χ² stop rule
         while queue and len(fits) < self.max_fits:
-            # the adequacy's runs are kept back: every answer says how well it explains the data
-            left = self.max_evals - spent - (self.adequacy_runs if self.adequacy_runs > 1 else 0)
+            # the adequacy's and the absent-fault check's runs are kept back: every answer says
+            # how well it explains the data and which faults it cannot tell from absent
+            left = self.max_evals - spent - (self.adequacy_runs if self.adequacy_runs > 1 else 0) \
+                - N_FAULTS * max(int(self.boundary_runs), 0)
             if left < 2 * N_FAULTS * self.final_jacobian_runs + self.model_runs:
                 break
             fit = local_fit(fine_model, fine.y, fine.sd, queue.pop(0), reals=reals,

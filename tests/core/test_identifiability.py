@@ -13,17 +13,20 @@ from mfdi_core.ema import simulate
 from mfdi_core.fdi.identifiability import (
     NoiseModel,
     ObservedModel,
+    central_jacobian,
     crlb_sd,
+    design_runs,
     difference_spans,
     fisher_information,
     jacobian,
     jacobian_noise_var,
     observe,
+    regression_jacobian,
 )
 from mfdi_core.fdi.local_stage import (
     LocalStage,
     Realisations,
-    central_jacobian,
+    _gn_step,
     local_fit,
     permuted_starts,
 )
@@ -109,6 +112,51 @@ def test_central_jacobian_of_a_linear_model_is_its_matrix():
     np.testing.assert_allclose(J, m.J, atol=1e-9)
     Jb = central_jacobian(m, np.zeros(7), 0.05, 1, Realisations(1))  # one-sided at k = 0
     np.testing.assert_allclose(Jb, m.J, atol=1e-9)
+
+
+def test_regression_jacobian_is_exact_for_a_quadratic_model_and_reports_its_noise():
+    """Fold-over design: the slope is free of the quadratic terms (a central difference's
+    property); with noise, the scatter of Ĵ over designs is σ²·g, g = [(AᵀA)⁻¹]_ii."""
+    m = LinearModel(noise=0.0, curvature=0.5)
+    c = np.full(7, 0.5)
+    runs = design_runs(m, c, 0.05, 32, Realisations(1))
+    assert len(runs.K) == 32
+    J, g = regression_jacobian(runs, c)
+    np.testing.assert_allclose(J, m.J + 2 * c * m.Q, atol=1e-9)
+    np.testing.assert_allclose(g, 1.0 / (32 * 0.05 ** 2))  # orthogonal design
+    noisy = LinearModel(noise=0.2)
+    Js = [regression_jacobian(design_runs(noisy, c, 0.05, 32, Realisations(100 * i + 1)), c)[0]
+          for i in range(60)]
+    emp = np.var(np.array(Js), axis=0, ddof=1).mean()
+    assert emp == pytest.approx(0.2 ** 2 * g[0], rel=0.15)
+    # pooled over two centres: regressed at the second, the intercept absorbs the shift
+    lin = LinearModel(noise=0.0)
+    runs = design_runs(lin, c, 0.05, 32, Realisations(1)) \
+        + design_runs(lin, c + 0.01, 0.05, 32, Realisations(99))
+    J2, g2 = regression_jacobian(runs, c + 0.01, radius=0.02)
+    np.testing.assert_allclose(J2, lin.J, atol=1e-9)
+    assert np.all(g2 < g)
+
+
+def test_corrected_step_removes_the_attenuation_of_a_noisy_jacobian():
+    """With J's noise in the normal matrix, the plain Gauss–Newton step falls short in the weak
+    directions; the corrected one does not (mean over many J draws)."""
+    rng = np.random.default_rng(0)
+    n, d = 400, 3
+    J0 = rng.normal(size=(n, d)) * np.array([1.0, 0.3, 0.1])
+    truth = np.array([0.02, 0.05, 0.1])
+    r = J0 @ truth
+    v = np.full((n, d), 0.05 ** 2)
+    sd = np.ones(n)
+    c = np.full(d, 0.5)
+    plain, fixed = [], []
+    for _ in range(200):
+        J = J0 + 0.05 * rng.normal(size=(n, d))
+        plain.append(_gn_step(J, r, sd, c, 1.0))
+        fixed.append(_gn_step(J, r, sd, c, 1.0, v))
+    plain, fixed = np.mean(plain, axis=0), np.mean(fixed, axis=0)
+    assert plain[2] < 0.9 * truth[2]
+    np.testing.assert_allclose(fixed, truth, rtol=0.1)
 
 
 def test_local_fit_reaches_the_bound_with_honest_intervals():
