@@ -75,12 +75,16 @@ def _observations(item: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
     return emap, {kind: local_observation(kind, emap) for kind in ("map", "full", "current")}
 
 
-def _crlb(item: dict[str, Any], signal: str, observation: Any, noise: Any) -> list[float]:
-    """CRLB of the fault for one signal kind, cached in ``crlb.jsonl`` of the campaign."""
-    from mfdi_core.fdi.references import crlb_for
+def _crlb(item: dict[str, Any], signal: str, observation: Any, noise: Any,
+          measured: bool = True) -> list[float]:
+    """Bound of the fault for one signal kind, cached in ``crlb.jsonl`` of the campaign: under
+    the noise measured along the fault signatures (:func:`~mfdi_core.fdi.references.
+    measured_bound`, what the campaign's |error|/CRLB uses), or with ``measured=False`` under
+    the per-sample noise model (:func:`~mfdi_core.fdi.references.crlb_for`, reported beside)."""
+    from mfdi_core.fdi.references import crlb_for, measured_bound
 
     path = Path(item["runs_path"]).parent / CRLB_FILE if item.get("runs_path") else None
-    key = f"{signal}/R{noise.model_realisations}"
+    key = f"{signal}/R{noise.model_realisations}" + ("/measured" if measured else "")
     if path is not None and path.exists():
         for line in path.read_text().splitlines():
             try:
@@ -89,7 +93,8 @@ def _crlb(item: dict[str, Any], signal: str, observation: Any, noise: Any) -> li
                 continue
             if rec.get("fault") == item["fault"] and rec.get("signal") == key:
                 return [_num(x) for x in rec["crlb_sd"]]
-    sd = crlb_for(np.asarray(item["k_true"]), observation, noise).tolist()
+    bound = measured_bound if measured else crlb_for
+    sd = bound(np.asarray(item["k_true"]), observation, noise).tolist()
     if path is not None:
         _append_line(str(path), {"fault": item["fault"], "signal": key, "crlb_sd": sd}, False)
     return sd
@@ -168,6 +173,10 @@ def _run_one(item: dict[str, Any]) -> dict[str, Any]:
     crlb = np.asarray(_crlb(item, signal, obs[signal], crlb_noise), float) if indep else None
     rec.update(names=names, k_est=None if k_est is None else np.asarray(k_est).tolist(),
                **error_metrics(k_true, k_est, k_std, crlb, *interval))
+    if indep and k_est is not None:  # the per-sample noise model's bound, for comparison
+        white = np.asarray(_crlb(item, signal, obs[signal], crlb_noise, measured=False), float)
+        rec["crlb_white_sd"] = white.tolist()
+        rec["error_over_crlb_white"] = (np.asarray(rec["abs_error"]) / white).tolist()
     rec["signal"] = signal
     return rec
 
@@ -404,6 +413,7 @@ def _accuracy(rs: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
     n = len(names)
     err = _column(rs, "abs_error", n)
     ratio = _column(rs, "error_over_crlb", n)
+    white = _column(rs, "error_over_crlb_white", n)
     cov = _column(rs, "covered", n)
     chi = np.array([_num((r.get("adequacy") or {}).get("chi2_ratio")) for r in rs])
     with np.errstate(all="ignore"):
@@ -413,6 +423,7 @@ def _accuracy(rs: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
         out: dict[str, Any] = {
             "abs_error_median": dict(zip(names, med(err), strict=True)),
             "error_over_crlb_median": dict(zip(names, med(ratio), strict=True)),
+            "error_over_crlb_white_median": dict(zip(names, med(white), strict=True)),
             "coverage": dict(zip(names, [None if not np.any(np.isfinite(c))
                                          else float(np.nanmean(c)) for c in cov.T],
                                  strict=True)),
@@ -548,13 +559,17 @@ def format_table(summary: dict[str, Any]) -> str:
             + ("–" if sp is None else f"{sp:.2f}×") + " | "
             + ("–" if sa is None else f"{sa:.2f}× / {sc:.2f}× ({100 * re_:.0f} %)") + " |")
     lines += ["", "| method | " + " | ".join(f"|err|/CRLB {s} med" for s in short)
-              + " | 95 % coverage k1–k6 | χ²/ν med |", "|" + "---|" * (len(short) + 3)]
+              + " | 95 % coverage k1–k6 | χ²/ν med | |err|/CRLB per-sample noise model "
+              "k1…k6 med |", "|" + "---|" * (len(short) + 4)]
     for m, s in summary["methods"].items():
         r = s.get("error_over_crlb_median") or {}
+        w = s.get("error_over_crlb_white_median") or {}
         cells = ["–" if r.get(n) is None else f"{r[n]:.1f}" for n in names]
         c6 = s.get("coverage_k1_k6")
         ch = s.get("chi2_ratio_median")
         lines.append(f"| {m} | " + " | ".join(cells) + " | "
                      + ("–" if c6 is None else f"{100 * c6:.0f} %") + " | "
-                     + ("–" if ch is None else f"{ch:.2f}") + " |")
+                     + ("–" if ch is None else f"{ch:.2f}") + " | "
+                     + " ".join("–" if w.get(n) is None else f"{w[n]:.1f}" for n in names[:6])
+                     + " |")
     return "\n".join(lines) + "\n"

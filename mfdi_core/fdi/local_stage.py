@@ -8,7 +8,7 @@ works on the whitened residual of every observed value,
 not on δ = ||y − s||, with the Jacobian J of the *expected* signal: a single HF run is μ plus a
 switching realisation that changes with any change of k (``spec/identifiability.md`` §1), so
 J is regressed on runs of a folded-over two-level design around the centre
-(:func:`mfdi_core.fdi.identifiability.regression_jacobian`: every run informs every column,
+(:func:`mfdi_core.fdi.design.regression_jacobian`: every run informs every column,
 3.5× less variance than central differences of the same runs). Each iteration solves the
 bounded, box-trust-region Gauss–Newton subproblem (Nocedal & Wright, *Numerical Optimization*,
 2006, §10.3 and §4; bounds by ``scipy.optimize.lsq_linear``), with J regressed on every design
@@ -43,6 +43,14 @@ import numpy as np
 from scipy import optimize, stats
 
 from mfdi_core.ema.faults import N_FAULTS
+from mfdi_core.fdi.design import (
+    DesignRuns,
+    design_residuals,
+    design_runs,
+    design_size,
+    projected_noise,
+    regression_jacobian,
+)
 from mfdi_core.fdi.fit_coordinates import (
     PHASE,
     covariance_to_fault,
@@ -51,13 +59,10 @@ from mfdi_core.fdi.fit_coordinates import (
     to_fit,
 )
 from mfdi_core.fdi.identifiability import (  # noqa: F401 - Realisations, expected re-exported
-    DesignRuns,
     RealisationModel,
     Realisations,
-    design_runs,
     expected,
     fisher_information,
-    regression_jacobian,
     value_channels,
 )
 from mfdi_core.fdi.noise_profile import NoiseProfile
@@ -86,6 +91,11 @@ class LocalFit:
     def chi2_ratio(self) -> float:
         """χ²/ν: ≈ 1 when the noise model explains the residual."""
         return self.chi2 / max(self.dof, 1)
+
+
+#: Draws of the reference's sensor noise for :func:`measured_covariance`, and their seed.
+SENSOR_DRAWS = 64
+SENSOR_DRAW_SEED = 0x5E150
 
 
 def laplace_covariance(J: np.ndarray, sd: np.ndarray, chi2: float, dof: int,
@@ -120,6 +130,33 @@ def solver_covariance(cov0: np.ndarray, sd: np.ndarray, jacobian_noise_var: np.n
     w = 1.0 / np.broadcast_to(np.asarray(sd, float), (v.shape[0],)) ** 2
     D = np.sum(v * w[:, None], axis=0)
     return cov0 @ np.diag(D) @ cov0
+
+
+def measured_covariance(J: np.ndarray, sd: np.ndarray, jacobian_noise_var: np.ndarray | None,
+                        runs: tuple[DesignRuns, float | None], c: np.ndarray,
+                        run_noise_scale: float, sensor_noise: np.ndarray | None) -> np.ndarray:
+    """Cov(k̂) from the noise itself rather than from a noise model (the estimator's sandwich):
+
+        Cov = a · C_run + C_sensor,   C_x = Cov(B x),   B = F⁻¹ Jᵀ Σ^{-1/2},
+
+    F the corrected normal matrix of :func:`_gn_step`; C_run over the regression residuals of
+    the design runs J was regressed on (:func:`mfdi_core.fdi.design.projected_noise`), ``a`` =
+    ρ/M + 1/R the share of one run's noise in the residual (an independent reference over M
+    manoeuvres against an R-run mean), C_sensor over draws of the reference's sensor noise
+    (``sensor_noise`` rows, in the units of the reference). Measured on the EMA (I + phases),
+    the switching noise along the fault signatures is 5–120× what the per-sample noise
+    model gives, so its Laplace interval (JᵀΣ⁻¹J)⁻¹ undercovers; this one does not assume a
+    shape. [A, this project]
+    """
+    design, radius = runs
+    resid, dof = design_residuals(design, c, radius)
+    w = 1.0 / np.broadcast_to(np.asarray(sd, float), (J.shape[0],))
+    Jw = J * w[:, None]
+    F = fisher_information(J, sd, jacobian_noise_var)
+    cov = float(run_noise_scale) * projected_noise(Jw, resid * w[None, :], dof, F)
+    if sensor_noise is not None and len(sensor_noise):
+        cov = cov + projected_noise(Jw, np.asarray(sensor_noise, float) * w[None, :], None, F)
+    return cov
 
 
 def model_error_inflation(chi2: float, dof: int) -> float:
@@ -162,7 +199,8 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
               tol: float = 1.0, jacobian: np.ndarray | None = None,
               pool_radius: float = 0.02, switching_var: np.ndarray | None = None,
               jacobian_noise_var: np.ndarray | None = None, polish_iter: int = 0,
-              polish_step: float | None = None) -> LocalFit:
+              polish_step: float | None = None, run_noise_scale: float | None = None,
+              sensor_noise: np.ndarray | None = None) -> LocalFit:
     """Bounded Gauss–Newton from ``start`` on the HF ``model`` (see module doc).
 
     ``sd`` is the per-value noise of reference minus a ``model_runs``-run mean
@@ -225,12 +263,12 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
     it = 0
     # the polish's runs are kept back from the iterations when they are at most half of the
     # budget; a smaller budget goes to the iterations, the polish gets what they leave
-    reserve = int(polish_iter) * (2 * N_FAULTS * final_jacobian_runs + model_runs) \
+    reserve = int(polish_iter) * (design_size(2 * N_FAULTS * final_jacobian_runs) + model_runs) \
         if jacobian is None else 0
     if 2 * reserve > max_evals:
         reserve = 0
     while it < max_iter:
-        if evals + 2 * N_FAULTS * jacobian_runs + model_runs + reserve > max_evals:
+        if evals + design_size(2 * N_FAULTS * jacobian_runs) + model_runs + reserve > max_evals:
             stop = "budget"
             break
         last = measure(c, jacobian_runs, h)
@@ -288,7 +326,7 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
     before = (c, mu, chi2)
     dof = y.size - N_FAULTS
     for _ in range(polish_iter if jacobian is None and final_jacobian_runs > 0 else 0):
-        if evals + 2 * N_FAULTS * final_jacobian_runs + model_runs > max_evals \
+        if evals + design_size(2 * N_FAULTS * final_jacobian_runs) + model_runs > max_evals \
                 or not np.all(np.isfinite(mu)):
             break
         batch = measure(c, final_jacobian_runs, hp)
@@ -308,16 +346,21 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
         c, mu, chi2 = before  # the polish went astray (not near a minimum): undo it
     # covariance and the linearised estimate at the final centre, with a better J
     g = None  # variance factors of the measured J's columns
+    final_runs: tuple[DesignRuns, float | None] | None = None  # the runs J was regressed on
     if polish is not None:
         Jf, g = regression_jacobian(polish, c)
+        final_runs = (polish, None)
     elif jacobian is not None:
         Jf = np.asarray(jacobian, float)
-    elif final_jacobian_runs > 0 and evals + 2 * N_FAULTS * final_jacobian_runs <= max_evals:
+    elif final_jacobian_runs > 0 \
+            and evals + design_size(2 * N_FAULTS * final_jacobian_runs) <= max_evals:
         last = measure(c, final_jacobian_runs, step)
         pool = last if pool is None else pool + last
         Jf, g = pooled(c)
+        final_runs = (pool, pool_radius)
     elif pool is not None:
         Jf, g = pooled(c)
+        final_runs = (pool, pool_radius)
     else:
         Jf = J
     if Jf is None or not np.all(np.isfinite(Jf)) or not np.all(np.isfinite(mu)):
@@ -340,8 +383,12 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
     chi2_hat = chi2_of(mean_at(k_hat)) if np.any(delta != 0) else chi2
     if not chi2_hat <= chi2 + 4.0 * np.sqrt(2.0 * dof):
         k_hat, chi2_hat = c, chi2
-    cov = laplace_covariance(Jf, sd, chi2_hat, dof, jv) \
-        + solver_covariance(cov0, sd, jv)
+    if run_noise_scale is not None and final_runs is not None:
+        cov = measured_covariance(Jf, sd, jv, final_runs, c, run_noise_scale, sensor_noise) \
+            * model_error_inflation(chi2_hat, dof) + solver_covariance(cov0, sd, jv)
+    else:
+        cov = laplace_covariance(Jf, sd, chi2_hat, dof, jv) \
+            + solver_covariance(cov0, sd, jv)
     return LocalFit(k=k_hat, cov=cov, k_std=np.sqrt(np.maximum(np.diag(cov), 0.0)),
                     chi2=chi2_hat, dof=dof, p_value=float(stats.chi2.sf(chi2_hat, dof)),
                     evaluations=evals, iterations=it, stop_reason=stop,
@@ -398,6 +445,11 @@ class LocalStage:
     ``profile_runs`` HF runs at the coarse estimate, generalised least squares); else by the
     noise model's one σ per channel.
 
+    With ``covariance_from_runs`` (default) the covariance of a fine fit is measured from the
+    regression residuals of its J's design runs (:func:`measured_covariance`), not taken from
+    the noise model: the switching noise along the fault signatures is several times what
+    the per-sample model gives.
+
     With ``cartesian_eccentricity`` (default) every fit iterates in the coordinates of
     :mod:`mfdi_core.fdi.fit_coordinates` (eccentricity as (k6 cos 2πk7, k6 sin 2πk7)) and its
     estimate and covariance are returned in fault coordinates.
@@ -427,6 +479,7 @@ class LocalStage:
     cartesian_eccentricity: bool = True
     profile_runs: int = 8
     profile_window: int = 50
+    covariance_from_runs: bool = True
 
     def sd(self) -> np.ndarray:
         """Per-value noise sd of reference minus a ``model_runs`` mean."""
@@ -489,19 +542,22 @@ class LocalStage:
         fine_model = model_in_fit_coordinates(fine.model) if self.cartesian_eccentricity \
             else fine.model
         # ... fine fits (pooled, realisation-averaged J) find the point, with a χ² stop rule
+        # the runs of the answer's polish, adequacy and absent-fault check are kept back:
+        # every answer is polished and says how well it explains the data and which faults
+        # it cannot tell from absent
+        polish_runs = self._polish_runs()
+        closing = (self.adequacy_runs if self.adequacy_runs > 1 else 0) \
+            + N_FAULTS * max(int(self.boundary_runs), 0)
         while queue and len(fits) < self.max_fits:
-            # the adequacy's and the absent-fault check's runs are kept back: every answer says
-            # how well it explains the data and which faults it cannot tell from absent
-            left = self.max_evals - spent - (self.adequacy_runs if self.adequacy_runs > 1 else 0) \
-                - N_FAULTS * max(int(self.boundary_runs), 0)
-            if left < 2 * N_FAULTS * self.final_jacobian_runs + self.model_runs:
+            left = self.max_evals - spent - closing - polish_runs \
+                - (self.adequacy_runs if self.adequacy_runs > 1 and polish_runs else 0)
+            if left < design_size(2 * N_FAULTS * self.final_jacobian_runs) + self.model_runs:
                 break
             fit = local_fit(fine_model, fine.y, fine.sd, queue.pop(0), reals=reals,
                             model_runs=self.model_runs, jacobian_runs=self.jacobian_runs,
                             final_jacobian_runs=self.final_jacobian_runs, step=self.step,
                             max_iter=self.max_iter, max_evals=left,
-                            switching_var=fine.switching_var, polish_iter=self.polish_iter,
-                            polish_step=self.polish_step)
+                            switching_var=fine.switching_var, **self._noise_inputs(fine))
             self._to_fault_coordinates(fit)
             spent += fit.evaluations
             fits.append(fit)
@@ -517,6 +573,15 @@ class LocalStage:
                              f"{2 * N_FAULTS * self.final_jacobian_runs + self.model_runs} HF "
                              "runs after the coarse stage's share)")
         best = min(fits, key=_ratio)
+        polished = self._polish(fine, fine_model, best, reals, self.max_evals - spent - closing) \
+            if polish_runs and np.all(np.isfinite(best.k)) else best
+        if polished is not best:
+            spent += polished.evaluations
+            fits[next(i for i, f in enumerate(fits) if f is best)] = polished
+            best = polished
+            if self.adequacy_runs > 1 and spent + self.adequacy_runs <= self.max_evals:
+                best.adequacy = self.adequacy_at(y, best.k, reals, fine.profile)
+                spent += self.adequacy_runs
         if best.adequacy and np.isfinite(best.adequacy["chi2"]):
             # the covariance's inflation from the χ² against the noise measured at k̂
             scale = model_error_inflation(best.adequacy["chi2"], best.dof) \
@@ -526,6 +591,54 @@ class LocalStage:
         if self.boundary_runs > 0:
             spent += self._boundary_check(fine, best, reals)
         return best, fits, spent
+
+    def _noise_inputs(self, fine: _Residual) -> dict:
+        """:func:`local_fit`'s inputs for :func:`measured_covariance` (none when off): the
+        share a = ρ/M + 1/R of one run's noise in the residual, and 64 draws of the
+        reference's sensor noise (σ_s/√M per value), whitened like the residual."""
+        if not self.covariance_from_runs:
+            return {}
+        m = max(int(getattr(self.noise, "reference_manoeuvres", 1)), 1)
+        rho = 1.0 if getattr(self.noise, "reference_switching", True) else 0.0
+        sensor = float(getattr(self.noise, "sensor_sd", 0.0)) / np.sqrt(m)
+        draws = sensor * np.random.default_rng(SENSOR_DRAW_SEED).normal(
+            size=(SENSOR_DRAWS, fine.y.size))
+        if fine.profile is not None and fine.whitener is not None:
+            draws = fine.profile.apply(fine.whitener, draws)
+        return {"run_noise_scale": rho / m + 1.0 / self.model_runs,
+                "sensor_noise": draws if sensor > 0 else None}
+
+    def _polish_runs(self) -> int:
+        """HF runs of :meth:`_polish`: a mean at the start, ``polish_iter`` design-run J's and
+        means, the confirming mean."""
+        if self.polish_iter <= 0 or self.final_jacobian_runs <= 0:
+            return 0
+        return 2 * self.model_runs + int(self.polish_iter) * (
+            design_size(2 * N_FAULTS * self.final_jacobian_runs) + self.model_runs)
+
+    def _polish(self, fine: _Residual, fine_model: RealisationModel, fit: LocalFit,
+                reals: Realisations, budget: int) -> LocalFit:
+        """``polish_iter`` plain Gauss–Newton steps from the chosen fit (:func:`local_fit` with
+        ``max_iter = 0``; its J at ``polish_step``, regressed on every polish run), in fault
+        coordinates, with the fit's history; the fit itself when the runs are not there.
+
+        The iterations stop on χ² comparisons whose noise (≈ 2√(n/R)) exceeds the decrease
+        within a few sd of the minimum; measured on the campaign, unpolished fits end 5–13 sd
+        from the truth in the short circuits at a χ² at the noise level.
+        """
+        if budget < self._polish_runs():
+            return fit
+        pol = local_fit(fine_model, fine.y, fine.sd, self._to_fit(fit.k), reals=reals,
+                        model_runs=self.model_runs, final_jacobian_runs=self.final_jacobian_runs,
+                        step=self.step, max_iter=0, max_evals=budget,
+                        switching_var=fine.switching_var, polish_iter=self.polish_iter,
+                        polish_step=self.polish_step, **self._noise_inputs(fine))
+        self._to_fault_coordinates(pol)
+        if not np.all(np.isfinite(pol.k)):
+            return fit
+        pol.stop_reason, pol.iterations = fit.stop_reason, fit.iterations
+        pol.start, pol.path = fit.start, fit.path + pol.path[1:]
+        return pol
 
     def _profiled(self) -> bool:
         """A channel-major full signal (the layout :class:`NoiseProfile` reads)."""
@@ -546,7 +659,7 @@ class LocalStage:
             return profile.apply(W, self.model(K, realisations))
 
         return _Residual(whitened, profile.apply(W, y), np.ones(y.size),
-                         profile.switching_var(W), profile), R
+                         profile.switching_var(W), profile, W), R
 
     def _whitener(self, profile: NoiseProfile, model_runs: int) -> np.ndarray:
         return profile.whitener(model_runs, float(getattr(self.noise, "sensor_sd", 0.0)),
@@ -690,6 +803,7 @@ class _Residual:
     sd: np.ndarray
     switching_var: np.ndarray | None
     profile: NoiseProfile | None
+    whitener: np.ndarray | None = None
 
 
 def _ratio(fit: LocalFit) -> float:

@@ -7,7 +7,9 @@
   (``independent``, default), or the deterministic HF run itself (``same``: the seed paper's
   protocol, where δ(k*) = 0 and the search hunts a needle; labelled as such);
 * :func:`crlb_for` — the Cramér–Rao sd of every fault for the signal a diagnosis uses (its
-  observation, its model averaging, its number of manoeuvres);
+  observation, its model averaging, its number of manoeuvres) under the per-sample noise
+  model; :func:`measured_bound` — the same bound under the noise as measured from HF runs
+  along the fault signatures (what the campaign reports as the bound);
 * :func:`least_squares_peer` — the standard engineering estimator of the same table:
   ``scipy.optimize.least_squares`` (bounded trust-region reflective) on the HF residual vector,
   started from an LF least-squares fit of the monitored current, at a fixed HF budget.
@@ -95,6 +97,70 @@ def crlb_for(k_true: np.ndarray, observation: Any, noise: NoiseModel,
     sd = noise.value_sd(chans)
     v = jacobian_noise_var(chans, realisations, spans, noise)
     return crlb_sd(fisher_information(J, sd, v), max(int(noise.reference_manoeuvres), 1))
+
+
+def measured_bound(k_true: np.ndarray, observation: Any, noise: NoiseModel, *,
+                   params: Any = None, workers: int | None = None, runs: int = 160,
+                   step: float = 0.025, profile_runs: int = 16) -> np.ndarray:
+    """The bound at k* under the noise as the HF model makes it, not as a noise model says.
+
+    ``runs`` HF runs of a folded-over design at ±``step`` around k* give J (regression) and,
+    from the regression residuals, the covariance of the switching noise projected on the
+    fault signatures; with the sensor noise and the reference's share of both, the covariance
+    of the linear estimator B r (:func:`mfdi_core.fdi.local_stage.measured_covariance`):
+
+        Cov = a · Cov(B e_run) + Cov(B e_sensor),   a = ρ/M + 1/R,
+
+    which is the Cramér–Rao bound (JᵀΣ⁻¹J)⁻¹ when the noise beyond the per-sample model is
+    fault-like (Σ = v I + J Σ_k Jᵀ; :func:`mfdi_core.fdi.design.projected_noise`) and an upper
+    bound for it otherwise. Full signals are whitened by a noise profile from
+    ``profile_runs`` runs at k*, as the local stage does. Realisations below the references'.
+    Returns the sd of every fault (7).
+    """
+    from mfdi_core.fdi.design import design_runs, regression_jacobian
+    from mfdi_core.fdi.identifiability import ObservedModel, Realisations
+    from mfdi_core.fdi.local_stage import measured_covariance
+    from mfdi_core.fdi.noise_profile import NoiseProfile
+
+    k = np.asarray(k_true, float)
+    model = ObservedModel(observation, "hf", params, workers=workers)
+    m = max(int(noise.reference_manoeuvres), 1)
+    rho = 1.0 if noise.reference_switching else 0.0
+    R = max(int(noise.model_realisations), 1)
+    sensor = float(noise.sensor_sd) / np.sqrt(m)
+    reals = Realisations(REFERENCE_REALISATION - 10_000_000)
+    if profile_runs > 1 and hasattr(observation, "channels") \
+            and hasattr(observation, "n_samples"):
+        K = np.repeat(k[None], int(profile_runs), axis=0)
+        profile = NoiseProfile.measure(model(K, reals.take(int(profile_runs))),
+                                       len(observation.channels))
+        W = profile.whitener(R, noise.sensor_sd, m, noise.reference_switching)
+
+        def whitened(KK: np.ndarray, rr: np.ndarray) -> np.ndarray:
+            return profile.apply(W, model(KK, rr))
+
+        design = design_runs(whitened, k, step, runs, reals)
+        sd = np.ones(design.S.shape[1])
+        sw = profile.switching_var(W)
+        draws = profile.apply(W, _sensor_draws(sensor, design.S.shape[1]))
+    else:
+        design = design_runs(model, k, step, runs, reals)
+        chans = value_channels(observation, design.S.shape[1])
+        sd = noise.value_sd(chans)
+        sw = np.array([noise.switching_sd ** 2 if c == "current"
+                       else noise.phase_switching_sd ** 2 for c in chans])
+        draws = _sensor_draws(sensor, design.S.shape[1])
+    J, g = regression_jacobian(design, k)
+    cov = measured_covariance(J, sd, sw[:, None] * g[None, :], (design, None), k,
+                              rho / m + 1.0 / R, draws if sensor > 0 else None)
+    return np.sqrt(np.maximum(np.diag(cov), 0.0))
+
+
+def _sensor_draws(sd: float, n: int) -> np.ndarray:
+    """64 draws of white sensor noise of sd ``sd`` on n values (the local stage's seed)."""
+    from mfdi_core.fdi.local_stage import SENSOR_DRAW_SEED, SENSOR_DRAWS
+
+    return sd * np.random.default_rng(SENSOR_DRAW_SEED).normal(size=(SENSOR_DRAWS, n))
 
 
 @dataclass

@@ -10,18 +10,17 @@ import pytest
 
 from mfdi_core.compression.channels import FullSignal
 from mfdi_core.ema import simulate
+from mfdi_core.fdi.design import design_runs, projected_noise, regression_jacobian
 from mfdi_core.fdi.identifiability import (
     NoiseModel,
     ObservedModel,
     central_jacobian,
     crlb_sd,
-    design_runs,
     difference_spans,
     fisher_information,
     jacobian,
     jacobian_noise_var,
     observe,
-    regression_jacobian,
 )
 from mfdi_core.fdi.local_stage import (
     LocalStage,
@@ -136,6 +135,61 @@ def test_regression_jacobian_is_exact_for_a_quadratic_model_and_reports_its_nois
     J2, g2 = regression_jacobian(runs, c + 0.01, radius=0.02)
     np.testing.assert_allclose(J2, lin.J, atol=1e-9)
     assert np.all(g2 < g)
+
+
+class FaultLikeNoiseModel(LinearModel):
+    """Each run behaves as if k were off by δk_r (sd ``jitter``), plus white noise: the shape
+    the HF switching noise has along the fault signatures."""
+
+    def __init__(self, jitter: float = 0.01, **kw) -> None:
+        super().__init__(**kw)
+        self.jitter = jitter
+
+    def __call__(self, K: np.ndarray, realisations: np.ndarray) -> np.ndarray:
+        K = np.atleast_2d(K)
+        dk = np.array([np.random.default_rng((11, int(r))).normal(size=7) for r in realisations])
+        return super().__call__(K + self.jitter * dk, realisations)
+
+
+def test_projected_noise_of_fault_like_noise_is_its_bound():
+    """Σ = v I + J Σ_k Jᵀ: Cov(B e) = v (JᵀJ)⁻¹ + Σ_k = (JᵀΣ⁻¹J)⁻¹ (Woodbury)."""
+    rng = np.random.default_rng(2)
+    n, v = 200, 0.3
+    J = rng.normal(size=(n, 3))
+    Sk = np.diag([0.01, 0.02, 0.005]) ** 2
+    E = np.sqrt(v) * rng.normal(size=(20_000, n)) \
+        + rng.multivariate_normal(np.zeros(3), Sk, size=20_000) @ J.T
+    C = projected_noise(J, E)
+    Sigma = v * np.eye(n) + J @ Sk @ J.T
+    bound = np.linalg.inv(J.T @ np.linalg.solve(Sigma, J))
+    np.testing.assert_allclose(np.diag(C), np.diag(bound), rtol=0.05)
+    np.testing.assert_allclose(np.diag(bound), np.diag(v * np.linalg.inv(J.T @ J) + Sk),
+                               rtol=1e-9)
+
+
+def test_covariance_from_runs_covers_fault_like_noise_where_the_laplace_one_does_not():
+    """References and runs carry fault-like noise: the covariance measured from the design
+    runs' residuals matches the estimator's scatter; the Laplace covariance of the per-sample
+    noise model is several times too small."""
+    m = FaultLikeNoiseModel(jitter=0.003, noise=0.05, n=2000)
+    k_true = np.array([0.4, 0.2, 0.3, 0.1, 0.15, 0.25, 0.6])
+    R = 2
+    sd = np.full(m.a.size, m.noise * np.sqrt(1 + 1 / R))
+    est, measured, laplace = [], [], []
+    for i in range(30):
+        y = m(k_true[None], np.array([10_000_000 + i]))[0]
+        kw = dict(reals=Realisations(1000 * (i + 1)), model_runs=R, jacobian_runs=1,
+                  final_jacobian_runs=4, polish_iter=1, polish_step=0.02)
+        fit = local_fit(m, y, sd, k_true, run_noise_scale=1 + 1 / R, **kw)
+        plain = local_fit(m, y, sd, k_true, **kw)
+        est.append(fit.k)
+        measured.append(fit.k_std)
+        laplace.append(plain.k_std)
+    emp = np.array(est).std(axis=0, ddof=1)
+    assert np.all(np.median(laplace, axis=0) < 0.5 * emp), (laplace, emp)
+    np.testing.assert_allclose(np.median(measured, axis=0), emp, rtol=0.35)
+    covered = np.abs(np.array(est) - k_true) <= 1.96 * np.array(measured)
+    assert covered.mean() >= 0.85
 
 
 def test_corrected_step_removes_the_attenuation_of_a_noisy_jacobian():
