@@ -2,11 +2,13 @@
 
 The HF signal is its expected value plus a switching realisation (``spec/identifiability.md``
 §1), so derivatives come from averaged runs. Two-level designs spend those runs better than
-central differences (:func:`regression_jacobian`), and their regression residuals are
-independent samples of the run noise, which measure how much of it falls along the fault
-signatures (:func:`projected_noise`): measured on the EMA with I and two phase currents, 5–120×
-what a per-sample (white in time) noise model predicts, because a switching realisation
-changes the mean current during a manoeuvre much as a small fault would.
+central differences (:func:`regression_jacobian`). Replicate runs at one point measure how
+much of the run noise falls along the fault signatures (:func:`projected_noise`): on the EMA
+with I and two phase currents, 5–120× what a per-sample (white in time) noise model predicts
+along the strongest directions, because a switching realisation changes the mean current
+during a manoeuvre much as a small fault would. (The residuals of the design runs themselves
+are no substitute: at a step of 0.01–0.025 they keep the signal's odd nonlinear terms, which
+project onto the signatures too; measured, they overstate the noise 1.2–3×.)
 """
 from __future__ import annotations
 
@@ -51,7 +53,8 @@ def design_runs(model: RealisationModel, c: np.ndarray, step: float, runs: int,
     Each block comes with its fold-over (−x): the slope is then orthogonal to every even term of
     μ around c (x_i x_j, x_i²) and carries no second-order bias, like a central difference
     (Box, Hunter & Hunter, *Statistics for Experimenters*, 2005, §6.9). Blocks: round(runs/2q),
-    at least one. The signs are drawn from the first realisation number (reproducible).
+    at least one. Near a bound the design is centred ``step`` inside it. The signs are drawn
+    from the first realisation number (reproducible).
     """
     from scipy.linalg import hadamard
 
@@ -63,7 +66,13 @@ def design_runs(model: RealisationModel, c: np.ndarray, step: float, runs: int,
     rs = reals.take(2 * q * blocks)
     rng = np.random.default_rng(int(rs[0]))
     X = np.vstack([np.vstack([H, -H]) * rng.choice([-1.0, 1.0], size=d) for _ in range(blocks)])
-    K = np.clip(c + float(step) * X, *bounds)
+    # centred inside the bounds, so that no pair is clipped out of its symmetry (which would
+    # keep even terms in its difference); J at c is still the regression's slope
+    lo = np.broadcast_to(np.asarray(bounds[0], float), c.shape)
+    hi = np.broadcast_to(np.asarray(bounds[1], float), c.shape)
+    h = float(step)
+    inner = np.where(hi - lo > 2 * h, np.clip(c, lo + h, hi - h), c)
+    K = np.clip(inner + h * X, lo, hi)
     S = np.asarray(model(K, rs), float)
     return DesignRuns(K, S, np.tile(c, (len(K), 1)))
 
@@ -89,18 +98,6 @@ def regression_jacobian(runs: DesignRuns, c: np.ndarray, radius: float | None = 
     return coef[1:].T, np.diag(G)[1:].copy()
 
 
-def design_residuals(runs: DesignRuns, c: np.ndarray, radius: float | None = None
-                     ) -> tuple[np.ndarray, int]:
-    """Residuals S_m − A_m coef of the regression of :func:`regression_jacobian` (rows: runs)
-    and their degrees of freedom m − (d + 1): independent samples of one run's noise."""
-    c = np.asarray(c, float)
-    keep = np.ones(len(runs.K), bool) if radius is None else \
-        np.max(np.abs(runs.centre - c), axis=1) <= radius + 1e-12
-    A = np.hstack([np.ones((int(keep.sum()), 1)), runs.K[keep] - c])
-    coef = np.linalg.lstsq(A, runs.S[keep], rcond=None)[0]
-    return runs.S[keep] - A @ coef, int(keep.sum()) - A.shape[1]
-
-
 def projected_noise(J: np.ndarray, noise: np.ndarray, dof: int | None = None,
                     normal: np.ndarray | None = None) -> np.ndarray:
     """Cov(B e) of the Gauss–Newton map B = F⁻¹Jᵀ (whitened J; F = JᵀJ, or ``normal``, e.g.
@@ -114,6 +111,7 @@ def projected_noise(J: np.ndarray, noise: np.ndarray, dof: int | None = None,
     is also the Cramér–Rao bound (JᵀΣ⁻¹J)⁻¹ of that noise (Woodbury identity; Kay 1993, eq.
     3.31 with a non-white Σ): a linear estimator's covariance measured from the noise itself,
     with no assumption on its shape (the sandwich form of White 1980, *Econometrica* 48:817).
+    ``noise`` rows are deviations from their mean (replicate runs): pass ``dof`` = rows − 1.
     """
     J = np.asarray(J, float)
     E = np.atleast_2d(np.asarray(noise, float))

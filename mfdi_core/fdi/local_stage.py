@@ -45,7 +45,6 @@ from scipy import optimize, stats
 from mfdi_core.ema.faults import N_FAULTS
 from mfdi_core.fdi.design import (
     DesignRuns,
-    design_residuals,
     design_runs,
     design_size,
     projected_noise,
@@ -86,6 +85,9 @@ class LocalFit:
     adequacy: dict | None = None
     #: Faults whose "absent" hypothesis (k_i = 0) the data do not reject (lower bound 0).
     zero_compatible: list[int] = field(default_factory=list)
+    #: J at the estimate (in the coordinates the fit iterated in) and its noise variance.
+    jacobian: np.ndarray | None = field(default=None, repr=False)
+    jacobian_noise_var: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def chi2_ratio(self) -> float:
@@ -133,27 +135,29 @@ def solver_covariance(cov0: np.ndarray, sd: np.ndarray, jacobian_noise_var: np.n
 
 
 def measured_covariance(J: np.ndarray, sd: np.ndarray, jacobian_noise_var: np.ndarray | None,
-                        runs: tuple[DesignRuns, float | None], c: np.ndarray,
-                        run_noise_scale: float, sensor_noise: np.ndarray | None) -> np.ndarray:
+                        noise_rows: tuple[np.ndarray, int], run_noise_scale: float,
+                        sensor_noise: np.ndarray | None) -> np.ndarray:
     """Cov(k̂) from the noise itself rather than from a noise model (the estimator's sandwich):
 
         Cov = a · C_run + C_sensor,   C_x = Cov(B x),   B = F⁻¹ Jᵀ Σ^{-1/2},
 
-    F the corrected normal matrix of :func:`_gn_step`; C_run over the regression residuals of
-    the design runs J was regressed on (:func:`mfdi_core.fdi.design.projected_noise`), ``a`` =
-    ρ/M + 1/R the share of one run's noise in the residual (an independent reference over M
-    manoeuvres against an R-run mean), C_sensor over draws of the reference's sensor noise
-    (``sensor_noise`` rows, in the units of the reference). Measured on the EMA (I + phases),
-    the switching noise along the fault signatures is 5–120× what the per-sample noise
-    model gives, so its Laplace interval (JᵀΣ⁻¹J)⁻¹ undercovers; this one does not assume a
-    shape. [A, this project]
+    F the corrected normal matrix of :func:`_gn_step`; C_run over ``noise_rows`` = (deviations
+    of replicate HF runs at the estimate from their mean, their dof)
+    (:func:`mfdi_core.fdi.design.projected_noise`), ``a`` = ρ/M + 1/R the share of one run's
+    noise in the residual (an independent reference over M manoeuvres against an R-run mean),
+    C_sensor over draws of the reference's sensor noise (``sensor_noise`` rows); everything in
+    the units of the reference, divided by ``sd``. Measured on the EMA (I + phases), the
+    switching noise along the fault signatures is 5–120× what the per-sample noise model
+    gives, so its Laplace interval (JᵀΣ⁻¹J)⁻¹ undercovers; this one assumes no shape, and the
+    estimator's scatter over independent references follows it (``benchmarks/bound_check.py``).
+    [A, this project]
     """
-    design, radius = runs
-    resid, dof = design_residuals(design, c, radius)
+    dev, dof = noise_rows
     w = 1.0 / np.broadcast_to(np.asarray(sd, float), (J.shape[0],))
     Jw = J * w[:, None]
     F = fisher_information(J, sd, jacobian_noise_var)
-    cov = float(run_noise_scale) * projected_noise(Jw, resid * w[None, :], dof, F)
+    cov = float(run_noise_scale) * projected_noise(Jw, np.asarray(dev, float) * w[None, :],
+                                                   dof, F)
     if sensor_noise is not None and len(sensor_noise):
         cov = cov + projected_noise(Jw, np.asarray(sensor_noise, float) * w[None, :], None, F)
     return cov
@@ -199,8 +203,7 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
               tol: float = 1.0, jacobian: np.ndarray | None = None,
               pool_radius: float = 0.02, switching_var: np.ndarray | None = None,
               jacobian_noise_var: np.ndarray | None = None, polish_iter: int = 0,
-              polish_step: float | None = None, run_noise_scale: float | None = None,
-              sensor_noise: np.ndarray | None = None) -> LocalFit:
+              polish_step: float | None = None) -> LocalFit:
     """Bounded Gauss–Newton from ``start`` on the HF ``model`` (see module doc).
 
     ``sd`` is the per-value noise of reference minus a ``model_runs``-run mean
@@ -346,10 +349,8 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
         c, mu, chi2 = before  # the polish went astray (not near a minimum): undo it
     # covariance and the linearised estimate at the final centre, with a better J
     g = None  # variance factors of the measured J's columns
-    final_runs: tuple[DesignRuns, float | None] | None = None  # the runs J was regressed on
     if polish is not None:
         Jf, g = regression_jacobian(polish, c)
-        final_runs = (polish, None)
     elif jacobian is not None:
         Jf = np.asarray(jacobian, float)
     elif final_jacobian_runs > 0 \
@@ -357,10 +358,8 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
         last = measure(c, final_jacobian_runs, step)
         pool = last if pool is None else pool + last
         Jf, g = pooled(c)
-        final_runs = (pool, pool_radius)
     elif pool is not None:
         Jf, g = pooled(c)
-        final_runs = (pool, pool_radius)
     else:
         Jf = J
     if Jf is None or not np.all(np.isfinite(Jf)) or not np.all(np.isfinite(mu)):
@@ -383,16 +382,12 @@ def local_fit(model: RealisationModel, reference: np.ndarray, sd: np.ndarray,
     chi2_hat = chi2_of(mean_at(k_hat)) if np.any(delta != 0) else chi2
     if not chi2_hat <= chi2 + 4.0 * np.sqrt(2.0 * dof):
         k_hat, chi2_hat = c, chi2
-    if run_noise_scale is not None and final_runs is not None:
-        cov = measured_covariance(Jf, sd, jv, final_runs, c, run_noise_scale, sensor_noise) \
-            * model_error_inflation(chi2_hat, dof) + solver_covariance(cov0, sd, jv)
-    else:
-        cov = laplace_covariance(Jf, sd, chi2_hat, dof, jv) \
-            + solver_covariance(cov0, sd, jv)
+    cov = laplace_covariance(Jf, sd, chi2_hat, dof, jv) + solver_covariance(cov0, sd, jv)
     return LocalFit(k=k_hat, cov=cov, k_std=np.sqrt(np.maximum(np.diag(cov), 0.0)),
                     chi2=chi2_hat, dof=dof, p_value=float(stats.chi2.sf(chi2_hat, dof)),
                     evaluations=evals, iterations=it, stop_reason=stop,
-                    start=np.asarray(start, float), path=path)
+                    start=np.asarray(start, float), path=path, jacobian=Jf,
+                    jacobian_noise_var=jv)
 
 
 def permuted_starts(k: np.ndarray) -> list[np.ndarray]:
@@ -445,10 +440,10 @@ class LocalStage:
     ``profile_runs`` HF runs at the coarse estimate, generalised least squares); else by the
     noise model's one σ per channel.
 
-    With ``covariance_from_runs`` (default) the covariance of a fine fit is measured from the
-    regression residuals of its J's design runs (:func:`measured_covariance`), not taken from
-    the noise model: the switching noise along the fault signatures is several times what
-    the per-sample model gives.
+    With ``covariance_from_runs`` (default) the answer's covariance is measured from
+    ``final_runs`` replicate HF runs at it (:func:`measured_covariance`, the same runs give its
+    adequacy), not taken from the noise model: the switching noise along the fault signatures
+    is several times what the per-sample model gives.
 
     With ``cartesian_eccentricity`` (default) every fit iterates in the coordinates of
     :mod:`mfdi_core.fdi.fit_coordinates` (eccentricity as (k6 cos 2πk7, k6 sin 2πk7)) and its
@@ -463,7 +458,7 @@ class LocalStage:
     final_jacobian_runs: int = 6
     step: float = 0.05
     polish_iter: int = 2
-    polish_step: float = 0.025
+    polish_step: float = 0.01
     max_iter: int = 8
     max_fits: int = 2
     coarse_fits: int = 3
@@ -480,6 +475,7 @@ class LocalStage:
     profile_runs: int = 8
     profile_window: int = 50
     covariance_from_runs: bool = True
+    final_runs: int = 24
 
     def sd(self) -> np.ndarray:
         """Per-value noise sd of reference minus a ``model_runs`` mean."""
@@ -546,18 +542,16 @@ class LocalStage:
         # every answer is polished and says how well it explains the data and which faults
         # it cannot tell from absent
         polish_runs = self._polish_runs()
-        closing = (self.adequacy_runs if self.adequacy_runs > 1 else 0) \
-            + N_FAULTS * max(int(self.boundary_runs), 0)
+        closing = self._final_runs() + N_FAULTS * max(int(self.boundary_runs), 0)
         while queue and len(fits) < self.max_fits:
-            left = self.max_evals - spent - closing - polish_runs \
-                - (self.adequacy_runs if self.adequacy_runs > 1 and polish_runs else 0)
+            left = self.max_evals - spent - closing - polish_runs
             if left < design_size(2 * N_FAULTS * self.final_jacobian_runs) + self.model_runs:
                 break
             fit = local_fit(fine_model, fine.y, fine.sd, queue.pop(0), reals=reals,
                             model_runs=self.model_runs, jacobian_runs=self.jacobian_runs,
                             final_jacobian_runs=self.final_jacobian_runs, step=self.step,
                             max_iter=self.max_iter, max_evals=left,
-                            switching_var=fine.switching_var, **self._noise_inputs(fine))
+                            switching_var=fine.switching_var)
             self._to_fault_coordinates(fit)
             spent += fit.evaluations
             fits.append(fit)
@@ -579,34 +573,59 @@ class LocalStage:
             spent += polished.evaluations
             fits[next(i for i, f in enumerate(fits) if f is best)] = polished
             best = polished
-            if self.adequacy_runs > 1 and spent + self.adequacy_runs <= self.max_evals:
-                best.adequacy = self.adequacy_at(y, best.k, reals, fine.profile)
-                spent += self.adequacy_runs
+        R_final = self._final_runs()
+        final = None
+        if R_final > 1 and spent + R_final <= self.max_evals and np.all(np.isfinite(best.k)):
+            final = self._runs_at(best.k, reals, R_final)  # replicates at the answer
+            best.adequacy = self.adequacy_at(y, best.k, reals, fine.profile, final)
+            spent += R_final
         if best.adequacy and np.isfinite(best.adequacy["chi2"]):
-            # the covariance's inflation from the χ² against the noise measured at k̂
-            scale = model_error_inflation(best.adequacy["chi2"], best.dof) \
-                / model_error_inflation(best.chi2, best.dof)
-            best.cov = best.cov * scale
+            inflation = model_error_inflation(best.adequacy["chi2"], best.dof)
+            if final is not None and self.covariance_from_runs and best.jacobian is not None:
+                best.cov = self._covariance_from_runs(best, final, fine, inflation)
+            else:  # the Laplace covariance's inflation from the χ² measured at k̂
+                best.cov = best.cov * inflation / model_error_inflation(best.chi2, best.dof)
             best.k_std = np.sqrt(np.maximum(np.diag(best.cov), 0.0))
         if self.boundary_runs > 0:
             spent += self._boundary_check(fine, best, reals)
         return best, fits, spent
 
-    def _noise_inputs(self, fine: _Residual) -> dict:
-        """:func:`local_fit`'s inputs for :func:`measured_covariance` (none when off): the
-        share a = ρ/M + 1/R of one run's noise in the residual, and 64 draws of the
-        reference's sensor noise (σ_s/√M per value), whitened like the residual."""
-        if not self.covariance_from_runs:
-            return {}
+    def _final_runs(self) -> int:
+        """Replicate runs at the answer: its adequacy and, with ``covariance_from_runs``, its
+        covariance (``final_runs``; ``adequacy_runs`` without)."""
+        if self.adequacy_runs <= 1:
+            return 0
+        return max(int(self.final_runs), int(self.adequacy_runs)) if self.covariance_from_runs \
+            else int(self.adequacy_runs)
+
+    def _runs_at(self, k: np.ndarray, reals: Realisations, R: int) -> np.ndarray:
+        """R HF runs at k (fault coordinates), fresh realisations, as the stage observes."""
+        return np.asarray(self.model(np.repeat(np.asarray(k, float)[None], R, axis=0),
+                                     reals.take(R)), float)
+
+    def _covariance_from_runs(self, fit: LocalFit, runs: np.ndarray, fine: _Residual,
+                              inflation: float) -> np.ndarray:
+        """:func:`measured_covariance` of the answer from the replicate ``runs`` at it (in the
+        fine residual's whitening and the fit's coordinates, then fault coordinates), times the
+        model-error ``inflation``, plus what the measured J passes on
+        (:func:`solver_covariance`)."""
         m = max(int(getattr(self.noise, "reference_manoeuvres", 1)), 1)
         rho = 1.0 if getattr(self.noise, "reference_switching", True) else 0.0
         sensor = float(getattr(self.noise, "sensor_sd", 0.0)) / np.sqrt(m)
+        dev = runs - runs.mean(axis=0)
         draws = sensor * np.random.default_rng(SENSOR_DRAW_SEED).normal(
-            size=(SENSOR_DRAWS, fine.y.size))
+            size=(SENSOR_DRAWS, runs.shape[1]))
         if fine.profile is not None and fine.whitener is not None:
+            dev = fine.profile.apply(fine.whitener, dev)
             draws = fine.profile.apply(fine.whitener, draws)
-        return {"run_noise_scale": rho / m + 1.0 / self.model_runs,
-                "sensor_noise": draws if sensor > 0 else None}
+        J, jv = fit.jacobian, fit.jacobian_noise_var
+        cov = measured_covariance(J, fine.sd, jv, (dev, len(runs) - 1),
+                                  rho / m + 1.0 / self.model_runs,
+                                  draws if sensor > 0 else None) * inflation
+        cov = cov + solver_covariance(laplace_covariance(J, fine.sd, 0.0, fit.dof, jv),
+                                      fine.sd, jv)
+        return covariance_to_fault(self._to_fit(fit.k), cov) if self.cartesian_eccentricity \
+            else cov
 
     def _polish_runs(self) -> int:
         """HF runs of :meth:`_polish`: a mean at the start, ``polish_iter`` design-run J's and
@@ -632,7 +651,7 @@ class LocalStage:
                         model_runs=self.model_runs, final_jacobian_runs=self.final_jacobian_runs,
                         step=self.step, max_iter=0, max_evals=budget,
                         switching_var=fine.switching_var, polish_iter=self.polish_iter,
-                        polish_step=self.polish_step, **self._noise_inputs(fine))
+                        polish_step=self.polish_step)
         self._to_fault_coordinates(pol)
         if not np.all(np.isfinite(pol.k)):
             return fit
@@ -723,7 +742,8 @@ class LocalStage:
         return len(pts) * R
 
     def adequacy_at(self, y: np.ndarray, k: np.ndarray, reals: Realisations,
-                    profile: NoiseProfile | None = None) -> dict:
+                    profile: NoiseProfile | None = None, runs: np.ndarray | None = None
+                    ) -> dict:
         """χ² at k against the noise *measured* there: ``adequacy_runs`` HF runs give μ̂ and
         the switching variance of each channel (their pooled sample variance), so a noise
         model off by a few percent for this fault does not decide the test.
@@ -731,11 +751,12 @@ class LocalStage:
             σ_j² = σ̂_sw,c(j)² (1/M + 1/R_a) + σ_sensor²/M,   χ² = Σ_j (y_j − μ̂_j)² / σ_j²
 
         With a ``profile``, χ² = Σ_t ||W_t (y_t − μ̂_t)||², W_t its whitener for an R_a-run
-        mean (the switching noise along the manoeuvre, channels correlated).
+        mean (the switching noise along the manoeuvre, channels correlated). ``runs``: replicate
+        runs at k already made (instead of ``adequacy_runs`` new ones).
         """
-        R = int(self.adequacy_runs)
-        S = np.asarray(self.model(np.repeat(np.asarray(k, float)[None], R, axis=0),
-                                  reals.take(R)), float)
+        S = self._runs_at(k, reals, int(self.adequacy_runs)) if runs is None \
+            else np.asarray(runs, float)
+        R = len(S)
         mu = S.mean(axis=0)
         var = S.var(axis=0, ddof=1)
         chans = np.array(value_channels(self.observation))

@@ -101,36 +101,42 @@ def crlb_for(k_true: np.ndarray, observation: Any, noise: NoiseModel,
 
 def measured_bound(k_true: np.ndarray, observation: Any, noise: NoiseModel, *,
                    params: Any = None, workers: int | None = None, runs: int = 160,
-                   step: float = 0.025, profile_runs: int = 16) -> np.ndarray:
+                   step: float = 0.01, profile_runs: int = 16, replicate_runs: int = 40
+                   ) -> np.ndarray:
     """The bound at k* under the noise as the HF model makes it, not as a noise model says.
 
-    ``runs`` HF runs of a folded-over design at ±``step`` around k* give J (regression) and,
-    from the regression residuals, the covariance of the switching noise projected on the
-    fault signatures; with the sensor noise and the reference's share of both, the covariance
-    of the linear estimator B r (:func:`mfdi_core.fdi.local_stage.measured_covariance`):
+    ``runs`` HF runs of a folded-over design at ±``step`` around k* give J (regression), and
+    ``replicate_runs`` runs at k* the covariance of the switching noise projected on the fault
+    signatures; with the sensor noise and the reference's share of both, the covariance of the
+    linear estimator B r (:func:`mfdi_core.fdi.local_stage.measured_covariance`):
 
         Cov = a · Cov(B e_run) + Cov(B e_sensor),   a = ρ/M + 1/R,
 
     which is the Cramér–Rao bound (JᵀΣ⁻¹J)⁻¹ when the noise beyond the per-sample model is
     fault-like (Σ = v I + J Σ_k Jᵀ; :func:`mfdi_core.fdi.design.projected_noise`) and an upper
     bound for it otherwise. Full signals are whitened by a noise profile from
-    ``profile_runs`` runs at k*, as the local stage does. Realisations below the references'.
+    ``profile_runs`` runs at k*, as the local stage does; the design is in the local stage's fit
+    coordinates (eccentricity Cartesian) and the covariance returns to fault coordinates by the
+    delta method. Realisations below the references'.
     Returns the sd of every fault (7).
     """
     from mfdi_core.fdi.design import design_runs, regression_jacobian
+    from mfdi_core.fdi.fit_coordinates import covariance_to_fault, model_in_fit_coordinates, to_fit
     from mfdi_core.fdi.identifiability import ObservedModel, Realisations
     from mfdi_core.fdi.local_stage import measured_covariance
     from mfdi_core.fdi.noise_profile import NoiseProfile
 
     k = np.asarray(k_true, float)
+    u = to_fit(k)  # eccentricity as a Cartesian pair, as the local stage fits it
     model = ObservedModel(observation, "hf", params, workers=workers)
     m = max(int(noise.reference_manoeuvres), 1)
     rho = 1.0 if noise.reference_switching else 0.0
     R = max(int(noise.model_realisations), 1)
     sensor = float(noise.sensor_sd) / np.sqrt(m)
     reals = Realisations(REFERENCE_REALISATION - 10_000_000)
-    if profile_runs > 1 and hasattr(observation, "channels") \
-            and hasattr(observation, "n_samples"):
+    profiled = profile_runs > 1 and hasattr(observation, "channels") \
+        and hasattr(observation, "n_samples")
+    if profiled:
         K = np.repeat(k[None], int(profile_runs), axis=0)
         profile = NoiseProfile.measure(model(K, reals.take(int(profile_runs))),
                                        len(observation.channels))
@@ -139,21 +145,26 @@ def measured_bound(k_true: np.ndarray, observation: Any, noise: NoiseModel, *,
         def whitened(KK: np.ndarray, rr: np.ndarray) -> np.ndarray:
             return profile.apply(W, model(KK, rr))
 
-        design = design_runs(whitened, k, step, runs, reals)
+        design = design_runs(model_in_fit_coordinates(whitened), u, step, runs, reals)
         sd = np.ones(design.S.shape[1])
         sw = profile.switching_var(W)
         draws = profile.apply(W, _sensor_draws(sensor, design.S.shape[1]))
     else:
-        design = design_runs(model, k, step, runs, reals)
+        design = design_runs(model_in_fit_coordinates(model), u, step, runs, reals)
         chans = value_channels(observation, design.S.shape[1])
         sd = noise.value_sd(chans)
         sw = np.array([noise.switching_sd ** 2 if c == "current"
                        else noise.phase_switching_sd ** 2 for c in chans])
         draws = _sensor_draws(sensor, design.S.shape[1])
-    J, g = regression_jacobian(design, k)
-    cov = measured_covariance(J, sd, sw[:, None] * g[None, :], (design, None), k,
+    J, g = regression_jacobian(design, u)
+    # the noise from replicate runs at k* (a design's own residuals keep the signal's
+    # nonlinear terms; :mod:`mfdi_core.fdi.design`)
+    n_rep = max(int(replicate_runs), 2)
+    S = np.asarray(model_in_fit_coordinates(whitened if profiled else model)(
+        np.repeat(u[None], n_rep, axis=0), reals.take(n_rep)), float)
+    cov = measured_covariance(J, sd, sw[:, None] * g[None, :], (S - S.mean(axis=0), n_rep - 1),
                               rho / m + 1.0 / R, draws if sensor > 0 else None)
-    return np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return np.sqrt(np.maximum(np.diag(covariance_to_fault(u, cov)), 0.0))
 
 
 def _sensor_draws(sd: float, n: int) -> np.ndarray:

@@ -168,23 +168,25 @@ def test_projected_noise_of_fault_like_noise_is_its_bound():
 
 
 def test_covariance_from_runs_covers_fault_like_noise_where_the_laplace_one_does_not():
-    """References and runs carry fault-like noise: the covariance measured from the design
-    runs' residuals matches the estimator's scatter; the Laplace covariance of the per-sample
-    noise model is several times too small."""
+    """References and runs carry fault-like noise: the local stage's covariance measured from
+    replicate runs at its answer matches the estimator's scatter over references; the Laplace
+    covariance of the per-sample noise model is several times too small."""
     m = FaultLikeNoiseModel(jitter=0.003, noise=0.05, n=2000)
     k_true = np.array([0.4, 0.2, 0.3, 0.1, 0.15, 0.25, 0.6])
-    R = 2
-    sd = np.full(m.a.size, m.noise * np.sqrt(1 + 1 / R))
     est, measured, laplace = [], [], []
-    for i in range(30):
+    for i in range(24):
         y = m(k_true[None], np.array([10_000_000 + i]))[0]
-        kw = dict(reals=Realisations(1000 * (i + 1)), model_runs=R, jacobian_runs=1,
-                  final_jacobian_runs=4, polish_iter=1, polish_step=0.02)
-        fit = local_fit(m, y, sd, k_true, run_noise_scale=1 + 1 / R, **kw)
-        plain = local_fit(m, y, sd, k_true, **kw)
-        est.append(fit.k)
-        measured.append(fit.k_std)
-        laplace.append(plain.k_std)
+        fits = []
+        for from_runs in (True, False):
+            stage = LocalStage(model=m, observation=_Obs(m.a.size),
+                               noise=NoiseModel(switching_sd=0.05, sensor_sd=0.0),
+                               jacobian_runs=1, final_jacobian_runs=4, screen_points=0,
+                               boundary_runs=0, polish_step=0.02, covariance_from_runs=from_runs,
+                               cartesian_eccentricity=False)
+            fits.append(stage.run(y, [k_true], seed=i)[0])
+        est.append(fits[0].k)
+        measured.append(fits[0].k_std)
+        laplace.append(fits[1].k_std)
     emp = np.array(est).std(axis=0, ddof=1)
     assert np.all(np.median(laplace, axis=0) < 0.5 * emp), (laplace, emp)
     np.testing.assert_allclose(np.median(measured, axis=0), emp, rtol=0.35)
@@ -338,7 +340,8 @@ def test_diagnoser_local_stage_fuses_manoeuvres_and_reports_intervals():
 
     stage = LocalStage(model=m, observation=_Obs(200),
                        noise=NoiseModel(switching_sd=ref_sd, sensor_sd=0.0),
-                       jacobian_runs=2, final_jacobian_runs=4, screen_points=0)
+                       jacobian_runs=2, final_jacobian_runs=12, screen_points=0,
+                       final_runs=400, max_evals=1600)  # sd measured from 400 replicates: ±4 %
     rng = np.random.default_rng(4)
     refs = m.mean(k_true)[0] + ref_sd * rng.normal(size=(4, 200))
     one = Diagnoser(_Obs(200), [hf], method="ego", budget=10, seed=0, local_stage=stage,
