@@ -542,7 +542,17 @@ class LocalStage:
         # every answer is polished and says how well it explains the data and which faults
         # it cannot tell from absent
         polish_runs = self._polish_runs()
-        closing = self._final_runs() + N_FAULTS * max(int(self.boundary_runs), 0)
+        final_n = self._final_runs()
+        boundary = N_FAULTS * max(int(self.boundary_runs), 0)
+        need = design_size(2 * N_FAULTS * self.final_jacobian_runs) + self.model_runs
+        left = self.max_evals - spent
+        if left - final_n - boundary - polish_runs < need:  # a small budget: fits first
+            polish_runs = 0
+        if left - final_n - boundary < need:
+            final_n = min(final_n, int(self.adequacy_runs) if self.adequacy_runs > 1 else 0)
+        if left - final_n - boundary < need:
+            boundary = 0  # the absent-fault check then runs only if runs are left
+        closing = final_n + boundary
         while queue and len(fits) < self.max_fits:
             left = self.max_evals - spent - closing - polish_runs
             if left < design_size(2 * N_FAULTS * self.final_jacobian_runs) + self.model_runs:
@@ -573,7 +583,7 @@ class LocalStage:
             spent += polished.evaluations
             fits[next(i for i, f in enumerate(fits) if f is best)] = polished
             best = polished
-        R_final = self._final_runs()
+        R_final = final_n
         final = None
         if R_final > 1 and spent + R_final <= self.max_evals and np.all(np.isfinite(best.k)):
             final = self._runs_at(best.k, reals, R_final)  # replicates at the answer
@@ -587,7 +597,7 @@ class LocalStage:
                 best.cov = best.cov * inflation / model_error_inflation(best.chi2, best.dof)
             best.k_std = np.sqrt(np.maximum(np.diag(best.cov), 0.0))
         if self.boundary_runs > 0:
-            spent += self._boundary_check(fine, best, reals)
+            spent += self._boundary_check(fine, best, reals, self.max_evals - spent)
         return best, fits, spent
 
     def _final_runs(self) -> int:
@@ -704,7 +714,8 @@ class LocalStage:
         fit.start = to_fault(fit.start)
         fit.path = to_fault(np.asarray(fit.path, float)).tolist() if fit.path else fit.path
 
-    def _boundary_check(self, fine: _Residual, fit: LocalFit, reals: Realisations) -> int:
+    def _boundary_check(self, fine: _Residual, fit: LocalFit, reals: Realisations,
+                        budget: int | None = None) -> int:
         """Which faults the data cannot tell from absent: the Laplace interval of a fault
         near 0 is not to be trusted where J vanishes at the bound (a one-sided, non-Gaussian
         likelihood). For each fault whose 95 % lower bound is above 0, χ² at k̂ with k_i = 0
@@ -714,14 +725,15 @@ class LocalStage:
             χ²(k_i = 0) − χ²(k̂) < 3.84 + E + 2√2·σ_Δ      (E: module doc),
             σ_Δ² = 4 Σ_j r_j² σ_sw,j² / (R σ_j⁴)     (the runs' own noise in the difference)
 
-        and then the fault's lower bound is 0. Returns the HF runs spent.
+        and then the fault's lower bound is 0. Returns the HF runs spent (none, and no check,
+        when they exceed ``budget``).
         """
         R = int(self.boundary_runs)
         lo = fit.k - 1.959963984540054 * fit.k_std
         # k7 = 0 is a phase, not an absent fault: only the amplitudes k1–k6 are tested
         todo = [i for i in range(N_FAULTS)
                 if i != PHASE and np.isfinite(lo[i]) and lo[i] > 0.0]
-        if not todo:
+        if not todo or (budget is not None and (len(todo) + 1) * R > budget):
             return 0
         pts = [fit.k.copy()]
         for i in todo:
