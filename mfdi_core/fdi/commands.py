@@ -115,6 +115,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "40-point map use 16+, its friction bound measured 0.027 with 8 and "
                     "0.0098 with 16)")
     ic.add_argument("--step", type=float, default=0.05, help="central-difference step (0.05)")
+    ic.add_argument("--measured", action="store_true",
+                    help="also the bound under the noise as the HF model makes it "
+                    "(references.measured_bound: J from 160 design runs, the switching noise "
+                    "along the fault signatures from 40 replicate runs; JSON measured_sd): "
+                    "the per-sample model's bound is 1.5–4x too small for the short circuits "
+                    "and the eccentricity on I + phases")
     ic.add_argument("--workers", type=int, default=None)
     ic.add_argument("--json", action="store_true", help="print JSON (names, crlb_sd, sigma)")
     ic.set_defaults(func=run_identifiability)
@@ -203,15 +209,25 @@ def run_identifiability(args: argparse.Namespace) -> int:
                           noise=noise, step=args.step, realisations=args.realisations,
                           workers=args.workers)
     d = res.to_dict()
+    measured = None
+    if args.measured:
+        from dataclasses import replace
+
+        from mfdi_core.fdi.references import measured_bound
+
+        measured = measured_bound(res.k, emap, replace(noise, reference_manoeuvres=args.manoeuvres),
+                                  workers=args.workers)
+        d["measured_sd"] = [float(x) if np.isfinite(x) else None for x in measured]
     if args.json:
         print(json.dumps(d, indent=2))
         return 0
     what = (f"full signal {'+'.join(emap.channels)}" if args.full else f"map {emap.map_id}")
     print(f"Cramér–Rao bound at k = {np.round(res.k, 4).tolist()} ({what}, "
           f"{res.n_values} values, M = {res.manoeuvres})")
-    for name, k, sd in zip(res.names, res.k, res.crlb_sd, strict=True):
+    for i, (name, k, sd) in enumerate(zip(res.names, res.k, res.crlb_sd, strict=True)):
         rel = f"{100 * sd / k:6.1f} %" if k > 0.02 and np.isfinite(sd) else "     -  "
-        print(f"  {name:<22} k = {k:6.3f}   sd >= {sd:8.5f}   ({rel} of k)")
+        extra = "" if measured is None else f"   measured noise: sd >= {measured[i]:8.5f}"
+        print(f"  {name:<22} k = {k:6.3f}   sd >= {sd:8.5f}   ({rel} of k){extra}")
     return 0
 
 

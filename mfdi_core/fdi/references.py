@@ -131,7 +131,7 @@ def measured_bound(k_true: np.ndarray, observation: Any, noise: NoiseModel, *,
     model = ObservedModel(observation, "hf", params, workers=workers)
     m = max(int(noise.reference_manoeuvres), 1)
     rho = 1.0 if noise.reference_switching else 0.0
-    R = max(int(noise.model_realisations), 1)
+    R = int(noise.model_realisations)
     sensor = float(noise.sensor_sd) / np.sqrt(m)
     reals = Realisations(REFERENCE_REALISATION - 10_000_000)
     profiled = profile_runs > 1 and hasattr(observation, "channels") \
@@ -140,7 +140,7 @@ def measured_bound(k_true: np.ndarray, observation: Any, noise: NoiseModel, *,
         K = np.repeat(k[None], int(profile_runs), axis=0)
         profile = NoiseProfile.measure(model(K, reals.take(int(profile_runs))),
                                        len(observation.channels))
-        W = profile.whitener(R, noise.sensor_sd, m, noise.reference_switching)
+        W = profile.whitener(R, noise.sensor_sd, m, noise.reference_switching)  # R = 0: exact
 
         def whitened(KK: np.ndarray, rr: np.ndarray) -> np.ndarray:
             return profile.apply(W, model(KK, rr))
@@ -163,7 +163,7 @@ def measured_bound(k_true: np.ndarray, observation: Any, noise: NoiseModel, *,
     S = np.asarray(model_in_fit_coordinates(whitened if profiled else model)(
         np.repeat(u[None], n_rep, axis=0), reals.take(n_rep)), float)
     cov = measured_covariance(J, sd, sw[:, None] * g[None, :], (S - S.mean(axis=0), n_rep - 1),
-                              rho / m + 1.0 / R, draws if sensor > 0 else None)
+                              rho / m + (1.0 / R if R > 0 else 0.0), draws if sensor > 0 else None)
     return np.sqrt(np.maximum(np.diag(covariance_to_fault(u, cov)), 0.0))
 
 

@@ -417,3 +417,24 @@ def test_local_stage_too_small_a_budget_keeps_the_global_result():
                   local_stage=stage, costs=[1.0]).diagnose(m.mean(np.full(7, 0.2))[0])
     assert r.k is not None and r.k_std is None and r.local_stop.startswith("not run")
     assert "max_evals" in r.local_stop
+
+
+# ----------------------------------------------------------------------------- CLI
+
+def test_identifiability_cli_reports_both_bounds_and_refuses_bad_input(capsys):
+    """`mfdi identifiability --full --measured --json`: the per-sample CRLB and the bound under
+    the measured noise, both positive; on I alone the two agree within a small factor (the
+    fault-like part of the switching noise lives mostly in the phase currents' directions)."""
+    import json
+
+    from mfdi_core.cli import main as cli_main
+
+    assert cli_main(["identifiability", "--k", ",".join(map(str, K0)), "--full", "--json",
+                     "--measured", "--realisations", "2", "--workers", "2"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["names"][0] == "friction" and len(d["crlb_sd"]) == len(d["measured_sd"]) == 7
+    crlb, measured = np.array(d["crlb_sd"], float), np.array(d["measured_sd"], float)
+    assert np.all(crlb > 0) and np.all(measured > 0)
+    assert 0.3 < measured[0] / crlb[0] < 5.0, (measured, crlb)
+    assert cli_main(["identifiability", "--k", ",".join(map(str, K0)), "--manoeuvres", "0"]) != 0
+    assert "--manoeuvres must be >= 1" in capsys.readouterr().err
