@@ -8,7 +8,8 @@ For each of ``scaled_lhs(--faults, seed=0)`` (incipient faults): the full signal
 160 design runs at k*, then ``--references`` independent references (each its own switching
 realisation plus 0.02 A sensor noise) through the local stage's linearised estimator at k*,
 k̂ = k* + F⁻¹ Jᵀ (y − μ̂) with F its J-noise-corrected normal matrix and μ̂ a 2-run mean (no
-bounds or trust region, which would truncate the scatter). Prints JSON: per fault and component the empirical sd of the estimates, the
+bounds or trust region, which would truncate the scatter). Prints JSON: per fault and
+component the empirical sd of the estimates, the
 Cramér–Rao sd under the per-sample noise model (``crlb_for``) and the bound under the measured
 noise (``measured_bound``), and their ratios. Resumable: faults already in ``--out`` are kept.
 """

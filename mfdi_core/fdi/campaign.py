@@ -518,7 +518,7 @@ def plot_estimates(runs: list[dict[str, Any]], path: str | os.PathLike) -> None:
         ax.axvline(2.0, color="k", ls="--", lw=0.8)
         ax.set_xscale("log")
         ax.set_ylim(0, 1)
-        ax.set_title(f"{name}: |error| / CRLB")
+        ax.set_title(f"{name}: |error| / bound")
         ax.set_ylabel("share of faults ≤ x")
     ax = axes.ravel()[-1]
     cov = [np.mean([bool(c) for r in runs if r["method"] == m and r.get("covered")
@@ -530,7 +530,8 @@ def plot_estimates(runs: list[dict[str, Any]], path: str | os.PathLike) -> None:
     ax.set_title("95 % interval coverage, k1–k6 (%)")
     axes.ravel()[0].legend(fontsize=8)
     n = len({r["fault"] for r in runs})
-    fig.suptitle(f"mfdi campaign: final estimates against the Cramér–Rao bound, {n} faults")
+    fig.suptitle(f"mfdi campaign: final estimates against the bound under the measured noise "
+                 f"(references.measured_bound), {n} faults")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
