@@ -591,7 +591,9 @@ class LocalStage:
             spent += R_final
         if best.adequacy and np.isfinite(best.adequacy["chi2"]):
             inflation = model_error_inflation(best.adequacy["chi2"], best.dof)
-            if final is not None and self.covariance_from_runs and best.jacobian is not None:
+            # a 7 × 7 covariance from fewer than 2·7 replicates would be rank-poor: Laplace then
+            if final is not None and len(final) > 2 * N_FAULTS and self.covariance_from_runs \
+                    and best.jacobian is not None:
                 best.cov = self._covariance_from_runs(best, final, fine, inflation)
             else:  # the Laplace covariance's inflation from the χ² measured at k̂
                 best.cov = best.cov * inflation / model_error_inflation(best.chi2, best.dof)
