@@ -134,6 +134,22 @@ def solver_covariance(cov0: np.ndarray, sd: np.ndarray, jacobian_noise_var: np.n
     return cov0 @ np.diag(D) @ cov0
 
 
+def reference_noise(noise: object, model_runs: int, n: int) -> tuple[float, np.ndarray | None]:
+    """What one run's noise and the sensor noise are in the residual y − μ̂ of a reference:
+
+    a = ρ/M + 1/R (ρ = 1 for an independent reference realisation, M fused manoeuvres, an
+    R-run model mean; 1/R = 0 for R = 0, an exact model) and ``SENSOR_DRAWS`` draws of the
+    reference's sensor noise (σ_s/√M on each of n values; None without sensor noise), the
+    inputs of :func:`measured_covariance`."""
+    m = max(int(getattr(noise, "reference_manoeuvres", 1)), 1)
+    rho = 1.0 if getattr(noise, "reference_switching", True) else 0.0
+    R = int(model_runs)
+    sensor = float(getattr(noise, "sensor_sd", 0.0)) / np.sqrt(m)
+    draws = sensor * np.random.default_rng(SENSOR_DRAW_SEED).normal(size=(SENSOR_DRAWS, n)) \
+        if sensor > 0 else None
+    return rho / m + (1.0 / R if R > 0 else 0.0), draws
+
+
 def measured_covariance(J: np.ndarray, sd: np.ndarray, jacobian_noise_var: np.ndarray | None,
                         noise_rows: tuple[np.ndarray, int], run_noise_scale: float,
                         sensor_noise: np.ndarray | None) -> np.ndarray:
@@ -621,19 +637,14 @@ class LocalStage:
         fine residual's whitening and the fit's coordinates, then fault coordinates), times the
         model-error ``inflation``, plus what the measured J passes on
         (:func:`solver_covariance`)."""
-        m = max(int(getattr(self.noise, "reference_manoeuvres", 1)), 1)
-        rho = 1.0 if getattr(self.noise, "reference_switching", True) else 0.0
-        sensor = float(getattr(self.noise, "sensor_sd", 0.0)) / np.sqrt(m)
+        share, draws = reference_noise(self.noise, self.model_runs, runs.shape[1])
         dev = runs - runs.mean(axis=0)
-        draws = sensor * np.random.default_rng(SENSOR_DRAW_SEED).normal(
-            size=(SENSOR_DRAWS, runs.shape[1]))
         if fine.profile is not None and fine.whitener is not None:
             dev = fine.profile.apply(fine.whitener, dev)
-            draws = fine.profile.apply(fine.whitener, draws)
+            draws = None if draws is None else fine.profile.apply(fine.whitener, draws)
         J, jv = fit.jacobian, fit.jacobian_noise_var
-        cov = measured_covariance(J, fine.sd, jv, (dev, len(runs) - 1),
-                                  rho / m + 1.0 / self.model_runs,
-                                  draws if sensor > 0 else None) * inflation
+        cov = measured_covariance(J, fine.sd, jv, (dev, len(runs) - 1), share, draws) \
+            * inflation
         cov = cov + solver_covariance(laplace_covariance(J, fine.sd, 0.0, fit.dof, jv),
                                       fine.sd, jv)
         return covariance_to_fault(self._to_fit(fit.k), cov) if self.cartesian_eccentricity \

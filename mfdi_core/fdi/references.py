@@ -123,16 +123,14 @@ def measured_bound(k_true: np.ndarray, observation: Any, noise: NoiseModel, *,
     from mfdi_core.fdi.design import design_runs, regression_jacobian
     from mfdi_core.fdi.fit_coordinates import covariance_to_fault, model_in_fit_coordinates, to_fit
     from mfdi_core.fdi.identifiability import ObservedModel, Realisations
-    from mfdi_core.fdi.local_stage import measured_covariance
+    from mfdi_core.fdi.local_stage import measured_covariance, reference_noise
     from mfdi_core.fdi.noise_profile import NoiseProfile
 
     k = np.asarray(k_true, float)
     u = to_fit(k)  # eccentricity as a Cartesian pair, as the local stage fits it
     model = ObservedModel(observation, "hf", params, workers=workers)
     m = max(int(noise.reference_manoeuvres), 1)
-    rho = 1.0 if noise.reference_switching else 0.0
     R = int(noise.model_realisations)
-    sensor = float(noise.sensor_sd) / np.sqrt(m)
     reals = Realisations(REFERENCE_REALISATION - 10_000_000)
     profiled = profile_runs > 1 and hasattr(observation, "channels") \
         and hasattr(observation, "n_samples")
@@ -148,14 +146,15 @@ def measured_bound(k_true: np.ndarray, observation: Any, noise: NoiseModel, *,
         design = design_runs(model_in_fit_coordinates(whitened), u, step, runs, reals)
         sd = np.ones(design.S.shape[1])
         sw = profile.switching_var(W)
-        draws = profile.apply(W, _sensor_draws(sensor, design.S.shape[1]))
+        share, draws = reference_noise(noise, R, design.S.shape[1])
+        draws = None if draws is None else profile.apply(W, draws)
     else:
         design = design_runs(model_in_fit_coordinates(model), u, step, runs, reals)
         chans = value_channels(observation, design.S.shape[1])
         sd = noise.value_sd(chans)
         sw = np.array([noise.switching_sd ** 2 if c == "current"
                        else noise.phase_switching_sd ** 2 for c in chans])
-        draws = _sensor_draws(sensor, design.S.shape[1])
+        share, draws = reference_noise(noise, R, design.S.shape[1])
     J, g = regression_jacobian(design, u)
     # the noise from replicate runs at k* (a design's own residuals keep the signal's
     # nonlinear terms; :mod:`mfdi_core.fdi.design`)
@@ -163,15 +162,8 @@ def measured_bound(k_true: np.ndarray, observation: Any, noise: NoiseModel, *,
     S = np.asarray(model_in_fit_coordinates(whitened if profiled else model)(
         np.repeat(u[None], n_rep, axis=0), reals.take(n_rep)), float)
     cov = measured_covariance(J, sd, sw[:, None] * g[None, :], (S - S.mean(axis=0), n_rep - 1),
-                              rho / m + (1.0 / R if R > 0 else 0.0), draws if sensor > 0 else None)
+                              share, draws)
     return np.sqrt(np.maximum(np.diag(covariance_to_fault(u, cov)), 0.0))
-
-
-def _sensor_draws(sd: float, n: int) -> np.ndarray:
-    """64 draws of white sensor noise of sd ``sd`` on n values (the local stage's seed)."""
-    from mfdi_core.fdi.local_stage import SENSOR_DRAW_SEED, SENSOR_DRAWS
-
-    return sd * np.random.default_rng(SENSOR_DRAW_SEED).normal(size=(SENSOR_DRAWS, n))
 
 
 @dataclass
