@@ -463,9 +463,10 @@ def test_burst_beyond_the_diagnosis_rate_skips_the_oldest_and_counts_it(rig_fact
     assert wait_until(lambda: r.estimates(112), 5)
     assert sorted({e.manoeuvre_id for e in r.est.msgs}) == [101, 112]
 
-    def reported():
+    def reported():  # the status published after 112's diagnosis ended (not one during it)
         st = r.status(QUEUE)
-        return st is not None and _kv(st)["skipped"] == "9" and _kv(st)["received"] == "12"
+        return st is not None and _kv(st)["skipped"] == "9" and _kv(st)["received"] == "12" \
+            and _kv(st)["in_progress"] == "0"
     assert wait_until(reported, 5)
     st = r.status(QUEUE)
     kv = _kv(st)
