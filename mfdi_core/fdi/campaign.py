@@ -67,16 +67,21 @@ def parse_method(method: str) -> tuple[str, bool]:
     return base, suffix == "local"
 
 
-def _observations(item: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
-    from mfdi_core.compression import EncodingMap, load_default_map
+def _observations(item: dict[str, Any]) -> tuple[Any, dict[str, Any], Any]:
+    """(map, observations by kind, unit parameters) of a run: the nominal set and the shipped
+    map, or the unit's file (``params_path``) and its map; a parameter/map mismatch is refused
+    (:func:`~mfdi_core.fdi.calibration.load_unit`)."""
+    from mfdi_core.fdi.calibration import load_unit
     from mfdi_core.fdi.diagnoser import local_observation
 
-    emap = load_default_map() if item["map_path"] is None else EncodingMap.load(item["map_path"])
-    return emap, {kind: local_observation(kind, emap) for kind in ("map", "full", "current")}
+    unit = load_unit(item.get("params_path"), item["map_path"])
+    emap = unit.encoding_map
+    return (emap, {kind: local_observation(kind, emap) for kind in ("map", "full", "current")},
+            unit.params)
 
 
 def _crlb(item: dict[str, Any], signal: str, observation: Any, noise: Any,
-          measured: bool = True) -> list[float]:
+          measured: bool = True, params: Any = None) -> list[float]:
     """Bound of the fault for one signal kind, cached in ``crlb.jsonl`` of the campaign: under
     the noise measured along the fault signatures (:func:`~mfdi_core.fdi.references.
     measured_bound`, what the campaign's |error|/CRLB uses), or with ``measured=False`` under
@@ -94,28 +99,30 @@ def _crlb(item: dict[str, Any], signal: str, observation: Any, noise: Any,
             if rec.get("fault") == item["fault"] and rec.get("signal") == key:
                 return [_num(x) for x in rec["crlb_sd"]]
     bound = measured_bound if measured else crlb_for
-    sd = bound(np.asarray(item["k_true"]), observation, noise).tolist()
+    sd = bound(np.asarray(item["k_true"]), observation, noise, params=params).tolist()
     if path is not None:
         _append_line(str(path), {"fault": item["fault"], "signal": key, "crlb_sd": sd}, False)
     return sd
 
 
 def _run_one(item: dict[str, Any]) -> dict[str, Any]:
+    from mfdi_core.ema.params import default_parameters, parameter_hash
     from mfdi_core.fdi import Diagnoser, in_process_local_stage, in_process_models
     from mfdi_core.fdi.identifiability import NoiseModel
     from mfdi_core.fdi.references import least_squares_peer, make_reference
 
-    emap, obs = _observations(item)
+    emap, obs, params = _observations(item)
     k_true = np.asarray(item["k_true"], float)
     ref = make_reference(k_true, obs, item.get("reference", "same"),
-                         item.get("sensor_noise", 0.0), item["fault"],
+                         item.get("sensor_noise", 0.0), item["fault"], params=params,
                          manoeuvre=emap.manoeuvre.split("@")[0])
     base, local = parse_method(item["method"])
     local_obs = item.get("local_observation", "full")
     sensor = ref.sensor_sd
     indep = ref.kind == "independent"
     rec: dict[str, Any] = {"fault": item["fault"], "method": item["method"],
-                           "k_true": k_true.tolist(), "reference": ref.kind}
+                           "k_true": k_true.tolist(), "reference": ref.kind,
+                           "params_hash": parameter_hash(params or default_parameters())}
     if base == PEER:
         noise = NoiseModel(sensor_sd=sensor, model_realisations=1, reference_switching=indep)
         from mfdi_core.fdi.identifiability import value_channels
@@ -124,7 +131,7 @@ def _run_one(item: dict[str, Any]) -> dict[str, Any]:
         t0 = time.perf_counter()
         peer = least_squares_peer(ref.values[local_obs], obs[local_obs], sd,
                                   hf_budget=int(item["budget"] + item.get("local_budget", 0)),
-                                  lf_reference=ref.values["current"])
+                                  lf_reference=ref.values["current"], params=params)
         k_est, k_std, wall = peer.k, peer.k_std, time.perf_counter() - t0
         interval = (None, None)
         signal, crlb_noise = local_obs, noise
@@ -134,10 +141,11 @@ def _run_one(item: dict[str, Any]) -> dict[str, Any]:
                    adequacy={"chi2_ratio": peer.chi2_ratio})
         names = list(FAULT_NAMES)
     else:
-        models = in_process_models(emap)
+        models = in_process_models(emap, params)
         stage = None
         if local:
-            stage = in_process_local_stage(obs[local_obs], workers=1, sensor_sd=sensor,
+            stage = in_process_local_stage(obs[local_obs], params=params, workers=1,
+                                           sensor_sd=sensor,
                                            max_evals=int(item.get("local_budget", 800)))
             stage.noise = replace(stage.noise, reference_switching=indep)
         diag = Diagnoser(emap, models, method=base, budget=item["budget"],
@@ -170,11 +178,13 @@ def _run_one(item: dict[str, Any]) -> dict[str, Any]:
                    adequacy=res.adequacy, refined_delta=res.refined_discrepancy,
                    refined_e_k=None if res.refined_k is None
                    else relative_error(k_true, res.refined_k).tolist())
-    crlb = np.asarray(_crlb(item, signal, obs[signal], crlb_noise), float) if indep else None
+    crlb = (np.asarray(_crlb(item, signal, obs[signal], crlb_noise, params=params), float)
+            if indep else None)
     rec.update(names=names, k_est=None if k_est is None else np.asarray(k_est).tolist(),
                **error_metrics(k_true, k_est, k_std, crlb, *interval))
     if indep and k_est is not None:  # the per-sample noise model's bound, for comparison
-        white = np.asarray(_crlb(item, signal, obs[signal], crlb_noise, measured=False), float)
+        white = np.asarray(_crlb(item, signal, obs[signal], crlb_noise, measured=False,
+                                 params=params), float)
         rec["crlb_white_sd"] = white.tolist()
         rec["error_over_crlb_white"] = (np.asarray(rec["abs_error"]) / white).tolist()
     rec["signal"] = signal
@@ -243,13 +253,15 @@ def run_campaign(out_dir: str | os.PathLike, n_faults: int = 50,
                  options: dict[str, Any] | None = None, max_runs: int | None = None,
                  progress: bool = False, scheduler: str | None = None,
                  reference: str = "independent", sensor_noise: float = 0.02,
-                 local_observation: str = "full", local_budget: int = 800
-                 ) -> list[dict[str, Any]]:
+                 local_observation: str = "full", local_budget: int = 800,
+                 params_path: str | None = None) -> list[dict[str, Any]]:
     """Run (or resume) a campaign; return every finished run (see module docstring).
 
     ``scheduler`` (or ``$MFDI_SCHEDULER``) runs the diagnoses on a Dask cluster; every run has
     its own seed, so results do not depend on where it ran. Runs finished on the cluster are
-    appended to ``runs.jsonl`` by this process as they arrive."""
+    appended to ``runs.jsonl`` by this process as they arrive. ``params_path``: the unit's
+    parameter file (``mfdi calibrate``); references, models and bounds use it, and the map
+    defaults to its ``<stem>.map.json`` (a map of other parameters is refused before any run)."""
     from mfdi_core.fdi.references import REFERENCE_KINDS
 
     if n_faults < 1:
@@ -269,12 +281,17 @@ def run_campaign(out_dir: str | os.PathLike, n_faults: int = 50,
                          f"{local_observation!r}")
     if not (np.isfinite(budget) and budget > 0):
         raise ValueError(f"budget must be positive, got {budget}")
+    if params_path is not None:  # refuse a missing file or a parameter/map mismatch up front
+        from mfdi_core.fdi.calibration import load_unit
+
+        load_unit(params_path, map_path)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     config = {"n_faults": int(n_faults), "methods": methods, "seed": int(seed),
               "budget": float(budget), "map_path": map_path, "options": options or {},
               "reference": reference, "sensor_noise": float(sensor_noise),
-              "local_observation": local_observation, "local_budget": int(local_budget)}
+              "local_observation": local_observation, "local_budget": int(local_budget),
+              "params_path": None if params_path is None else str(params_path)}
     cfg_path = out / CONFIG_FILE
     if cfg_path.exists():
         old = json.loads(cfg_path.read_text())
@@ -292,7 +309,7 @@ def run_campaign(out_dir: str | os.PathLike, n_faults: int = 50,
              "run_seed": int(seed) * 100003 + j, "map_path": map_path,
              "options": options or {}, "reference": reference,
              "sensor_noise": float(sensor_noise), "local_observation": local_observation,
-             "local_budget": int(local_budget)}
+             "local_budget": int(local_budget), "params_path": config["params_path"]}
             for j in range(int(n_faults)) for m in methods if (j, m) not in done]
     if max_runs is not None:
         todo = todo[: max(0, int(max_runs))]

@@ -81,7 +81,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--budget", type=_positive, default=60.0)
     c.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
-    c.add_argument("--map", default=None, help="encoding map JSON (default: shipped map)")
+    c.add_argument("--map", default=None, help="encoding map JSON (default: shipped map, or "
+                   "the unit's with --params)")
+    c.add_argument("--params", default=None, metavar="YAML",
+                   help="the unit's EMA parameter file (mfdi calibrate): references, models and "
+                   "bounds use it; its map is <stem>.map.json beside it unless --map")
     c.add_argument("--max-runs", type=int, default=None, help="stop after this many new runs")
     c.add_argument("--costs", type=parse_costs, default=None, metavar="LF,HF",
                    help="fixed relative model costs (reproducible runs; default: measured)")
@@ -239,7 +243,7 @@ def run_campaign_cmd(args: argparse.Namespace) -> int:
                         max_runs=args.max_runs, progress=True, scheduler=args.scheduler,
                         reference=args.reference, sensor_noise=args.sensor_noise,
                         local_observation=args.local_observation,
-                        local_budget=args.local_budget,
+                        local_budget=args.local_budget, params_path=args.params,
                         options={"costs": args.costs} if args.costs else None)
     print(format_table(summarize(runs)))
     return 0

@@ -1,10 +1,12 @@
 """Reduced identification campaign end to end: run, resume, summary, Fig. 5 analogue, CLI."""
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
 from mfdi_core.cli import main
+from mfdi_core.ema.params import EMAParameters, default_parameters, parameter_hash
 from mfdi_core.fdi.campaign import load_runs, plot_campaign, run_campaign, summarize
 
 OPTIONS = {"n_init": [6, 3], "costs": [0.25, 1.0], "n_random": 200, "n_inner": 64}
@@ -46,3 +48,30 @@ def test_campaign_cli_rejects_bad_input(tmp_path, capsys):
         main(["campaign", "--budget", "0", "--out", str(tmp_path)])
     assert main(["plot-campaign", str(tmp_path / "empty")]) == 2
     assert "no finished runs" in capsys.readouterr().err
+
+
+def test_campaign_on_a_calibrated_unit_uses_its_parameters(tmp_path, capsys):
+    nominal = default_parameters()
+    unit = tmp_path / "unit.yaml"
+    dataclasses.replace(nominal, ke0=nominal.ke0 * 0.97).to_yaml(unit)
+    assert main(["build-map", "--params", str(unit), "--samples", "12", "--workers", "2",
+                 "--out", str(tmp_path / "unit.map.json")]) == 0
+    # a map of other parameters is refused before any run, in one line
+    capsys.readouterr()
+    rc = main(["campaign", "--params", str(unit), "--map",
+               "mfdi_core/data/encoding_map_default.json", "--faults", "1", "--methods", "ego",
+               "--out", str(tmp_path / "foreign")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "parameter mismatch" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "foreign" / "runs.jsonl").exists()
+    # with the unit's own map (beside the YAML) the runs use the unit's parameters
+    runs = run_campaign(tmp_path / "camp", n_faults=1, methods=["ego"], budget=6.0, workers=1,
+                        options=OPTIONS, reference="same", params_path=str(unit))
+    unit_hash = parameter_hash(EMAParameters.from_yaml(unit))
+    assert len(runs) == 1 and runs[0]["k_est"] is not None
+    assert runs[0]["params_hash"] == unit_hash != parameter_hash(nominal)
+    config = json.loads((tmp_path / "camp" / "campaign.json").read_text())
+    assert config["params_path"] == str(unit)
+    with pytest.raises(ValueError, match="another configuration"):  # resume with other params
+        run_campaign(tmp_path / "camp", n_faults=1, methods=["ego"], budget=6.0,
+                     options=OPTIONS, reference="same")
