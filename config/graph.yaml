@@ -7,6 +7,7 @@ env: {}
 nodes:
   - {name: mfdi_model_lf, executable: model_server, parameters: {fidelity: lf}}
   - {name: mfdi_model_hf, executable: model_server, parameters: {fidelity: hf}}
+  - {name: mfdi_model_hf_2, executable: model_server, parameters: {fidelity: hf}}
   - {name: mfdi_diagnosis, executable: diagnosis}
   - {name: mfdi_compression, executable: compression}
   - {name: mfdi_ema_simulator, executable: ema_simulator}

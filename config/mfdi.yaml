@@ -44,10 +44,18 @@ mfdi_model_hf:
     params_path: ""
     max_batch: 512
 
+mfdi_model_hf_2:                          # a second HF server on its own name: the local
+  ros__parameters:                        # stage's batches are split over both (2 cores)
+    fidelity: hf
+    service_name: /mfdi/model/hf_2/evaluate
+    params_path: ""
+    max_batch: 512
+
 mfdi_diagnosis:
   ros__parameters:
     method: nm-mfei                       # nm-mfei | mfei | ego
-    budget: 60.0                          # HF-equivalent evaluations (mfdi_core.fdi.Diagnoser)
+    budget: 30.0                          # HF-equivalent evaluations of the global stage (the
+                                          # 50-fault campaign's setting: benchmarks/fdi.py)
     seed: 0
     costs: [0.0]                          # relative LF, HF cost per call; [0.0] = measured
     max_wall_s: 110.0                     # stop a diagnosis after this long; 0 = no limit
@@ -56,11 +64,18 @@ mfdi_diagnosis:
     # several model_server instances per fidelity, each on its own service name: a batch is split
     # across them concurrently (a failed share goes to another); [""] = only services.<fid>
     pools.lf: [""]
-    pools.hf: [""]
+    pools.hf: [/mfdi/model/hf/evaluate, /mfdi/model/hf_2/evaluate]
     q: 1                                  # candidates per iteration (1 = the paper; 2-4 with a pool)
-    local_stage: map                      # Gauss-Newton on the map's values after the global stage
-                                          # (k_std, 95 % interval, adequacy); none = the paper alone
-    local_budget: 300                     # HF runs of the local stage
+    charge_decisions: false               # true: measured costs include the loop's decision
+                                          # time (mfdi_core.bayes.loop): about half the wall
+                                          # time, but fewer LF runs and a worse basin (docs/
+                                          # identification.md, "Node defaults")
+    local_stage: full                     # Gauss-Newton after the global stage on every sample of
+                                          # I and the phases (reassembled from StatorCurrents; the
+                                          # map's values if they did not arrive): k_std, 95 %
+                                          # interval, adequacy; map = on the map's values; none =
+                                          # the paper alone
+    local_budget: 800                     # HF runs of the local stage
     sensor_noise: 0.02                    # A, current-sensor noise of the actuator
     fuse_manoeuvres: 1                    # diagnose the latest M manoeuvres together (1 = alone)
     queue_depth: 1                        # complete manoeuvres waiting for the diagnosis; a full

@@ -191,10 +191,12 @@ def run_demo(fault: list[float], method: str | None = None, budget: float | None
     if method is not None:
         graph.set_parameter(DIAG, "method", method)
     # The demo is reproducible: fixed relative model costs (LF/HF ≈ 0.08, as measured by
-    # benchmarks/models.py) instead of load-dependent measured wall times, and no wall-clock cap.
+    # benchmarks/models.py) instead of load-dependent measured wall times, and no wall-clock cap;
+    # otherwise the node defaults (global budget 30, full-signal local stage of 800 HF runs).
     graph.set_parameter(DIAG, "costs", [0.08, 1.0])
     graph.set_parameter(DIAG, "max_wall_s", 0.0)
-    graph.set_parameter(DIAG, "budget", 40.0 if budget is None else float(budget))
+    if budget is not None:
+        graph.set_parameter(DIAG, "budget", float(budget))
 
     def say(text: str) -> None:
         print(text, file=out, flush=True)

@@ -79,15 +79,23 @@ from mfdi_ros.topics import (
     FAULT_ESTIMATE,
     FAULT_ESTIMATE_QOS,
     MODEL_SERVICE,
+    STATOR_CURRENTS,
+    STATOR_CURRENTS_QOS,
 )
 
 NODE_NAME = "mfdi_diagnosis"
 #: Default thresholds on k per fault mode; > 1 disables a level (k7 is a phase, not a severity).
 DEFAULT_WARN = [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 2.0]
 DEFAULT_ERROR = [0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 2.0]
-#: What the local stage compares ("none": the paper's global scheme alone). The node sees
-#: the encoding map's values only (CompressedSignal), so "map" is the one observation here.
-LOCAL_STAGES = ("map", "none")
+#: What the local stage compares: "full" (every sample of I and the phase currents, from the
+#: node's own reassembly of StatorCurrents; the map's values when the raw currents of a
+#: manoeuvre did not arrive), "map" (the CompressedSignal's values), "none" (the paper's global
+#: scheme alone).
+LOCAL_STAGES = ("full", "map", "none")
+#: Completed raw manoeuvres kept for the full-signal local stage (newest last).
+MAX_RAW = 16
+#: How long a diagnosis waits for the raw currents of its manoeuvre to complete [s].
+RAW_WAIT_S = 2.0
 #: Two-sided 95 % normal quantile (the interval of FaultEstimate.k_low / k_high).
 Z95 = 1.959963984540054
 #: Fewest HF runs a local stage can do its coarse and one fine fit in (LocalStage defaults).
@@ -129,7 +137,7 @@ class DiagnosisNode(Node):
         p = self.params = Params(self)
         p.declare("method", "nm-mfei", "inference method: nm-mfei, mfei or ego",
                   choices=METHODS)
-        p.declare("budget", 60.0, "diagnosis budget in HF-equivalent evaluations (> 0)",
+        p.declare("budget", 30.0, "global-stage budget in HF-equivalent evaluations (> 0)",
                   float_range=(1e-3, 1e6))
         p.declare("seed", 0, "seed of the inference (initial design, optimiser)",
                   int_range=(0, 2**31 - 1))
@@ -139,16 +147,23 @@ class DiagnosisNode(Node):
                   "([0.0] = measured: mean time per fault vector of earlier successful calls, "
                   "or the Diagnoser's own measurement on the first diagnosis)",
                   validate=_check_costs)
+        p.declare("charge_decisions", False, "with measured costs, a level's cost per "
+                  "evaluation includes the loop's own decision time of the iterations that chose "
+                  "it (mfdi_core.bayes.loop, 'Budget accounting'; the costs are then measured in "
+                  "each diagnosis, a model time-out included); false = model time only, learned "
+                  "from earlier calls")
         p.declare("q", 1, "candidate fault vectors evaluated together per iteration "
                   "(Kriging believer batch; > 1 keeps several model servers busy)",
                   int_range=(1, 64))
         p.declare("max_wall_s", 0.0, "stop the global stage after this many seconds (0 = no "
                   "limit; the local stage is bounded by local_budget)",
                   float_range=(0.0, 86400.0))
-        p.declare("local_stage", "map", "local stage after the global one: 'map' (Gauss-Newton "
-                  "on the map's values: k_std, 95 % interval, adequacy) or 'none' (the paper's "
-                  "scheme alone)", choices=LOCAL_STAGES)
-        p.declare("local_budget", 300, "most HF runs of the local stage",
+        p.declare("local_stage", "full", "local stage after the global one (k_std, 95 % "
+                  "interval, adequacy): 'full' (Gauss-Newton on every sample of I and the phase "
+                  "currents, reassembled here from StatorCurrents; the map's values for a "
+                  "manoeuvre whose currents did not arrive), 'map' (on the map's values) or "
+                  "'none' (the paper's scheme alone)", choices=LOCAL_STAGES)
+        p.declare("local_budget", 800, "most HF runs of the local stage",
                   int_range=(MIN_LOCAL_BUDGET, 1_000_000))
         p.declare("sensor_noise", 0.02, "sd of the current sensor noise of the reference [A] "
                   "(the local stage's noise model adds the switching noise)",
@@ -201,10 +216,34 @@ class DiagnosisNode(Node):
                        for fid in FIDELITIES]
         #: the local stage's HF model: the HF pool, each row with its switching realisation
         self.local_model = RealisationServiceModel(self.models[-1])
+        #: the full-signal local stage: its observation and the HF pool serving it
+        from mfdi_core.bags.stream import ManoeuvreAssembler, catalogue_total
+        from mfdi_core.fdi.diagnoser import local_observation
+        from mfdi_core.fdi.identifiability import value_channels
+
+        self.full_observation = local_observation("full", self.map)
+        self.full_pool = ServiceModel(self, "hf", self.service_names("hf"),
+                                      self.full_observation.map_id,
+                                      len(value_channels(self.full_observation)),
+                                      self._client_group)
+        self.full_model = RealisationServiceModel(self.full_pool)
+        self._assembler = ManoeuvreAssembler(timeout_s=2.0, resolve_total=catalogue_total)
+        self._raw: dict[int, np.ndarray] = {}       # manoeuvre id -> full-signal values
+        self._raw_cv = threading.Condition()
+        self.local_fallbacks = 0
+        self.last_local_observation = ""
         self._set_timeouts()
         self._pub = self.create_publisher(FaultEstimate, FAULT_ESTIMATE, FAULT_ESTIMATE_QOS)
         self._sub = self.create_subscription(CompressedSignal, COMPRESSED, self._on_signal,
                                              COMPRESSED_QOS, callback_group=self._sub_group)
+        from mfdi_msgs.msg import StatorCurrents
+
+        self._raw_group = MutuallyExclusiveCallbackGroup()
+        self._raw_sub = self.create_subscription(StatorCurrents, STATOR_CURRENTS, self._on_chunk,
+                                                 STATOR_CURRENTS_QOS,
+                                                 callback_group=self._raw_group)
+        self.create_timer(0.5, lambda: self._keep_raw(self._assembler.expire()),
+                          self._raw_group)
         self._cv = threading.Condition()
         #: complete manoeuvres waiting for the worker, oldest first: (id, values or the fused
         #: window, ids of the window's rows); at most ``queue_depth``
@@ -252,7 +291,7 @@ class DiagnosisNode(Node):
     def _set_timeouts(self, _value: Any = None) -> None:
         if not hasattr(self, "models"):
             return
-        for m in self.models:
+        for m in [*self.models, *([self.full_pool] if hasattr(self, "full_pool") else [])]:
             m.timeout_base_s = float(self.params.value("timeouts.base_s"))
             m.timeout_per_k_s = float(self.params.value(f"timeouts.{m.fidelity}_per_vector_s"))
             m.discovery_s = float(self.params.value("timeouts.discovery_s"))
@@ -374,7 +413,7 @@ class DiagnosisNode(Node):
                 self.skipped_fused += len(fused)
             result = None
             try:
-                result = self._run(mid, values)
+                result = self._run(mid, values, rows)
             except Exception as exc:  # never lose the worker: report and wait for the next
                 self.last_error = f"diagnosis of manoeuvre {mid} failed: {exc!r}"
                 self.get_logger().error(self.last_error)
@@ -402,8 +441,10 @@ class DiagnosisNode(Node):
             self.updater.force_update()
         return result
 
-    def _run(self, manoeuvre_id: int, values: np.ndarray) -> Any:
-        """One diagnosis and its publication; None when it failed (not counted here)."""
+    def _run(self, manoeuvre_id: int, values: np.ndarray,
+             rows: tuple[int, ...] | None = None) -> Any:
+        """One diagnosis and its publication; None when it failed (not counted here).
+        ``rows``: the manoeuvre ids of ``values``' rows (a fused window), default the one."""
         from mfdi_core.fdi import Diagnoser
 
         p = self.params
@@ -417,7 +458,12 @@ class DiagnosisNode(Node):
         t0 = time.perf_counter()
         options: dict[str, Any] = {}
         costs = [float(c) for c in p.value("costs")]
-        if not any(costs):
+        charge = bool(p.value("charge_decisions"))
+        if charge:
+            options["charge_decisions"] = True
+        if not any(costs) and charge:
+            costs = []                  # measured by the Diagnoser: model plus decision time
+        elif not any(costs):
             # measured: from the successful calls of earlier diagnoses when there are some, so
             # that time-outs of a dead server do not inflate a level's cost (and the budget)
             learned = [m.cost_per_vector() for m in self.models]
@@ -428,10 +474,11 @@ class DiagnosisNode(Node):
             options["q"] = int(p.value("q"))
         if float(p.value("max_wall_s")) > 0:
             options["max_wall_s"] = float(p.value("max_wall_s"))
+        stage, local_ref = self._local_for(manoeuvre_id, rows or (manoeuvre_id,))
         try:
             result = Diagnoser(self.map, self.models, method=method, budget=budget,
-                               seed=seed, local_stage=self.local_stage(),
-                               **options).diagnose(values)
+                               seed=seed, local_stage=stage,
+                               **options).diagnose(values, local_ref)
             if result.k is None or not np.all(np.isfinite(np.asarray(result.k, float))):
                 raise RuntimeError(f"no successful model evaluation (stop reason: "
                                    f"{getattr(result, 'stop_reason', '?')})")
@@ -457,19 +504,83 @@ class DiagnosisNode(Node):
             f"evaluations={list(result.evaluations)}, {time.perf_counter() - t0:.1f} s")
         return result
 
-    def local_stage(self) -> Any:
+    def local_stage(self, full: bool = False) -> Any:
         """The :class:`~mfdi_core.fdi.local_stage.LocalStage` of the next diagnosis (None for
-        ``local_stage: none``): the map's values, the HF service pool, the noise model."""
+        ``local_stage: none``): on the map's values, or (``full``) on every sample of I and
+        the phase currents; the HF service pool; the noise model."""
         from mfdi_core.fdi.identifiability import NoiseModel
         from mfdi_core.fdi.local_stage import LocalStage
 
         p = self.params
         if p.value("local_stage") == "none":
             return None
-        self.local_model.reset()
-        return LocalStage(model=self.local_model, observation=self.map,
+        model = self.full_model if full else self.local_model
+        model.reset()
+        return LocalStage(model=model, observation=self.full_observation if full else self.map,
                           noise=NoiseModel(sensor_sd=float(p.value("sensor_noise"))),
                           max_evals=int(p.value("local_budget")))
+
+    def _local_for(self, manoeuvre_id: int, rows: tuple[int, ...]
+                   ) -> tuple[Any, np.ndarray | None]:
+        """(local stage, its reference) of one job: the full signal when ``local_stage: full``
+        and the raw currents of every row arrived, else the map's values (a fallback, counted
+        in ``local_fallbacks`` and logged)."""
+        kind = str(self.params.value("local_stage"))
+        if kind == "full":
+            raw = self._raw_for(rows, RAW_WAIT_S)
+            if raw is not None:
+                self.last_local_observation = "full"
+                return self.local_stage(full=True), raw[0] if len(rows) == 1 else raw
+            self.local_fallbacks += 1
+            self.get_logger().warning(
+                f"manoeuvre {manoeuvre_id}: no complete raw currents of manoeuvre(s) "
+                f"{', '.join(map(str, rows))} on {STATOR_CURRENTS} (local stage on the map's "
+                f"values instead; {self.local_fallbacks} such so far)")
+        self.last_local_observation = kind if kind == "none" else "map"
+        return self.local_stage(), None
+
+    # -- raw currents (the full-signal local stage) ----------------------------------------
+    def _on_chunk(self, msg: Any) -> None:
+        from mfdi_core.bags.stream import chunk_from_message
+
+        try:
+            done = self._assembler.add(chunk_from_message(msg))
+        except ValueError as exc:  # the compression node reports bad chunks; keep quiet here
+            self.get_logger().debug(f"raw chunk of manoeuvre {msg.manoeuvre_id} ignored: {exc}")
+            return
+        self._keep_raw(done)
+
+    def _keep_raw(self, results: list) -> None:
+        """Keep the full-signal values of completed manoeuvres (the newest MAX_RAW)."""
+        from mfdi_core.bags.commands import local_values
+        from mfdi_core.bags.stream import DroppedManoeuvre
+
+        for r in results:
+            if isinstance(r, DroppedManoeuvre):
+                continue
+            try:
+                values = local_values(r, self.full_observation)
+            except ValueError as exc:
+                self.get_logger().debug(f"raw manoeuvre {r.manoeuvre_id} not usable for the "
+                                        f"full-signal local stage: {exc}")
+                continue
+            with self._raw_cv:
+                self._raw[int(r.manoeuvre_id)] = values
+                while len(self._raw) > MAX_RAW:
+                    self._raw.pop(next(iter(self._raw)))
+                self._raw_cv.notify_all()
+
+    def _raw_for(self, rows: tuple[int, ...], timeout_s: float) -> np.ndarray | None:
+        """The full-signal values of ``rows`` (one row each), waiting up to ``timeout_s`` for
+        them to complete; None when some did not."""
+        deadline = time.monotonic() + timeout_s
+        with self._raw_cv:
+            while not all(r in self._raw for r in rows):
+                left = deadline - time.monotonic()
+                if left <= 0 or self._stop.is_set():
+                    return None
+                self._raw_cv.wait(min(left, 0.1))
+            return np.array([self._raw[r] for r in rows])
 
     def _publish(self, manoeuvre_id: int, result: Any) -> None:
         msg = self._estimate_type()
@@ -518,6 +629,8 @@ class DiagnosisNode(Node):
         st.add("budget", self.params.value("budget"))
         st.add("local_stage", self.params.value("local_stage"))
         st.add("local_budget", self.params.value("local_budget"))
+        st.add("local_observation_last", self.last_local_observation)
+        st.add("local_fallbacks", self.local_fallbacks)
         st.add("diagnoses", self.diagnoses)
         st.add("failed", self.failed)
         st.add("inputs_rejected", self.rejected)

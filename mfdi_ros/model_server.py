@@ -13,6 +13,13 @@ node keeps serving. Any number of instances may run, here or on other hosts; to 
 of one fidelity, give each instance its own ``service_name`` (e.g. ``/mfdi/model/hf_1/evaluate``)
 and list the names in the diagnosis node's ``pools.<fidelity>`` (instances on one name all
 receive every request: redundancy, not throughput).
+
+Besides its map, an HF server serves the *full signal* of the map's manoeuvre: a request whose
+``map_id`` is ``full:<channels>`` (``mfdi_core.compression.channels.FullSignal.map_id``, e.g.
+``full:current+phase_a+phase_b``) gets every sample of those channels, ``n × (channels × n
+samples)`` values, simulated with the server's parameters (the diagnosis node's full-signal
+local stage). Unknown channels, and full-signal requests to an LF server (its model has no
+phase currents), are refused with the reason.
 """
 from __future__ import annotations
 
@@ -154,6 +161,8 @@ class ModelServerNode(Node):
             t0 = time.perf_counter()
             self.model(np.zeros((1, 7)))
             self.get_logger().info(f"warm-up evaluation took {time.perf_counter() - t0:.2f} s")
+        #: models of full-signal observations served besides the map, by their map_id
+        self._full_models: dict[str, Any] = {}
         self.requests = self.failures = self.vectors = self.realisation_vectors = 0
         self.busy_s = 0.0
         self.last_error = ""
@@ -165,13 +174,40 @@ class ModelServerNode(Node):
         self.get_logger().info(f"serving {self.fidelity.upper()} model on {self.service_name} "
                                f"(map {self.map.map_id})")
 
+    def served_model(self, request_map_id: str) -> tuple[Any, str, str]:
+        """``(model, map_id, "")`` of a request's observation: the map, or a full signal of
+        the map's manoeuvre (built on first use); ``(None, "", reason)`` when not served."""
+        if not request_map_id.startswith("full:"):
+            return self.model, self.map.map_id, ""
+        from mfdi_core.compression.channels import FullSignal
+
+        if request_map_id not in self._full_models:
+            if self.fidelity != "hf":
+                return None, "", (f"full-signal requests ({request_map_id}) are served by HF "
+                                  f"servers only (this one serves {self.fidelity.upper()})")
+            try:
+                obs = FullSignal.of(self.map.manoeuvre.split("@")[0],
+                                    request_map_id[len("full:"):].split("+"))
+            except ValueError as exc:
+                return None, "", f"map_id '{request_map_id}': {exc}"
+            if obs.map_id != request_map_id:
+                return None, "", (f"map_id '{request_map_id}': channels must be in the order "
+                                  f"{obs.map_id}")
+            self._full_models[request_map_id] = make_model(obs, self.fidelity,
+                                                           self.unit_params)
+        return self._full_models[request_map_id], request_map_id, ""
+
     def _on_request(self, req: Any, resp: Any) -> Any:
         t0 = time.perf_counter()
         self.requests += 1
         try:
-            values, reason = evaluate_request(self.model, self.map.map_id, req.k, req.map_id,
-                                              int(self.params.value("max_batch")),
-                                              req.realisations)
+            model, served_id, reason = self.served_model(str(req.map_id))
+            if not reason:
+                values, reason = evaluate_request(model, served_id, req.k, req.map_id,
+                                                  int(self.params.value("max_batch")),
+                                                  req.realisations)
+            else:
+                values = np.empty(0)
         except Exception as exc:  # a model crash is a failed request, not a dead server
             values, reason = np.empty(0), f"model evaluation failed: {type(exc).__name__}: {exc}"
         emulated = float(self.params.value("emulated_cost_s")) * (len(req.k) // 7)

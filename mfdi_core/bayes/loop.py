@@ -42,7 +42,15 @@ best screening points of each level.
 Budget accounting [A] (spec §3.6 item 7): cost in **HF-equivalent** units, spent =
 Σ_i λ_{l_i} / λ_L over every evaluation *including the initial design and failed calls*. λ_l is
 the measured wall time per point of level l (running mean over all its calls) unless ``costs``
-overrides it; the spent budget is recomputed from the current λ estimates.
+overrides it; the spent budget is recomputed from the current λ estimates. With
+``charge_decisions`` the loop's own time (model update and acquisition search) is a cost too:
+the measured λ_l = m_l + d̄, m_l the model time per level-l point and d̄ the mean decision time
+per point chosen (the same for every level: the decision does not depend on the level it picks),
+which is the wall time one more level-l point costs; and spent = (Σ model time + Σ decision
+time) / λ_L, the wall time so far in HF-equivalent points. It matters where the models are as
+fast as the decision (here: LF ≈ 5 ms, HF ≈ 45 ms, one NM-MFEI decision ≈ 30–50 ms), and is
+negligible in the paper's regime (HF ≈ 100× slower than real time), where λ_l is the model time
+alone [A].
 
 Stop rules (``stop_reason``): ``"budget"``; ``"target"`` (best f_L <= ``target``);
 ``"converged"`` — the top-level EI (un-weighted, for the chosen point) stayed below
@@ -144,6 +152,10 @@ class MFBO:
         (``fit_noise``; e.g. for chattering simulators whose output jumps at tiny input changes).
     q:
         Points per iteration (Kriging believer for q > 1).
+    charge_decisions:
+        Measured costs include the loop's mean decision time per chosen point, and the spent
+        budget its decision time (module doc, "Budget accounting"); no effect with fixed
+        ``costs``.
     """
 
     def __init__(self, objectives: Sequence[Callable[[np.ndarray], Any]], bounds: np.ndarray,
@@ -161,7 +173,8 @@ class MFBO:
                  polish_rounds: int = 3, polish_points: int = 32,
                  refine_evals: int = 0, alpha2_floor: float = 1e-2,
                  y_transform: Callable[[np.ndarray], np.ndarray] | None = None,
-                 callback: Callable[[dict[str, Any]], None] | None = None) -> None:
+                 callback: Callable[[dict[str, Any]], None] | None = None,
+                 charge_decisions: bool = False) -> None:
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
         if not (np.isfinite(budget) and budget > 0):
@@ -231,6 +244,9 @@ class MFBO:
         self.y = np.empty(0)          # raw objective values
         self.history: list[dict[str, Any]] = []
         self.time_per_level = np.zeros(self.L)
+        self.charge_decisions = bool(charge_decisions)
+        self.decision_s = 0.0           # loop time of the iterations (update + acquisition)
+        self.decision_points = 0        # points those iterations chose
         self.points_per_level = np.zeros(self.L, int)
         self.failed_per_level = np.zeros(self.L, int)
         self.model_cost_s = 0.0
@@ -253,11 +269,16 @@ class MFBO:
             return np.ones(self.L)
         fill = np.nanmax(lam)
         lam = np.where(np.isnan(lam), fill, lam)
+        if self.charge_decisions and self.decision_points:
+            lam = lam + self.decision_s / self.decision_points
         return np.maximum(lam, 1e-9)
 
     def spent(self) -> float:
-        """Spent budget in HF-equivalent evaluations (every attempted point counts)."""
+        """Spent budget in HF-equivalent evaluations (every attempted point counts; with
+        ``charge_decisions`` the wall time of models and decisions over λ_L)."""
         lam = self.costs()
+        if self.charge_decisions and self.fixed_costs is None:
+            return float((np.sum(self.time_per_level) + self.decision_s) / lam[-1])
         return float(np.sum(self.points_per_level * lam) / lam[-1])
 
     # ------------------------------------------------------------------ evaluation
@@ -544,6 +565,8 @@ class MFBO:
             t_acq = time.perf_counter()
             overhead.append({"n": float(len(self.y)), "fit_s": t_fit - t_loop,
                              "acq_s": t_acq - t_fit, "model": model_step})
+            self.decision_s += t_acq - t_loop
+            self.decision_points += len(picks)
             y_top = self.y[self.lev == self.L - 1]
             scale = float(np.ptp(y_top)) if len(y_top) > 1 else float(np.ptp(self.y) or 1.0)
             if max(p[3] for p in picks) < self.acq_tol * max(scale, 1e-300):

@@ -181,3 +181,41 @@ def test_benchmark_ranges_and_variants_for_the_range_target():
                                + (0.4 + 1.8) * np.exp(1 + np.sin(0.2)))
     assert p.levels[0](xp)[0] == pytest.approx((1 + np.sin(0.4) / 10) * hf - 0.8 + 0.09 + 0.04
                                                + 0.5)
+
+
+def test_charged_decisions_enter_the_measured_costs():
+    """With ``charge_decisions`` λ_l = m_l + d̄ (model time per level-l point plus the mean
+    decision time per chosen point) and spent = (model + decision time) / λ_L; with an LF
+    model far cheaper than the decision, LF then costs a sizeable share of HF and the same
+    budget buys fewer iterations."""
+    import time
+
+    b = get_benchmark("forrester")
+
+    def hf(x):
+        time.sleep(5e-3 * len(x))
+        return b.levels[1](x)
+
+    levels = [b.levels[0], hf]
+    plain = MFBO(levels, b.bounds, method="mfei", budget=12.0, seed=0).run()
+    charged = MFBO(levels, b.bounds, method="mfei", budget=12.0, seed=0,
+                   charge_decisions=True).run()
+    # the accounting identity, from the run's own records
+    model = np.zeros(2)
+    for h in charged.history:
+        model[h["fidelity"]] += h["model_time_s"]
+    decision = sum(o["fit_s"] + o["acq_s"] for o in charged.overhead)
+    chosen = sum(1 for h in charged.history if h["phase"] == "search")
+    assert charged.iterations == len(charged.overhead) == chosen > 0
+    lam = model / np.asarray(charged.evaluations) + decision / chosen
+    np.testing.assert_allclose(charged.costs, lam, rtol=1e-6)
+    assert charged.spent == pytest.approx((model.sum() + decision) / lam[1], rel=1e-6)
+    assert charged.spent >= 12.0 and charged.stop_reason == "budget"
+    # the decision (milliseconds) dwarfs the LF model (microseconds): LF is no longer ~free
+    assert plain.costs[0] / plain.costs[1] < 0.05 < charged.costs[0] / charged.costs[1]
+    assert charged.iterations < plain.iterations
+    # fixed costs are what they say
+    fixed = MFBO(levels, b.bounds, method="mfei", budget=6.0, seed=0, costs=b.costs,
+                 charge_decisions=True).run()
+    assert fixed.costs == pytest.approx(list(b.costs))
+    assert fixed.spent == pytest.approx(0.1 * fixed.evaluations[0] + fixed.evaluations[1])

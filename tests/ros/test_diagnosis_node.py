@@ -81,7 +81,10 @@ class Rig:
         self.node = DiagnosisNode(encoding_map=self.map, context=ctx, parameter_overrides=[
             Parameter("budget", value=BUDGET), Parameter("diagnostic_updater.period", value=0.2),
             Parameter("local_budget", value=LOCAL_BUDGET),
-            Parameter("timeouts.discovery_s", value=0.2), *overrides])
+            Parameter("timeouts.discovery_s", value=0.2),
+            # the node mechanics on the map's values (the full-signal stage: test_graph.py and
+            # the fallback test below)
+            Parameter("local_stage", value="map"), *overrides])
         self.probe = rclpy.create_node("probe", context=ctx)
         self.est, self.diag = Collector(), Collector()
         self.probe.create_subscription(FaultEstimate, FAULT_ESTIMATE, self.est,
@@ -180,6 +183,53 @@ def test_estimate_and_fault_mode_statuses(rig_factory):
     assert r.wait_status("mfdi_diagnosis: model_service_hf", diag.OK, "reachable")
 
 
+def _health(r):
+    st = r.status(HEALTH)
+    return {} if st is None else {kv.key: kv.value for kv in st.values}
+
+
+def test_full_signal_stage_on_the_raw_currents_of_the_manoeuvre(rig_factory, core):
+    """local_stage full: the node reassembles the manoeuvre's StatorCurrents and the local
+    stage fits every sample of I and the phases on the HF server (its full-signal model is
+    the real HF model; the map requests go to the rig's fast stand-in)."""
+    from mfdi_msgs.msg import StatorCurrents
+
+    from mfdi_core.bags.stream import chunk_signal
+    from mfdi_core.ema import simulate
+    from mfdi_ros.node_common import chunk_to_msg
+    from mfdi_ros.topics import STATOR_CURRENTS, STATOR_CURRENTS_QOS
+
+    emap = core[0]
+    r = rig_factory(overrides=[Parameter("local_stage", value="full")])
+    raw_pub = r.probe.create_publisher(StatorCurrents, STATOR_CURRENTS, STATOR_CURRENTS_QOS)
+    assert wait_until(lambda: raw_pub.get_subscription_count() > 0, 5)
+    sim = simulate(K_TRUE, fidelity="hf", noise_std=0.02, seed=3, realisation=812_000_003)
+    for chunk in chunk_signal(sim, 50, manoeuvre_id=21):
+        raw_pub.publish(chunk_to_msg(chunk, StatorCurrents))
+    values = np.asarray(emap.transform(sim.current, manoeuvre=emap.manoeuvre,
+                                       sample_rate_hz=emap.sample_rate_hz))
+    r.send(21, values=values)
+    assert wait_until(lambda: r.estimates(21), 120)
+    e = r.estimates(21)[0]
+    assert r.node.last_local_observation == "full" and r.node.local_fallbacks == 0
+    assert r.node.full_pool.vectors > 0 and r.servers["hf"].realisation_vectors > 0
+    assert len(e.k_std) == 7 and all(np.isfinite(e.k_std)) and np.isfinite(e.adequacy)
+    assert abs(e.k[0] - 0.3) <= max(0.05, 3 * e.k_std[0]), (list(e.k), list(e.k_std))
+    assert wait_until(lambda: _health(r).get("local_observation_last") == "full", 5)
+
+
+def test_full_signal_stage_without_raw_currents_falls_back_to_the_map(rig_factory):
+    r = rig_factory(overrides=[Parameter("local_stage", value="full")])
+    r.send(3)  # a CompressedSignal whose StatorCurrents never came
+    assert wait_until(lambda: r.estimates(3), 90)
+    e = r.estimates(3)[0]
+    assert len(e.k_std) == 7 and np.isfinite(e.adequacy)   # the map's local stage ran
+    assert r.node.local_fallbacks == 1 and r.node.last_local_observation == "map"
+    assert r.node.full_pool.vectors == 0
+    assert wait_until(lambda: _health(r).get("local_fallbacks") == "1", 5)
+    assert r.wait_status(HEALTH, diag.OK)
+
+
 @pytest.mark.parametrize("kw, reason", [
     (dict(map_id="0123456789abcdef"), "foreign map_id"),
     (dict(indices=np.arange(5)), "sample_indices"),
@@ -255,7 +305,7 @@ def test_hf_refusing_requests(rig_factory):
     ("thresholds.error", [0.05] * 7, "below its WARN"),
     ("services.hf", "/elsewhere", ""),  # read-only
     ("timeouts.hf_per_vector_s", 0.0, ""),
-    ("local_stage", "full", "not one of"),
+    ("local_stage", "current", "not one of"),
     ("local_budget", 10, ""),
     ("sensor_noise", -0.1, ""),
 ])
@@ -282,7 +332,7 @@ class _StubDiagnoser:
     def __init__(self, encoding_map, models, **kw):
         type(self).calls.append(kw)
 
-    def diagnose(self, values):
+    def diagnose(self, values, local_reference=None):
         type(self).values.append(np.asarray(values))
         return type(self).result
 

@@ -102,8 +102,9 @@ def test_end_to_end_friction_fault(ros_env, probe):
                 ("mfdi_diagnosis", "budget"): 40.0,
                 ("mfdi_diagnosis", "costs"): [0.08, 1.0],
                 ("mfdi_diagnosis", "max_wall_s"): 0.0})
-    # a second HF model server: two instances of one fidelity serve the diagnosis
-    g.nodes.insert(2, launcher.NodeSpec("mfdi_model_hf_2", "model_server", {"fidelity": "hf"}))
+    # the default graph's two HF servers share the pool; a third on the first one's service
+    # name answers the same requests (redundancy)
+    g.nodes.insert(2, launcher.NodeSpec("mfdi_model_hf_3", "model_server", {"fidelity": "hf"}))
     mon = [n for n in g.nodes if n.executable == "fault_monitor"][0]
     g.nodes.remove(mon)  # started late, below
     lines: list[tuple[str, str]] = []
@@ -127,6 +128,10 @@ def test_end_to_end_friction_fault(ros_env, probe):
         print(f"estimate after {latency:.1f} s: {np.round(e.k, 3).tolist()} "
               f"evaluations={list(e.evaluations)} delta*={e.discrepancy:.3g}")
         assert abs(k["friction"] - 0.3) <= 0.05
+        # the local stage fitted the full signal the diagnosis node reassembled itself
+        assert wait_until(lambda: probe.value("mfdi_diagnosis: health",
+                                              "local_observation_last") == "full", 10)
+        assert probe.value("mfdi_diagnosis: health", "local_fallbacks") == "0"
         # every estimate carries its uncertainty and the fit its adequacy; with the 40-point
         # map and an independent realisation the other modes are not always near 0 (the map
         # cannot separate them: docs/identification.md), but their intervals must then say so
@@ -148,7 +153,7 @@ def test_end_to_end_friction_fault(ros_env, probe):
         assert probe.value("mfdi_diagnosis: model_service_lf", "failures") == "0"
         assert probe.value("mfdi_diagnosis: health", "failed") == "0"
         assert e.evaluations[1] > 0
-        for srv in ("mfdi_model_hf", "mfdi_model_hf_2"):
+        for srv in ("mfdi_model_hf", "mfdi_model_hf_2", "mfdi_model_hf_3"):
             assert wait_until(lambda s=srv: (probe.value(f"{s}: model_hf", "requests")
                                              or "0") != "0", 5), srv
         # a fault_monitor started after the estimate still gets it (transient-local)
@@ -178,8 +183,11 @@ def test_model_server_killed_mid_diagnosis_and_restarted(ros_env, probe, referen
     g = _graph({("mfdi_diagnosis", "budget"): 20.0,
                 ("mfdi_diagnosis", "max_wall_s"): 30.0,
                 ("mfdi_diagnosis", "timeouts.hf_per_vector_s"): 1.0,
-                ("mfdi_diagnosis", "timeouts.base_s"): 1.0})
-    g.nodes = [n for n in g.nodes if n.executable in ("model_server", "diagnosis")]
+                ("mfdi_diagnosis", "timeouts.base_s"): 1.0,
+                ("mfdi_diagnosis", "pools.hf"): [""]})
+    # one HF server (the default graph's second one would take over when it is killed)
+    g.nodes = [n for n in g.nodes if n.executable in ("model_server", "diagnosis")
+               and n.name != "mfdi_model_hf_2"]
     la = launcher.Launcher(g, env=ros_env, output=None)
     lines: list[tuple[str, str]] = []
     la.on_line.append(lambda n, s: lines.append((n, s)))

@@ -462,3 +462,48 @@ def test_diagnostics_updater_names_levels_and_period(ros_context, probe):
     finally:
         ex.shutdown()
         node.destroy_node()
+
+
+def test_hf_model_server_serves_the_full_signal_of_its_manoeuvre(ros_context, probe):
+    """``map_id = full:<channels>``: every sample of those channels, from the real HF model
+    (the diagnosis node's full-signal local stage); bad channel lists and LF servers refuse."""
+    from mfdi_core.compression.channels import FullSignal
+    from mfdi_core.ema import simulate
+    from mfdi_core.fdi.identifiability import observe
+
+    m = StandInMap()
+    nodes = {fid: ModelServerNode(encoding_map=m, model=_Linear(len(m.sample_indices)),
+                                  context=ros_context, node_name=f"full_{fid}",
+                                  parameter_overrides=[Parameter("fidelity", value=fid),
+                                                       Parameter("warm_up", value=False)])
+             for fid in ("lf", "hf")}
+    ex = SingleThreadedExecutor(context=ros_context)
+    for n in (*nodes.values(), probe):
+        ex.add_node(n)
+    clients = {fid: probe.create_client(EvaluateModel, MODEL_SERVICE[fid]) for fid in nodes}
+    assert spin_until(ex, lambda: all(c.service_is_ready() for c in clients.values()), 5)
+
+    def call(fid, k, map_id, realisations=()):
+        fut = clients[fid].call_async(EvaluateModel.Request(
+            k=list(np.ravel(k)), map_id=map_id, realisations=[int(r) for r in realisations]))
+        assert spin_until(ex, fut.done, 30)
+        return fut.result()
+    try:
+        k = np.array([0.3, 0.0, 0.2, 0.0, 0.0, 0.0, 0.0])
+        obs = FullSignal.of("default", ("current", "phase_a"))
+        r = call("hf", k, obs.map_id, [5])
+        assert r.success, r.message
+        want = observe(simulate(k, "hf", "default", realisation=5), obs)
+        np.testing.assert_allclose(np.asarray(r.values), want, rtol=1e-12, atol=1e-12)
+        assert len(r.values) == 2 * 1200
+        assert call("hf", k, "standin-map").success           # the map is still served
+        for map_id, reason in (("full:torque", "unknown"), ("full:phase_a+current", "order")):
+            bad = call("hf", k, map_id)
+            assert not bad.success and reason in bad.message, bad.message
+        bad = call("lf", k, obs.map_id)
+        assert not bad.success and "HF servers only" in bad.message
+        assert call("hf", k, obs.map_id).success               # still serving
+    finally:
+        ex.shutdown()
+        for n in nodes.values():
+            n.destroy_node()
