@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/diagnosis_time.py [--bags bags/nominal ...]
         [--out benchmarks/results/diagnosis_time.json]
 
-Runs the CLI as a user would (node defaults: NM-MFEI global stage, local stage on I + phases)
+Runs the CLI as a user would (its defaults: NM-MFEI global stage of budget 60, local stage on
+I + phases; the diagnosis node in the running graph: ``benchmarks/node_diagnosis_time.py``)
 on each bag, one after the other on this machine, and records per manoeuvre the wall time the
 result reports (``elapsed_s``), the time inside the models (``model_cost_s``), the HF runs of
 the local stage and the adequacy; prints JSON with the median and worst wall time and the

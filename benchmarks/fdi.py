@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/fdi.py [--faults 50] [--budget 30] [--workers 2]
         [--methods ego,ego+local,mfei+local,least-squares] [--reference independent|same]
-        [--sensor-noise 0.02] [--local-budget 800] [--out benchmarks/results/fdi_independent]
+        [--sensor-noise 0.02] [--local-observation full|current|map] [--local-budget 800]
+        [--charge-decisions] [--out benchmarks/results/fdi_independent]
         [--max-runs N]
 
 Default protocol: independent references (another switching realisation plus 0.02 A sensor
@@ -174,6 +175,9 @@ def main() -> int:
     ap.add_argument("--local-observation", choices=("full", "current", "map"), default="full")
     ap.add_argument("--local-budget", type=int, default=800)
     ap.add_argument("--max-runs", type=int, default=None)
+    ap.add_argument("--charge-decisions", action="store_true",
+                    help="measured costs include the loop's decision time (MFBO "
+                    "charge_decisions)")
     ap.add_argument("--out", default=os.path.join("benchmarks", "results", "fdi_independent"))
     ap.add_argument("--projection", action="store_true",
                     help="only compute the paper-regime projection of OUT (no runs)")
@@ -196,7 +200,8 @@ def main() -> int:
                  seed=args.seed, budget=args.budget, workers=args.workers,
                  max_runs=args.max_runs, progress=True, reference=args.reference,
                  sensor_noise=args.sensor_noise, local_observation=args.local_observation,
-                 local_budget=args.local_budget)
+                 local_budget=args.local_budget,
+                 options={"charge_decisions": True} if args.charge_decisions else None)
     summary = plot_campaign(args.out)
     summary["command"] = " ".join(sys.argv)
     summary["this_invocation_s"] = time.perf_counter() - t0

@@ -336,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
                                            for n, p in graph_run.procs.items()))
             player = subprocess.Popen(
                 [sys.executable, "-m", "mfdi_ros.bag_replay", args.bag, "--rate",
-                 str(args.rate), "--loop", "--renumber", "--min-subscribers", "2",
+                 str(args.rate), "--loop", "--renumber", "--min-subscribers", "3",
                  "--wait-for-subscribers", "60", "--ros-args", "-r",
                  f"__node:=mfdi_{PLAYER}"], env=env, stdout=subprocess.PIPE,
                 stderr=subprocess.STDOUT, text=True, bufsize=1)

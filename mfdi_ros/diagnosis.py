@@ -14,20 +14,25 @@ late joiners get the latest) and ``/diagnostics``: one status per fault mode
 (``"mfdi: friction"``, …, level from the ``thresholds.*`` parameters) plus its own health and
 one status per model service.
 
-Local stage (``local_stage: map``, the default; ``none`` = the paper's scheme alone): after the
-global stage the Diagnoser fits the map's values with bounded Gauss–Newton on the HF model
-service (:class:`mfdi_core.fdi.local_stage.LocalStage`, at most ``local_budget`` HF runs, each
-row its own switching realisation through ``EvaluateModel.realisations``; noise model:
-switching plus ``sensor_noise`` A). It gives every fault a standard deviation and a 95 %
-interval and the fit its adequacy (χ²/ν and p-value), published in ``FaultEstimate``. The
-fault-mode levels then come from the interval (:meth:`DiagnosisNode.fault_states`): WARN /
-ERROR when the *lower* 95 % bound reaches the threshold, so noise alone never raises an alarm;
-a fault whose interval is wider than ``thresholds.max_interval_width`` (2·1.96·k_std, before
-clipping to [0, 1]) or whose sd is unknown is reported "not identifiable" (level OK unless the
-lower bound still clears a threshold); ``"<prefix>: model adequacy"`` is WARN when the p-value
-is below ``thresholds.adequacy_p_value`` (the residual is not explained by the noise model:
-another basin or a model-form error). Without a local stage the levels are the paper's
-point-estimate rule (k ≥ threshold).
+Local stage (``local_stage: full``, the default; ``map``; ``none`` = the paper's scheme alone):
+after the global stage the Diagnoser fits, with bounded Gauss–Newton on the HF model servers
+(:class:`mfdi_core.fdi.local_stage.LocalStage`, at most ``local_budget`` HF runs, each row its
+own switching realisation through ``EvaluateModel.realisations``; noise model: switching plus
+``sensor_noise`` A), every sample of I and phases A, B of the manoeuvre (``full``: the node
+reassembles the manoeuvre from ``/ema/stator_currents`` itself, as the compression node does,
+keeps the latest ``MAX_RAW`` and asks the HF servers for ``map_id`` ``full:current+phase_a+
+phase_b``), or the map's values (``map``; also a ``full`` diagnosis whose raw currents did not
+arrive within ``RAW_WAIT_S``: logged, counted in ``local_fallbacks``). It gives every fault a
+standard deviation and a 95 % interval and the fit its adequacy (χ²/ν and p-value), published in
+``FaultEstimate``. The fault-mode levels then come from the interval
+(:meth:`DiagnosisNode.fault_states`): WARN / ERROR when the *lower* 95 % bound reaches the
+threshold, so noise alone never raises an alarm; a fault whose interval is wider than
+``thresholds.max_interval_width`` (2·1.96·k_std, before clipping to [0, 1]) or whose sd is
+unknown is reported "not identifiable" (level OK unless the lower bound still clears a
+threshold); ``"<prefix>: model adequacy"`` is WARN when the p-value is below
+``thresholds.adequacy_p_value`` (the residual is not explained by the noise model: another basin
+or a model-form error). Without a local stage the levels are the paper's point-estimate rule (k
+≥ threshold).
 
 Threading (platform spec §4.4): the subscription, the service clients and the timers are in
 separate callback groups on a ``MultiThreadedExecutor``; the Diagnoser runs in a worker thread,
