@@ -152,11 +152,11 @@ class DiagnosisNode(Node):
                   "([0.0] = measured: mean time per fault vector of earlier successful calls, "
                   "or the Diagnoser's own measurement on the first diagnosis)",
                   validate=_check_costs)
-        p.declare("charge_decisions", False, "with measured costs, a level's cost per "
-                  "evaluation includes the loop's own decision time of the iterations that chose "
-                  "it (mfdi_core.bayes.loop, 'Budget accounting'; the costs are then measured in "
-                  "each diagnosis, a model time-out included); false = model time only, learned "
-                  "from earlier calls")
+        p.declare("charge_decisions", False, "with measured costs, each level's cost per "
+                  "evaluation includes the loop's mean decision time per chosen point, and the "
+                  "budget the loop's time (mfdi_core.bayes.loop, 'Budget accounting'; the costs "
+                  "are then measured in each diagnosis, a model time-out included); false = "
+                  "model time only, learned from earlier calls")
         p.declare("q", 1, "candidate fault vectors evaluated together per iteration "
                   "(Kriging believer batch; > 1 keeps several model servers busy)",
                   int_range=(1, 64))
