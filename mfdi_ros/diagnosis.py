@@ -634,6 +634,10 @@ class DiagnosisNode(Node):
         st.add("budget", self.params.value("budget"))
         st.add("local_stage", self.params.value("local_stage"))
         st.add("local_budget", self.params.value("local_budget"))
+        # inputs as this node's participant sees the graph: a publisher discovered here is one
+        # whose messages this node's subscriptions receive
+        st.add("compressed_publishers", self.count_publishers(COMPRESSED))
+        st.add("currents_publishers", self.count_publishers(STATOR_CURRENTS))
         st.add("local_observation_last", self.last_local_observation)
         st.add("local_fallbacks", self.local_fallbacks)
         st.add("diagnoses", self.diagnoses)

@@ -116,6 +116,11 @@ def test_end_to_end_friction_fault(ros_env, probe):
                           and probe.level("mfdi_diagnosis: model_service_hf") == diag.OK
                           and probe.level("mfdi_diagnosis: model_service_lf") == diag.OK,
                           90), "graph did not come up:\n" + "\n".join(map(str, lines[-30:]))
+        # the diagnosis node has discovered its inputs (compression and simulator): a manoeuvre
+        # published before that would not reach it (volatile topics)
+        assert wait_until(lambda: all(
+            int(probe.value("mfdi_diagnosis: health", key) or 0) >= 1
+            for key in ("compressed_publishers", "currents_publishers")), 60)
         fut = probe.trigger.call_async(Trigger.Request())
         assert wait_until(fut.done, 20) and fut.result().success
         mid = int(fut.result().message.split("=")[1])
