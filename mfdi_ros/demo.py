@@ -93,6 +93,16 @@ class _Probe:
         st = self.status.get(name)
         return None if st is None else st.level
 
+    def value(self, name: str, key: str) -> str | None:
+        st = self.status.get(name)
+        return None if st is None else {kv.key: kv.value for kv in st.values}.get(key)
+
+    def inputs_seen(self) -> bool:
+        """The diagnosis node has discovered the publishers of its inputs (a manoeuvre
+        published before that would not reach it)."""
+        return all(int(self.value(f"{DIAG}: health", key) or 0) >= 1
+                   for key in ("compressed_publishers", "currents_publishers"))
+
     def close(self) -> None:
         import rclpy
 
@@ -216,8 +226,10 @@ def run_demo(fault: list[float], method: str | None = None, budget: float | None
             probe = _Probe(int(did))
             hf, lf = f"{DIAG}: model_service_hf", f"{DIAG}: model_service_lf"
             _wait(lambda: probe.level(hf) == diag.OK and probe.level(lf) == diag.OK
-                  and probe.trigger.service_is_ready() and la.alive() == list(la.procs),
-                  min(90.0, timeout_s), "the graph to come up (model services reachable)")
+                  and probe.trigger.service_is_ready() and probe.inputs_seen()
+                  and la.alive() == list(la.procs),
+                  min(90.0, timeout_s), "the graph to come up (model services reachable, the "
+                  "diagnosis node's inputs discovered)")
             t_ready = time.monotonic()
             say(f"[demo] graph up in {t_ready - t_start:.1f} s; triggering one manoeuvre")
             from std_srvs.srv import Trigger

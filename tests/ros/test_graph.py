@@ -189,7 +189,9 @@ def test_model_server_killed_mid_diagnosis_and_restarted(ros_env, probe, referen
                 ("mfdi_diagnosis", "max_wall_s"): 30.0,
                 ("mfdi_diagnosis", "timeouts.hf_per_vector_s"): 1.0,
                 ("mfdi_diagnosis", "timeouts.base_s"): 1.0,
-                ("mfdi_diagnosis", "pools.hf"): [""]})
+                ("mfdi_diagnosis", "pools.hf"): [""],
+                ("mfdi_diagnosis", "local_stage"): "map",   # the test is about the server
+                ("mfdi_diagnosis", "local_budget"): 300})
     # one HF server (the default graph's second one would take over when it is killed)
     g.nodes = [n for n in g.nodes if n.executable in ("model_server", "diagnosis")
                and n.name != "mfdi_model_hf_2"]
