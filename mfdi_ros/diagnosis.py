@@ -548,6 +548,8 @@ class DiagnosisNode(Node):
     def _on_chunk(self, msg: Any) -> None:
         from mfdi_core.bags.stream import chunk_from_message
 
+        if self.params.value("local_stage") != "full":  # only the full-signal stage uses them
+            return
         try:
             done = self._assembler.add(chunk_from_message(msg))
         except ValueError as exc:  # the compression node reports bad chunks; keep quiet here
