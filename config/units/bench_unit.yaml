@@ -1,4 +1,4 @@
-# mfdi unit calibration (2026-12-16): 6 healthy manoeuvres of ../shared/bench/healthy_unit
+# mfdi unit calibration (2026-12-19): 6 healthy manoeuvres of ../shared/bench/healthy_unit
 # calibrated (value +- sd, deviation from nominal):
 #   ke0: 0.195266 +- 9.4e-05  (-2.37 % +- 0.05 %)
 #   kt: 125525 +- 1.4e+03  (-16.32 % +- 0.96 %)
@@ -18,6 +18,7 @@
 #   efficiency: relative Cramér–Rao sd 0.0166 > 0.005 with the others kept
 #   c_h_alpha: relative Cramér–Rao sd 0.0252 > 0.005 with the others kept
 # fit: chi2/nu 2.540 (nominal set 26.406), 1520 HF runs; sensor noise 0.0525 A
+# healthy baseline: applied: chi2/n of the discrepancy current 3.34, phase 114.46 (p = 0), 6 manoeuvres against 64 HF runs
 # side-car: <this file's stem>.calibration.json; the unit's encoding map: <stem>.map.json
 # mfdi EMA parameters (spec ema_models.md §2); every key is required.
 vdc: 270.0  # [V] [A] HVDC bus voltage; each leg switches ±Vdc/2

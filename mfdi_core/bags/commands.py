@@ -7,7 +7,8 @@ The ``mfdi bag`` command group has one home, :mod:`mfdi_ros.bag_commands` (it al
 ``diagnose`` and ``calibrate`` (listed in ``mfdi_core.cli.CORE_COMMANDS``).
 
 ``mfdi calibrate --bag HEALTHY --out unit.yaml`` calibrates a unit on the healthy manoeuvres of
-its bags (:mod:`mfdi_core.fdi.calibration`) and builds the unit's encoding map.
+its bags (:mod:`mfdi_core.fdi.calibration`), measures its healthy baseline
+(:mod:`mfdi_core.fdi.baseline`) and builds the unit's encoding map.
 
 ``mfdi diagnose --bag DIR`` works offline: it reads every manoeuvre of the bag's
 ``/ema/stator_currents`` topic, reassembles it with
@@ -22,7 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -318,7 +319,8 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
                  history: bool = False, costs: Sequence[float] | None = None,
                  local: str = "full", local_budget: int = 800, sensor_noise: float = 0.02,
                  fuse: bool = False, manoeuvre: str | None = None,
-                 params: Any = None) -> BagDiagnosis:
+                 params: Any = None, baseline: Any = None,
+                 manoeuvre_ids: Collection[int] | None = None) -> BagDiagnosis:
     """Diagnose every manoeuvre of a bag offline (no ROS), one result per good manoeuvre.
 
     Results are ``DiagnosisResult.to_dict()`` plus the manoeuvre's id, key, stamp and sample
@@ -331,10 +333,18 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
     to :func:`make_diagnoser`; it is built only if the bag has a complete manoeuvre.
     ``params`` (``EMAParameters``, default nominal): the unit's parameters for the models; the
     map must have been built with the same (:func:`mfdi_core.fdi.calibration.check_map_parameters`).
+    ``baseline`` (:class:`~mfdi_core.fdi.baseline.HealthyBaseline`): the unit's healthy
+    baseline, subtracted from every manoeuvre before both stages (one that does not fit it is
+    rejected with the reason), its own noise added to the local stage's. ``manoeuvre_ids``:
+    diagnose only these (default: every complete manoeuvre).
     """
     from mfdi_core.fdi import in_process_local_stage, local_observation
 
     found = bag_manoeuvres(path, manoeuvre=manoeuvre)
+    if manoeuvre_ids is not None:
+        wanted = {int(i) for i in manoeuvre_ids}
+        found.complete = [m for m in found.complete if m.manoeuvre_id in wanted]
+        found.bad = [b for b in found.bad if b.manoeuvre_id in wanted]
     out = BagDiagnosis(bag=str(path), rejected=list(found.bad), problems=list(found.problems))
     if not found.complete:
         return out
@@ -350,6 +360,12 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
     diagnoser = None
     ready: list[tuple[CompletedManoeuvre, np.ndarray, np.ndarray | None]] = []
     for man in found.complete:
+        if baseline is not None:
+            try:
+                man = baseline.correct(man)
+            except ValueError as exc:
+                out.rejected.append(BadManoeuvre(man.manoeuvre_id, man.manoeuvre, str(exc)))
+                continue
         try:
             values = encoding_map.transform(np.asarray(man.equivalent_current),
                                             manoeuvre=man.manoeuvre,
@@ -381,6 +397,7 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
         if diagnoser is None:
             stage = None if observation is None else in_process_local_stage(
                 observation, params=params, sensor_sd=sensor_noise,
+                baseline_share=0.0 if baseline is None else baseline.share,
                 max_evals=int(local_budget))
             extra_kw = {} if params is None else {"params": params}
             diagnoser = factory(encoding_map, method=method, budget=budget, seed=seed,
@@ -409,6 +426,12 @@ def _print_diagnosis(diag: BagDiagnosis, out: TextIO | None = None) -> None:
     w = out.write
     w(f"bag {diag.bag}: {len(diag.results)} manoeuvre(s) diagnosed, {len(diag.rejected)} "
       "rejected\n")
+    if diag.unit and diag.unit.get("params"):
+        base = diag.unit.get("baseline") or {}
+        what = ("subtracted" if base.get("applied") else
+                f"not used ({base.get('why', 'none')})")
+        w(f"unit {diag.unit['params']} (map {diag.unit['map']}, sensor noise "
+          f"{float(diag.unit['sensor_noise']):.4f} A); healthy baseline {what}\n")
     for r in diag.results:
         k = r.get("k", [])
         names = r.get("names", [])
@@ -445,8 +468,10 @@ def run_diagnose(args: argparse.Namespace) -> int:
                         local=args.local, local_budget=args.local_budget,
                         sensor_noise=sensor, fuse=args.fuse,
                         manoeuvre=args.manoeuvre, encoding_map=unit.encoding_map,
-                        params=unit.params)
-    diag.unit = {"params": args.params, "map": unit.map_path, "sensor_noise": sensor}
+                        params=unit.params,
+                        baseline=None if args.no_baseline else unit.baseline)
+    diag.unit = {"params": args.params, "map": unit.map_path, "sensor_noise": sensor,
+                 "baseline": unit.baseline_summary(applied=not args.no_baseline)}
     if args.json:
         print(json.dumps(diag.to_dict(), indent=2, default=_json_default))
     else:
@@ -468,8 +493,16 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serializable: {type(obj).__name__}")
 
 
-def run_calibrate(args: argparse.Namespace) -> int:
-    """``mfdi calibrate``: healthy bags -> unit YAML, side-car and the unit's map."""
+def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
+                   channels: str = "current", candidates: Sequence[str] | None = None,
+                   sensor_noise: float = 0.02, max_rel_sd: float = 0.005, max_corr: float = 0.9,
+                   baseline: bool = True, map_samples: int | None = 100,
+                   workers: int | None = None, sources: Sequence[str] = ()
+                   ) -> tuple[Any, list[str]]:
+    """Calibrate a unit on healthy ``manoeuvres`` (one profile) and write its files:
+    ``out`` (parameter YAML), its side-car (with the healthy baseline unless ``baseline`` is
+    False or there is one manoeuvre) and, unless ``map_samples`` is None, its encoding map.
+    Returns the :class:`~mfdi_core.fdi.calibration.Calibration` and the report lines."""
     import time
 
     from mfdi_core.compression import DEFAULT_N_POINTS, DEFAULT_SELECTOR, EncodingMap
@@ -477,26 +510,23 @@ def run_calibrate(args: argparse.Namespace) -> int:
     from mfdi_core.compression.database import build_database
     from mfdi_core.fdi.calibration import CANDIDATES, calibrate, unit_files
 
-    mans = []
-    for bag in args.bag:
-        found = bag_manoeuvres(bag, manoeuvre=args.manoeuvre)
-        for b in found.bad:
-            print(f"{bag}: manoeuvre {b.manoeuvre_id} skipped: {b.reason}", file=sys.stderr)
-        mans += [(bag, m) for m in found.complete]
+    mans = list(manoeuvres)
     if not mans:
-        raise ValueError(f"no complete manoeuvre in {', '.join(args.bag)}")
-    keys = sorted({m.manoeuvre for _, m in mans})
+        raise ValueError("no healthy manoeuvre to calibrate on")
+    keys = sorted({m.manoeuvre for m in mans})
     if len(keys) != 1:
         raise ValueError(f"the manoeuvres are of several profiles ({', '.join(keys)}); "
                          "calibrate one profile at a time")
-    obs = FullSignal.of(keys[0].split("@")[0], args.channels)
-    Y = np.array([local_values(m, obs) for _, m in mans])
-    cands = CANDIDATES if args.candidates is None else tuple(
-        c.strip() for c in args.candidates.split(",") if c.strip())
-    cal = calibrate(Y, obs, candidates=cands, sensor_sd=args.sensor_noise,
-                    max_rel_sd=args.max_rel_sd, max_corr=args.max_corr, workers=args.workers,
-                    sources=list(dict.fromkeys(str(b) for b, _ in mans)))
-    yaml_path, side = cal.write(args.out)
+    obs = FullSignal.of(keys[0].split("@")[0], channels)
+    Y = np.array([local_values(m, obs) for m in mans])
+    cands = CANDIDATES if candidates is None else tuple(candidates)
+    cal = calibrate(Y, obs, candidates=cands, sensor_sd=sensor_noise, max_rel_sd=max_rel_sd,
+                    max_corr=max_corr, workers=workers, sources=list(sources))
+    if baseline and len(mans) >= 2:
+        from mfdi_core.fdi.baseline import estimate_baseline
+
+        cal.baseline = estimate_baseline(mans, cal.params, workers=workers)
+    yaml_path, side = cal.write(out)
     msg = [f"calibrated {len(cal.names)} of {len(cands)} parameters from {cal.manoeuvres} "
            f"healthy manoeuvres ({cal.runs} HF runs, {cal.wall_s:.1f} s): chi2/nu "
            f"{cal.chi2_ratio:.3f} (nominal set {cal.chi2_start / max(cal.dof, 1):.3f}); "
@@ -506,16 +536,38 @@ def run_calibrate(args: argparse.Namespace) -> int:
         msg.append(f"  {n:<11} {v:12.6g} ± {s:9.2g}   ({100 * t:+6.2f} % ± {100 * ts:.2f} %)")
     for n, why in cal.to_dict()["left_nominal"].items():
         msg.append(f"  {n:<11} nominal: {why}")
+    if cal.baseline is not None:
+        msg.append(f"  healthy baseline: {cal.baseline.summary()}")
     msg.append(f"-> {yaml_path}, {side}")
-    if not args.no_map:
+    if map_samples is not None:
         t0 = time.perf_counter()
-        db = build_database(obs.manoeuvre.split("@")[0], args.map_samples, 0,
-                            workers=args.workers, params=cal.params)
+        db = build_database(obs.manoeuvre.split("@")[0], int(map_samples), 0,
+                            workers=workers, params=cal.params)
         emap = EncodingMap(DEFAULT_SELECTOR, DEFAULT_N_POINTS).fit(db)
-        out = unit_files(yaml_path)["map"]
-        emap.save(out)
-        msg.append(f"-> {out} (map_id {emap.map_id}, {args.map_samples} HF runs, "
+        path = unit_files(yaml_path)["map"]
+        emap.save(path)
+        msg.append(f"-> {path} (map_id {emap.map_id}, {map_samples} HF runs, "
                    f"{time.perf_counter() - t0:.1f} s)")
+    return cal, msg
+
+
+def run_calibrate(args: argparse.Namespace) -> int:
+    """``mfdi calibrate``: healthy bags -> unit YAML, side-car and the unit's map."""
+    mans = []
+    for bag in args.bag:
+        found = bag_manoeuvres(bag, manoeuvre=args.manoeuvre)
+        for b in found.bad:
+            print(f"{bag}: manoeuvre {b.manoeuvre_id} skipped: {b.reason}", file=sys.stderr)
+        mans += [(bag, m) for m in found.complete]
+    if not mans:
+        raise ValueError(f"no complete manoeuvre in {', '.join(args.bag)}")
+    cands = None if args.candidates is None else tuple(
+        c.strip() for c in args.candidates.split(",") if c.strip())
+    cal, msg = calibrate_unit(
+        [m for _, m in mans], args.out, channels=args.channels, candidates=cands,
+        sensor_noise=args.sensor_noise, max_rel_sd=args.max_rel_sd, max_corr=args.max_corr,
+        baseline=not args.no_baseline, map_samples=None if args.no_map else args.map_samples,
+        workers=args.workers, sources=list(dict.fromkeys(str(b) for b, _ in mans)))
     if args.json:
         print(json.dumps(cal.to_dict(), indent=2))
         print("\n".join(msg), file=sys.stderr)
@@ -559,6 +611,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     cal.add_argument("--sensor-noise", type=float, default=0.02, metavar="A",
                      help="sensor noise sd, used only with a single manoeuvre (else measured)")
     cal.add_argument("--no-map", action="store_true", help="do not build <stem>.map.json")
+    cal.add_argument("--no-baseline", action="store_true",
+                     help="do not measure the unit's healthy baseline (the discrepancy its "
+                     "calibrated parameters leave on I and the phases; applied by diagnose "
+                     "--params when significant)")
     cal.add_argument("--map-samples", type=int, default=100,
                      help="HF runs of the unit's map database (100, as the shipped map)")
     cal.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
@@ -597,6 +653,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--map", default=None, metavar="JSON",
                    help="encoding map (default: the shipped one, or the unit's); a map built "
                    "with other parameters than the models' is refused")
+    p.add_argument("--no-baseline", action="store_true",
+                   help="with --params: do not subtract the unit's healthy baseline (the "
+                   "discrepancy its calibration measured), even when it is significant")
     p.add_argument("--fuse", action="store_true",
                    help="diagnose all manoeuvres of one manoeuvre key together (one health "
                    "state: joint likelihood, one result)")

@@ -292,6 +292,8 @@ class Calibration:
     sources: list[str] = field(default_factory=list)
     #: χ² (noise model of the fit) at the start and after every accepted step
     path: list[float] = field(default_factory=list)
+    #: the healthy baseline at the calibrated parameters (:mod:`mfdi_core.fdi.baseline`)
+    baseline: Any = None
 
     @property
     def chi2_ratio(self) -> float:
@@ -340,6 +342,7 @@ class Calibration:
             "noise": {"reference_sd": self.reference_sd, "switching_sd": self.switching_sd,
                       "sensor_sd": self.sensor_sd, "sensor_noise": self.sensor_noise},
             "manoeuvres": self.manoeuvres, "sources": list(self.sources),
+            "baseline": None if self.baseline is None else self.baseline.to_dict(),
         }
 
     def header(self) -> str:
@@ -358,6 +361,8 @@ class Calibration:
         lines.append(f"# fit: chi2/nu {f['chi2_ratio']:.3f} (nominal set "
                      f"{f['chi2_ratio_nominal']:.3f}), {f['hf_runs']} HF runs; sensor noise "
                      f"{self.sensor_noise:.4f} A")
+        if self.baseline is not None:
+            lines.append(f"# healthy baseline: {self.baseline.summary()}")
         lines.append("# side-car: <this file's stem>.calibration.json; the unit's encoding map: "
                      "<stem>.map.json")
         return "\n".join(lines) + "\n"
@@ -615,6 +620,20 @@ class Unit:
     encoding_map: Any
     sensor_sd: float | None
     map_path: str
+    #: the side-car's healthy baseline, when it is significant and of this parameter set
+    baseline: Any = None
+    #: why there is none (no side-car, none measured, not significant, other parameters)
+    baseline_note: str = "no unit (nominal parameters)"
+
+    def baseline_summary(self, applied: bool = True) -> dict[str, Any]:
+        """What the diagnosis did with the baseline (for its JSON)."""
+        if self.baseline is None:
+            return {"applied": False, "why": self.baseline_note}
+        d = {k: v for k, v in self.baseline.to_dict().items() if k != "discrepancy"}
+        d["applied"] = bool(applied)
+        if not applied:
+            d["why"] = "--no-baseline"
+        return d
 
 
 def load_unit(params_path: str | Path | None = None, map_path: str | Path | None = None
@@ -624,12 +643,13 @@ def load_unit(params_path: str | Path | None = None, map_path: str | Path | None
     No ``params_path``: the nominal set (and the shipped map unless ``map_path``). With it:
     the map is ``map_path`` or, by default, ``<stem>.map.json`` beside the YAML; the sensor
     noise is the side-car's (``<stem>.calibration.json``) when it describes this very
-    parameter set, else None (the caller's default).
+    parameter set, else None (the caller's default); so is its healthy baseline, when it was
+    measured with this parameter set and is significant (:mod:`mfdi_core.fdi.baseline`).
     """
     from mfdi_core.compression import default_map_path, load_map
 
     params = None if params_path is None else EMAParameters.from_yaml(params_path)
-    sensor = None
+    sensor, baseline, note = None, None, "no unit (nominal parameters)"
     if params_path is not None:
         files = unit_files(params_path)
         if map_path is None:
@@ -639,13 +659,32 @@ def load_unit(params_path: str | Path | None = None, map_path: str | Path | None
                     f"{map_path}: no encoding map for the unit {params_path} (mfdi calibrate "
                     f"writes it; or mfdi build-map --params {params_path} --out {map_path}; "
                     "or pass --map)")
+        note = f"no side-car {files['calibration']}"
         if files["calibration"].exists():
             doc = json.loads(files["calibration"].read_text(encoding="utf-8"))
+            note = "the side-car describes another parameter set"
             if doc.get("parameter_hash") == parameter_hash(params):
                 sensor = float(doc["noise"]["sensor_noise"])
+                baseline, note = _side_car_baseline(doc, parameter_hash(params))
     path = str(default_map_path() if map_path is None else map_path)
     emap = load_map(path)
     check_map_parameters(emap, params, f"map {path}",
                          "the nominal parameters" if params_path is None
                          else f"parameters {params_path}")
-    return Unit(params=params, encoding_map=emap, sensor_sd=sensor, map_path=path)
+    return Unit(params=params, encoding_map=emap, sensor_sd=sensor, map_path=path,
+                baseline=baseline, baseline_note=note)
+
+
+def _side_car_baseline(doc: dict[str, Any], params_hash: str) -> tuple[Any, str]:
+    """The side-car's healthy baseline if it applies (else None) and why not."""
+    from mfdi_core.fdi.baseline import HealthyBaseline
+
+    entry = doc.get("baseline")
+    if not entry:
+        return None, "the calibration measured no healthy baseline"
+    base = HealthyBaseline.from_dict(entry)
+    if base.parameter_hash != params_hash:
+        return None, "the healthy baseline was measured with other parameters"
+    if not base.applied:
+        return None, f"the healthy baseline is not significant: {base.summary()}"
+    return base, ""

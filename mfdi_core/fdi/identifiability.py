@@ -56,6 +56,9 @@ class NoiseModel:
     reference without its own switching realisation (the paper's same-realisation protocol).
     ``reference_manoeuvres`` M: the reference is the mean of M independent manoeuvres of one
     health state (the joint Gaussian likelihood of M references is that of their mean).
+    ``baseline_share`` b: the reference was corrected by a unit's healthy baseline δ̂
+    (:mod:`mfdi_core.fdi.baseline`), whose own noise adds b = 1/M_b + 1/R_b of one
+    manoeuvre's switching and sensor variance (0: no correction).
     """
 
     switching_sd: float = SWITCHING_SD["current"]
@@ -64,6 +67,15 @@ class NoiseModel:
     model_realisations: int = 1
     reference_switching: bool = True
     reference_manoeuvres: int = 1
+    baseline_share: float = 0.0
+
+    def reference_shares(self) -> tuple[float, float]:
+        """(switching, sensor) share of one manoeuvre's variance in the reference:
+        (ρ/M + b, 1/M + b), ρ = 1 with a reference realisation, M fused manoeuvres, b the
+        healthy baseline's (``baseline_share``)."""
+        m = max(int(self.reference_manoeuvres), 1)
+        b = float(self.baseline_share)
+        return (1.0 if self.reference_switching else 0.0) / m + b, 1.0 / m + b
 
     def value_sd(self, channels: Sequence[str] | int) -> np.ndarray:
         """σ of each observed value; ``channels`` names each value's channel (or a count of I)."""
@@ -71,16 +83,17 @@ class NoiseModel:
         sw = np.array([self.switching_sd if c == "current" else self.phase_switching_sd
                        for c in chans], dtype=float)
         r = int(self.model_realisations)
-        m = max(int(self.reference_manoeuvres), 1)
-        ref = (sw ** 2 if self.reference_switching else 0.0) + self.sensor_sd ** 2
-        return np.sqrt(ref / m + (sw ** 2 / r if r > 0 else 0.0))
+        a_sw, a_sensor = self.reference_shares()
+        ref = sw ** 2 * a_sw + self.sensor_sd ** 2 * a_sensor
+        return np.sqrt(ref + (sw ** 2 / r if r > 0 else 0.0))
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON description."""
         return {"switching_sd": self.switching_sd, "phase_switching_sd": self.phase_switching_sd,
                 "sensor_sd": self.sensor_sd, "model_realisations": self.model_realisations,
                 "reference_switching": self.reference_switching,
-                "reference_manoeuvres": self.reference_manoeuvres}
+                "reference_manoeuvres": self.reference_manoeuvres,
+                "baseline_share": self.baseline_share}
 
 
 def value_channels(encoding_map: Any | None, n_full: int | None = None) -> list[str]:

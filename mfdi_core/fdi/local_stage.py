@@ -58,6 +58,7 @@ from mfdi_core.fdi.fit_coordinates import (
     to_fit,
 )
 from mfdi_core.fdi.identifiability import (  # noqa: F401 - Realisations, expected re-exported
+    NoiseModel,
     RealisationModel,
     Realisations,
     expected,
@@ -134,20 +135,21 @@ def solver_covariance(cov0: np.ndarray, sd: np.ndarray, jacobian_noise_var: np.n
     return cov0 @ np.diag(D) @ cov0
 
 
-def reference_noise(noise: object, model_runs: int, n: int) -> tuple[float, np.ndarray | None]:
+def reference_noise(noise: NoiseModel, model_runs: int, n: int
+                    ) -> tuple[float, np.ndarray | None]:
     """What one run's noise and the sensor noise are in the residual y − μ̂ of a reference:
 
-    a = ρ/M + 1/R (ρ = 1 for an independent reference realisation, M fused manoeuvres, an
-    R-run model mean; 1/R = 0 for R = 0, an exact model) and ``SENSOR_DRAWS`` draws of the
-    reference's sensor noise (σ_s/√M on each of n values; None without sensor noise), the
-    inputs of :func:`measured_covariance`."""
-    m = max(int(getattr(noise, "reference_manoeuvres", 1)), 1)
-    rho = 1.0 if getattr(noise, "reference_switching", True) else 0.0
+    a = ρ/M + b + 1/R (ρ = 1 for an independent reference realisation, M fused manoeuvres, b
+    a healthy baseline's share, an R-run model mean; 1/R = 0 for R = 0, an exact model) and
+    ``SENSOR_DRAWS`` draws of the reference's sensor noise (σ_s √(1/M + b) on each of n
+    values; None without sensor noise), the inputs of :func:`measured_covariance`
+    (:meth:`NoiseModel.reference_shares`)."""
+    a_sw, a_sensor = noise.reference_shares()
     R = int(model_runs)
-    sensor = float(getattr(noise, "sensor_sd", 0.0)) / np.sqrt(m)
+    sensor = float(getattr(noise, "sensor_sd", 0.0)) * np.sqrt(a_sensor)
     draws = sensor * np.random.default_rng(SENSOR_DRAW_SEED).normal(size=(SENSOR_DRAWS, n)) \
         if sensor > 0 else None
-    return rho / m + (1.0 / R if R > 0 else 0.0), draws
+    return a_sw + (1.0 / R if R > 0 else 0.0), draws
 
 
 def measured_covariance(J: np.ndarray, sd: np.ndarray, jacobian_noise_var: np.ndarray | None,
@@ -706,7 +708,8 @@ class LocalStage:
     def _whitener(self, profile: NoiseProfile, model_runs: int) -> np.ndarray:
         return profile.whitener(model_runs, float(getattr(self.noise, "sensor_sd", 0.0)),
                                 int(getattr(self.noise, "reference_manoeuvres", 1)),
-                                bool(getattr(self.noise, "reference_switching", True)))
+                                bool(getattr(self.noise, "reference_switching", True)),
+                                float(getattr(self.noise, "baseline_share", 0.0)))
 
     def _fit_model(self) -> RealisationModel:
         """The model as the fits see it (in fit coordinates, or k itself)."""
@@ -773,7 +776,10 @@ class LocalStage:
         the switching variance of each channel (their pooled sample variance), so a noise
         model off by a few percent for this fault does not decide the test.
 
-            σ_j² = σ̂_sw,c(j)² (1/M + 1/R_a) + σ_sensor²/M,   χ² = Σ_j (y_j − μ̂_j)² / σ_j²
+            σ_j² = σ̂_sw,c(j)² (1/M + b + 1/R_a) + σ_sensor² (1/M + b),
+            χ² = Σ_j (y_j − μ̂_j)² / σ_j²
+
+        (b the healthy baseline's share, :meth:`NoiseModel.reference_shares`).
 
         With a ``profile``, χ² = Σ_t ||W_t (y_t − μ̂_t)||², W_t its whitener for an R_a-run
         mean (the switching noise along the manoeuvre, channels correlated). ``runs``: replicate
@@ -788,10 +794,9 @@ class LocalStage:
         sw2 = np.empty_like(var)
         for c in np.unique(chans):
             sw2[chans == c] = var[chans == c].mean()
-        m = max(int(getattr(self.noise, "reference_manoeuvres", 1)), 1)
-        ref_sw = 1.0 if getattr(self.noise, "reference_switching", True) else 0.0
+        a_sw, a_sensor = self.noise.reference_shares()
         sensor = float(getattr(self.noise, "sensor_sd", 0.0))
-        sd2 = sw2 * (ref_sw / m + 1.0 / R) + sensor ** 2 / m
+        sd2 = sw2 * (a_sw + 1.0 / R) + sensor ** 2 * a_sensor
         if profile is None:
             chi2 = float(np.sum((y - mu) ** 2 / sd2))
         else:  # the noise along the manoeuvre, channels correlated

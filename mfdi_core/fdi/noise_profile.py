@@ -67,19 +67,25 @@ class NoiseProfile:
         return cls(cov=pooled)
 
     def residual_cov(self, model_runs: int, sensor_sd: float = 0.0, manoeuvres: int = 1,
-                     reference_switching: bool = True) -> np.ndarray:
-        """Cov(y_t − μ̂_t) per sample (module doc), shape (n_t, c, c)."""
+                     reference_switching: bool = True, baseline_share: float = 0.0
+                     ) -> np.ndarray:
+        """Cov(y_t − μ̂_t) per sample (module doc), shape (n_t, c, c); ``baseline_share`` b
+        adds a healthy baseline's noise, b C_t + b σ_s² I
+        (:attr:`~mfdi_core.fdi.identifiability.NoiseModel.baseline_share`)."""
         m = max(int(manoeuvres), 1)
-        ref = (1.0 if reference_switching else 0.0) / m
+        b = float(baseline_share)
+        ref = (1.0 if reference_switching else 0.0) / m + b
         model = 1.0 / int(model_runs) if int(model_runs) > 0 else 0.0
         eye = np.eye(self.n_channels)[None]
-        return self.cov * (ref + model) + (float(sensor_sd) ** 2 / m) * eye
+        return self.cov * (ref + model) + (float(sensor_sd) ** 2 * (1.0 / m + b)) * eye
 
     def whitener(self, model_runs: int, sensor_sd: float = 0.0, manoeuvres: int = 1,
-                 reference_switching: bool = True) -> np.ndarray:
+                 reference_switching: bool = True, baseline_share: float = 0.0
+                 ) -> np.ndarray:
         """L_t⁻¹ with L_t L_tᵀ = :meth:`residual_cov` (eigenvalues floored at 1e-12 of the
         largest), shape (n_t, c, c)."""
-        C = self.residual_cov(model_runs, sensor_sd, manoeuvres, reference_switching)
+        C = self.residual_cov(model_runs, sensor_sd, manoeuvres, reference_switching,
+                              baseline_share)
         lam, V = np.linalg.eigh(C)
         lam = np.maximum(lam, 1e-12 * np.max(lam))
         # symmetric inverse square root: a valid whitener with the same channel order

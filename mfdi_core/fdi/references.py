@@ -91,7 +91,7 @@ def crlb_for(k_true: np.ndarray, observation: Any, noise: NoiseModel,
         runs = model(K, REFERENCE_REALISATION - 1_000 - np.arange(int(profile_runs)))
         profile = NoiseProfile.measure(runs, len(observation.channels))
         W = profile.whitener(noise.model_realisations, noise.sensor_sd, 1,
-                             noise.reference_switching)
+                             noise.reference_switching, noise.baseline_share)
         return crlb_sd(profile.fisher(J, W, realisations, spans), m)
     chans = value_channels(observation, J.shape[0])
     sd = noise.value_sd(chans)
@@ -138,7 +138,8 @@ def measured_bound(k_true: np.ndarray, observation: Any, noise: NoiseModel, *,
         K = np.repeat(k[None], int(profile_runs), axis=0)
         profile = NoiseProfile.measure(model(K, reals.take(int(profile_runs))),
                                        len(observation.channels))
-        W = profile.whitener(R, noise.sensor_sd, m, noise.reference_switching)  # R = 0: exact
+        W = profile.whitener(R, noise.sensor_sd, m, noise.reference_switching,
+                             noise.baseline_share)  # R = 0: exact
 
         def whitened(KK: np.ndarray, rr: np.ndarray) -> np.ndarray:
             return profile.apply(W, model(KK, rr))

@@ -85,6 +85,40 @@ def test_good_manoeuvres_diagnosed_bad_ones_listed(tmp_path):
     assert stub.local_calls[0].shape == (3 * 1200,)
 
 
+def test_a_unit_baseline_is_subtracted_and_a_manoeuvre_it_does_not_fit_is_rejected(tmp_path):
+    from mfdi_core.compression import load_default_map
+    from mfdi_core.fdi.baseline import HealthyBaseline
+
+    _mixed_bag(tmp_path / "mixed")
+    n = 1200
+    ramp = np.linspace(0.0, 0.3, n)
+    base = HealthyBaseline(
+        manoeuvre="default", sample_rate_hz=2000.0,
+        discrepancy={"current": ramp, "phase_a": ramp, "phase_b": -ramp, "phase_c": 0 * ramp},
+        variance={"current": 1e-3, "phase": 1e-3}, manoeuvres=4, model_runs=64,
+        chi2={"current": 1e4, "phase": 1e4}, dof={"current": n, "phase": 3 * n}, applied=True)
+    made: list[StubDiagnoser] = []
+
+    def factory(m, **kw):
+        made.append(StubDiagnoser(m, **kw))
+        return made[-1]
+
+    diag = bag_commands.diagnose_bag(tmp_path / "mixed", diagnoser_factory=factory,
+                                     baseline=base)
+    assert [r["manoeuvre_id"] for r in diag.results] == [1]      # the good one still diagnosed
+    reasons = {b.manoeuvre_id: b.reason for b in diag.rejected}
+    assert "baseline is of manoeuvre 'default'" in reasons[4] and "other@2" in reasons[4]
+    assert "baseline has 1200 samples, this manoeuvre 1100" in reasons[5]
+    (stub,) = made
+    raw = bag_commands.bag_manoeuvres(tmp_path / "mixed").complete[0]
+    emap = load_default_map()
+    assert np.allclose(stub.calls[0], emap.transform(raw.equivalent_current - ramp))
+    local = stub.local_calls[0].reshape(3, n)
+    assert np.allclose(local[1], raw.phase_currents[:, 0] - ramp)
+    assert np.allclose(local[2], raw.phase_currents[:, 1] + ramp)
+    assert stub.kwargs["local_stage"].noise.baseline_share == base.share
+
+
 def test_fuse_diagnoses_one_health_state_together(tmp_path):
     """--fuse: the good manoeuvres of one key go to one diagnosis as M reference rows."""
     from mfdi_core.ema import simulate

@@ -108,10 +108,26 @@ def test_calibrate_command_on_the_bench_bag_and_the_mismatch_refusal(tmp_path, c
     assert side["parameter_hash"] == parameter_hash(params)
     assert set(side["calibrated"]) == {"ke0", "hinge_hq"}
     assert side["noise"]["sensor_noise"] > 0
+    # the phases' commutation timing is left over: a significant healthy baseline, applied
+    base = side["baseline"]
+    assert base["applied"] and base["p_value"] < 1e-3 and base["chi2_ratio"]["phase"] > 10
+    assert base["manoeuvres"] == 6 and len(base["discrepancy"]["phase_b"]) == 1200
+    assert "healthy baseline: applied" in text
     emap = load_map(files["map"])
     assert emap.params_hash == parameter_hash(params)
     unit = load_unit(out)                                   # the map beside the YAML
     assert unit.map_path == str(files["map"]) and unit.sensor_sd == side["noise"]["sensor_noise"]
+    assert unit.baseline is not None and unit.baseline.manoeuvres == 6
+    # diagnose --params subtracts it and says so; --no-baseline does not (global stage only)
+    quick = ["diagnose", "--bag", "bags/bench_unit", "--params", str(out), "--local", "none",
+             "--budget", "3", "--costs", "0.01,0.1"]
+    capsys.readouterr()
+    assert main(quick) == 0
+    assert "healthy baseline subtracted" in capsys.readouterr().out
+    assert main(quick + ["--no-baseline", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["unit"]["baseline"]["applied"] is False
+    assert doc["unit"]["baseline"]["why"] == "--no-baseline" and len(doc["results"]) == 6
     # a map of other parameters is refused, by the library and by the command line
     with pytest.raises(ValueError, match="parameter mismatch"):
         check_map_parameters(emap, None)
