@@ -77,8 +77,37 @@ def main() -> int:
             out.parent.mkdir(parents=True, exist_ok=True)
             out.write_text(json.dumps(doc, indent=1) + "\n")
             print(name, key, json.dumps(split["diagnoses"][key]), file=sys.stderr, flush=True)
+    if "eccentricity_bound" not in doc:
+        doc["eccentricity_bound"] = _eccentricity_bound(args.workers)
+        out.write_text(json.dumps(doc, indent=1) + "\n")
     print(json.dumps(doc, indent=1))
     return 0
+
+
+def _eccentricity_bound(workers: int) -> dict:
+    """The measured bound (:func:`mfdi_core.fdi.references.measured_bound`) of one manoeuvre at
+    a small eccentricity (k6 = 0.03) in two directions, with the committed bench unit's
+    parameters and noise (its baseline's share included) and with the simulated references'
+    sensor noise (0.02 A, no baseline): what a single manoeuvre can say about k6."""
+    from mfdi_core.compression.channels import FullSignal
+    from mfdi_core.fdi.calibration import load_unit
+    from mfdi_core.fdi.identifiability import NoiseModel
+    from mfdi_core.fdi.references import measured_bound
+
+    unit = load_unit(ROOT / "config" / "units" / "bench_unit.yaml")
+    share = unit.baseline.share if unit.baseline is not None else 0.0
+    noises = {"bench unit": NoiseModel(sensor_sd=unit.sensor_sd, model_realisations=2,
+                                       baseline_share=share),
+              "simulated reference": NoiseModel(sensor_sd=0.02, model_realisations=2)}
+    out: dict = {"k6": 0.03, "baseline_share": share, "sd": {}}
+    for phase in (0.0, 0.25):
+        k = np.array([0, 0, 0, 0, 0, 0.03, phase])
+        for label, noise in noises.items():
+            sd = measured_bound(k, FullSignal.of("default"), noise, params=unit.params,
+                                workers=workers)
+            out["sd"][f"k7 = {phase} ({label})"] = np.round(sd, 4).tolist()
+            print("bound", phase, label, np.round(sd, 4).tolist(), file=sys.stderr, flush=True)
+    return out
 
 
 if __name__ == "__main__":

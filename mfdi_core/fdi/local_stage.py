@@ -470,7 +470,7 @@ class LocalStage:
 
     model: RealisationModel
     observation: object
-    noise: object
+    noise: NoiseModel
     model_runs: int = 2
     jacobian_runs: int = 3
     final_jacobian_runs: int = 6

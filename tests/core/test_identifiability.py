@@ -46,6 +46,10 @@ def test_noise_model_adds_reference_model_and_sensor_variances():
     assert free == pytest.approx(np.sqrt((0.066 ** 2 + 0.02 ** 2) / 4))
     same = NoiseModel(reference_switching=False, sensor_sd=0.0, model_realisations=1)
     assert same.value_sd(3) == pytest.approx(np.full(3, 0.066))
+    # a healthy baseline from 4 manoeuvres and 16 runs adds b = 1/4 + 1/16 of both parts
+    based = NoiseModel(model_realisations=0, reference_manoeuvres=2, baseline_share=0.3125)
+    assert based.reference_shares() == pytest.approx((0.8125, 0.8125))
+    assert based.value_sd(1)[0] == pytest.approx(np.sqrt((0.066 ** 2 + 0.02 ** 2) * 0.8125))
 
 
 # ----------------------------------------------------------------------------- CRLB

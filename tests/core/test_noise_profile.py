@@ -63,3 +63,24 @@ def test_whitened_residual_has_unit_covariance_and_fisher_is_gls():
     # J-noise correction only ever lowers the information
     Fc = prof.fisher(J, W, realisations=3, spans=np.full(7, 0.1))
     assert np.all(np.linalg.eigvalsh(F - Fc) >= -1e-6 * np.max(np.abs(F)))
+
+
+def test_a_reference_corrected_by_a_healthy_baseline_is_white_with_its_share():
+    """y − δ̂ − μ̂2, δ̂ = mean of 4 other references − mean of 16 model runs: whitened with the
+    baseline's share b = 1/4 + 1/16 it has unit variance (without b it would be 1.2×)."""
+    cov = _true_cov()
+    prof = NoiseProfile(cov=cov)
+    n, sensor = 1000, 0.02
+    rng = np.random.default_rng(11)
+
+    def refs(seed: int, m: int) -> np.ndarray:  # m references of n draws: run + sensor noise
+        x = _runs(cov, n * m, seed) + sensor * rng.standard_normal((n * m, C * N_T))
+        return x.reshape(n, m, -1)
+
+    d_hat = refs(21, 4).mean(axis=1) - _runs(cov, n * 16, 22).reshape(n, 16, -1).mean(axis=1)
+    resid = refs(23, 1)[:, 0] - d_hat - 0.5 * (_runs(cov, n, 24) + _runs(cov, n, 25))
+    b = 1 / 4 + 1 / 16
+    z = prof.apply(prof.whitener(2, sensor, baseline_share=b), resid)
+    assert np.mean(z ** 2) == pytest.approx(1.0, abs=0.03)
+    z0 = prof.apply(prof.whitener(2, sensor), resid)
+    assert np.mean(z0 ** 2) > 1.15  # (1 + 1/2 + b) / (1 + 1/2) = 1.21
