@@ -24,6 +24,9 @@ mfdi_ema_simulator:
 
 mfdi_compression:
   ros__parameters:
+    unit_path: ""                         # the unit's calibrated YAML (mfdi calibrate): its map
+                                          # and healthy baseline; "" = nominal (give the diagnosis
+                                          # node the same, the model servers it as params_path)
     chunk_timeout_s: 2.0                  # drop a manoeuvre with missing chunks after this
     max_pending: 8
     warn_hold_s: 10.0
@@ -77,6 +80,8 @@ mfdi_diagnosis:
                                           # the paper alone
     local_budget: 800                     # HF runs of the local stage
     sensor_noise: 0.02                    # A, current-sensor noise of the actuator
+    unit_path: ""                         # the unit's calibrated YAML: its map, sensor noise and
+                                          # healthy baseline (replace sensor_noise); "" = nominal
     fuse_manoeuvres: 1                    # diagnose the latest M manoeuvres together (1 = alone)
     queue_depth: 1                        # complete manoeuvres waiting for the diagnosis; a full
                                           # queue skips its oldest waiting one (counted in

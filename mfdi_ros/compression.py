@@ -3,9 +3,11 @@
 Chunks are reassembled by :class:`mfdi_core.bags.stream.ManoeuvreAssembler` (ordered by
 ``first_sample``, duplicates ignored, malformed chunks rejected with the reason); a complete
 manoeuvre goes through the ``EncodingMap`` (which refuses a manoeuvre, sample rate or length it
-was not built for) and is published as one ``CompressedSignal``. A manoeuvre whose chunks stop
-coming is dropped after ``chunk_timeout_s``. Every rejection or drop is logged and turns the
-node's ``/diagnostics`` status WARN for ``warn_hold_s``; good data around it is still processed.
+was not built for) and is published as one ``CompressedSignal``; with a calibrated unit
+(``unit_path``) its healthy baseline is subtracted first (:mod:`mfdi_core.fdi.baseline`). A
+manoeuvre whose chunks stop coming is dropped after ``chunk_timeout_s``. Every rejection or drop
+is logged and turns the node's ``/diagnostics`` status WARN for ``warn_hold_s``; good data around
+it is still processed.
 """
 from __future__ import annotations
 
@@ -31,6 +33,20 @@ def load_map(path: str) -> Any:
     return EncodingMap.load(path) if path else load_default_map()
 
 
+def load_unit_map(map_path: str, unit_path: str) -> tuple[Any, Any, float | None]:
+    """(encoding map, the unit's healthy baseline or None, its calibrated sensor noise or None)
+    of a node's ``map_path`` and ``unit_path``: without a unit, :func:`load_map`; with one
+    (``mfdi calibrate``'s YAML), its map unless ``map_path``, the parameter check of
+    :func:`mfdi_core.fdi.calibration.load_unit` and its baseline when the calibration found it
+    significant."""
+    if not unit_path:
+        return load_map(map_path), None, None
+    from mfdi_core.fdi.calibration import load_unit
+
+    unit = load_unit(unit_path, map_path or None)
+    return unit.encoding_map, unit.baseline, unit.sensor_sd
+
+
 class CompressionNode(Node):
     """``StatorCurrents`` chunks in, one ``CompressedSignal`` per manoeuvre out."""
 
@@ -43,13 +59,18 @@ class CompressionNode(Node):
         p = self.params = Params(self)
         p.declare("map_path", "", "encoding map file ('' = the packaged default map)",
                   read_only=True)
+        p.declare("unit_path", "", "the unit's parameter YAML (mfdi calibrate): its map "
+                  "<stem>.map.json unless map_path, and its healthy baseline, subtracted from "
+                  "every manoeuvre before the map ('' = none; set the same on the diagnosis "
+                  "node)", read_only=True)
         p.declare("chunk_timeout_s", 2.0, "drop a manoeuvre when no chunk came for this long",
                   float_range=(0.01, 3600.0), on_change=self._set_timeout)
         p.declare("max_pending", 8, "manoeuvres assembled at once (oldest dropped beyond)",
                   int_range=(1, 1000), read_only=True)
         p.declare("warn_hold_s", 10.0, "keep the status WARN this long after a rejection/drop",
                   float_range=(0.0, 86400.0))
-        self.map = encoding_map if encoding_map is not None else load_map(p.value("map_path"))
+        self.map, self.baseline, _ = load_unit_map(p.value("map_path"), p.value("unit_path"))\
+            if encoding_map is None else (encoding_map, None, None)
         self.assembler = ManoeuvreAssembler(
             timeout_s=p.value("chunk_timeout_s"), resolve_total=catalogue_total,
             max_pending=p.value("max_pending"))
@@ -69,7 +90,9 @@ class CompressionNode(Node):
         CompressedSignal()  # warm up
         self.get_logger().info(f"ready: map {self.map.map_id} ({self.map.manoeuvre} at "
                                f"{self.map.sample_rate_hz:g} Hz, {len(self.map.sample_indices)} "
-                               "informative samples)")
+                               "informative samples)" + ("" if self.baseline is None else
+                               f"; unit {p.value('unit_path')}: healthy baseline "
+                               f"{self.baseline.summary()}"))
 
     def _set_timeout(self, value: float) -> None:
         self.assembler.timeout_s = float(value)
@@ -101,6 +124,8 @@ class CompressionNode(Node):
                 self._problem(f"dropped manoeuvre {r.manoeuvre_id}: {r.reason}")
                 continue
             try:
+                if self.baseline is not None:
+                    r = self.baseline.correct(r)
                 values = np.asarray(self.map.transform(r.equivalent_current,
                                                        manoeuvre=r.manoeuvre,
                                                        sample_rate_hz=r.sample_rate_hz),
@@ -130,6 +155,8 @@ class CompressionNode(Node):
             st.summary(diag.OK, f"map {self.map.map_id} loaded; {self.published} manoeuvres "
                        "compressed")
         st.add("map_id", self.map.map_id)
+        st.add("healthy_baseline", "none" if self.baseline is None else
+               f"{self.baseline.manoeuvres} manoeuvres, {self.baseline.manoeuvre}")
         st.add("published", self.published)
         for key, val in self.assembler.stats.items():
             st.add(f"chunks_{key}" if key in ("duplicates", "rejected", "late") else key, val)

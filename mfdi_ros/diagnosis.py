@@ -34,6 +34,11 @@ threshold); ``"<prefix>: model adequacy"`` is WARN when the p-value is below
 or a model-form error). Without a local stage the levels are the paper's point-estimate rule (k
 ≥ threshold).
 
+A calibrated unit (``unit_path``, the YAML of ``mfdi calibrate``; give the compression node the
+same): the map is the unit's, the sensor noise its calibrated one, and its healthy baseline
+(:mod:`mfdi_core.fdi.baseline`) is subtracted from the raw currents (the compression node
+subtracts it before the map) with its variance in the local stage's noise model.
+
 Threading (platform spec §4.4): the subscription, the service clients and the timers are in
 separate callback groups on a ``MultiThreadedExecutor``; the Diagnoser runs in a worker thread,
 so the executor keeps delivering service responses, parameter requests and ``/diagnostics``
@@ -75,7 +80,7 @@ from mfdi_core.bayes.loop import METHODS
 from mfdi_core.ema.faults import N_FAULTS
 from mfdi_core.ema.simulation import FIDELITIES
 from mfdi_ros import diagnostics as diag
-from mfdi_ros.compression import load_map
+from mfdi_ros.compression import load_unit_map
 from mfdi_ros.model_client import RealisationServiceModel, ServiceModel
 from mfdi_ros.node_common import Params, run_node
 from mfdi_ros.topics import (
@@ -171,8 +176,12 @@ class DiagnosisNode(Node):
         p.declare("local_budget", 800, "most HF runs of the local stage",
                   int_range=(MIN_LOCAL_BUDGET, 1_000_000))
         p.declare("sensor_noise", 0.02, "sd of the current sensor noise of the reference [A] "
-                  "(the local stage's noise model adds the switching noise)",
-                  float_range=(0.0, 10.0))
+                  "(the local stage's noise model adds the switching noise; with unit_path the "
+                  "unit's calibrated one replaces it)", float_range=(0.0, 10.0))
+        p.declare("unit_path", "", "the unit's parameter YAML (mfdi calibrate): its map unless "
+                  "map_path, its calibrated sensor noise and its healthy baseline (subtracted "
+                  "from the raw currents, its variance added to the local stage's noise; set "
+                  "the same on the compression node) ('' = none)", read_only=True)
         for fid in FIDELITIES:
             p.declare(f"services.{fid}", MODEL_SERVICE[fid], f"{fid.upper()} model service",
                       read_only=True)
@@ -210,7 +219,9 @@ class DiagnosisNode(Node):
         p.declare("warn_hold_s", 10.0, "keep health WARN this long after a rejected input",
                   float_range=(0.0, 86400.0))
 
-        self.map = encoding_map if encoding_map is not None else load_map(p.value("map_path"))
+        self.map, self.baseline, self.unit_sensor_sd = \
+            load_unit_map(p.value("map_path"), p.value("unit_path")) if encoding_map is None \
+            else (encoding_map, None, None)
         self._indices = np.asarray(self.map.sample_indices, dtype=np.int64)
         self._estimate_type = FaultEstimate
         self._sub_group = MutuallyExclusiveCallbackGroup()
@@ -521,8 +532,11 @@ class DiagnosisNode(Node):
             return None
         model = self.full_model if full else self.local_model
         model.reset()
+        sensor = float(p.value("sensor_noise")) if self.unit_sensor_sd is None \
+            else self.unit_sensor_sd
+        share = 0.0 if self.baseline is None else self.baseline.share
         return LocalStage(model=model, observation=self.full_observation if full else self.map,
-                          noise=NoiseModel(sensor_sd=float(p.value("sensor_noise"))),
+                          noise=NoiseModel(sensor_sd=sensor, baseline_share=share),
                           max_evals=int(p.value("local_budget")))
 
     def _local_for(self, manoeuvre_id: int, rows: tuple[int, ...]
@@ -559,13 +573,14 @@ class DiagnosisNode(Node):
 
     def _keep_raw(self, results: list) -> None:
         """Keep the full-signal values of completed manoeuvres (the newest MAX_RAW)."""
-        from mfdi_core.bags.commands import local_values
-        from mfdi_core.bags.stream import DroppedManoeuvre
+        from mfdi_core.bags.stream import DroppedManoeuvre, local_values
 
         for r in results:
             if isinstance(r, DroppedManoeuvre):
                 continue
             try:
+                if self.baseline is not None:
+                    r = self.baseline.correct(r)
                 values = local_values(r, self.full_observation)
             except ValueError as exc:
                 self.get_logger().debug(f"raw manoeuvre {r.manoeuvre_id} not usable for the "

@@ -31,7 +31,12 @@ from typing import Any, TextIO
 import numpy as np
 
 from mfdi_core.bags import bagfile
-from mfdi_core.bags.stream import CompletedManoeuvre, ManoeuvreAssembler, catalogue_total
+from mfdi_core.bags.stream import (
+    CompletedManoeuvre,
+    ManoeuvreAssembler,
+    catalogue_total,
+    local_values,
+)
 from mfdi_core.bayes.loop import METHODS
 from mfdi_core.fdi.commands import parse_costs
 from mfdi_core.fdi.diagnoser import LOCAL_OBSERVATIONS
@@ -296,20 +301,6 @@ def make_diagnoser(encoding_map: Any, *, method: str = "nm-mfei", budget: float 
     if costs is not None:
         kwargs["costs"] = list(costs)
     return Diagnoser(encoding_map, in_process_models(encoding_map, params), **kwargs)
-
-
-def local_values(man: CompletedManoeuvre, observation: Any) -> np.ndarray:
-    """A recorded manoeuvre in the local stage's observation (full signals of its channels).
-
-    Raises ``ValueError`` when the recording does not have the observation's sample count.
-    """
-    columns = {"current": man.equivalent_current, "phase_a": man.phase_currents[:, 0],
-               "phase_b": man.phase_currents[:, 1], "phase_c": man.phase_currents[:, 2]}
-    if man.n_samples != observation.n_samples:
-        raise ValueError(f"the local stage needs {observation.n_samples} samples at the "
-                         f"model's rate, the manoeuvre has {man.n_samples} at "
-                         f"{man.sample_rate_hz:g} Hz (use --local map)")
-    return np.concatenate([np.asarray(columns[c], float) for c in observation.channels])
 
 
 def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | None = None,

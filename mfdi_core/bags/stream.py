@@ -470,3 +470,17 @@ class ManoeuvreAssembler:
         return DroppedManoeuvre(manoeuvre_id=pend.manoeuvre_id, manoeuvre=pend.manoeuvre,
                                 reason=reason, received_samples=pend.received(),
                                 total_samples=pend.total_samples)
+
+
+def local_values(man: CompletedManoeuvre, observation: Any) -> np.ndarray:
+    """A recorded manoeuvre in the local stage's observation (full signals of its channels).
+
+    Raises ``ValueError`` when the recording does not have the observation's sample count.
+    """
+    columns = {"current": man.equivalent_current, "phase_a": man.phase_currents[:, 0],
+               "phase_b": man.phase_currents[:, 1], "phase_c": man.phase_currents[:, 2]}
+    if man.n_samples != observation.n_samples:
+        raise ValueError(f"the local stage needs {observation.n_samples} samples at the "
+                         f"model's rate, the manoeuvre has {man.n_samples} at "
+                         f"{man.sample_rate_hz:g} Hz (use --local map)")
+    return np.concatenate([np.asarray(columns[c], float) for c in observation.channels])

@@ -146,10 +146,9 @@ def estimate_baseline(manoeuvres: Sequence[Any], params: Any, *, model_runs: int
                       workers: int | None = None) -> HealthyBaseline:
     """δ̂ of the healthy ``manoeuvres`` (``CompletedManoeuvre``s of one profile, M ≥ 2) against
     the HF model at k = 0 with ``params`` (module doc); ``applied`` when significant."""
-    from mfdi_core.bags.commands import local_values
+    from mfdi_core.bags.stream import local_values
     from mfdi_core.ema.params import parameter_hash
-    from mfdi_core.fdi.calibration import ParameterModel, measured_noise
-    from mfdi_core.fdi.identifiability import value_channels
+    from mfdi_core.fdi.identifiability import ObservedModel, measured_noise, value_channels
 
     mans = list(manoeuvres)
     if len(mans) < 2:
@@ -163,8 +162,8 @@ def estimate_baseline(manoeuvres: Sequence[Any], params: Any, *, model_runs: int
     M, R = len(mans), int(model_runs)
     chans = np.asarray(value_channels(obs))
     ref = measured_noise(Y, list(chans))
-    S = ParameterModel(obs, (), base=params, workers=workers)(
-        np.zeros((R, 0)), REALISATION_BASE + np.arange(R))
+    S = ObservedModel(obs, "hf", params, workers=workers)(np.zeros((R, 7)),
+                                                          REALISATION_BASE + np.arange(R))
     d = Y.mean(axis=0) - S.mean(axis=0)
     var_run = S.var(axis=0, ddof=1)
     variance, chi2, dof = {}, {}, {}

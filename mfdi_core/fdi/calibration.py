@@ -74,6 +74,7 @@ from mfdi_core.fdi.identifiability import (
     expected,
     fisher_information,
     jacobian_noise_var,
+    measured_noise,
     observe,
     value_channels,
 )
@@ -172,18 +173,6 @@ class ParameterModel:
                  for th, r in zip(Th, np.asarray(realisations).ravel(), strict=True)]
         self.runs += len(items)
         return np.array(map_ordered(_simulate_observed, items, workers=self.workers))
-
-
-def measured_noise(Y: np.ndarray, channels: Sequence[str]) -> dict[str, float]:
-    """Reference noise sd per channel class from M ≥ 2 manoeuvres of one health state:
-    s_c² = Σ_{m, j ∈ c} (y_mj − ȳ_j)² / (n_c (M − 1)), pooled over the class's values (model-free:
-    switching plus sensor noise, plus whatever else differs between the manoeuvres)."""
-    Y = np.atleast_2d(np.asarray(Y, float))
-    if Y.shape[0] < 2:
-        raise ValueError("the noise of the reference needs at least 2 manoeuvres")
-    var = Y.var(axis=0, ddof=1)
-    ch = np.asarray(list(channels))
-    return {str(c): float(np.sqrt(var[ch == c].mean())) for c in np.unique(ch)}
 
 
 def _per_value(sd_by_class: dict[str, float], channels: Sequence[str]) -> np.ndarray:

@@ -96,6 +96,18 @@ class NoiseModel:
                 "baseline_share": self.baseline_share}
 
 
+def measured_noise(Y: np.ndarray, channels: Sequence[str]) -> dict[str, float]:
+    """Reference noise sd per channel class from M ≥ 2 manoeuvres of one health state:
+    s_c² = Σ_{m, j ∈ c} (y_mj − ȳ_j)² / (n_c (M − 1)), pooled over the class's values (model-free:
+    switching plus sensor noise, plus whatever else differs between the manoeuvres)."""
+    Y = np.atleast_2d(np.asarray(Y, float))
+    if Y.shape[0] < 2:
+        raise ValueError("the noise of the reference needs at least 2 manoeuvres")
+    var = Y.var(axis=0, ddof=1)
+    ch = np.asarray(list(channels))
+    return {str(c): float(np.sqrt(var[ch == c].mean())) for c in np.unique(ch)}
+
+
 def value_channels(encoding_map: Any | None, n_full: int | None = None) -> list[str]:
     """The channel of every observed value: the map's ``value_channels``, else all ``current``."""
     if encoding_map is None:

@@ -7,8 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from mfdi_core.bags.commands import local_values
-from mfdi_core.bags.stream import CompletedManoeuvre
+from mfdi_core.bags.stream import CompletedManoeuvre, local_values
 from mfdi_core.compression.channels import FullSignal
 from mfdi_core.ema import simulate
 from mfdi_core.ema.manoeuvre import get_manoeuvre

@@ -99,3 +99,89 @@ def test_model_server_serves_the_unit_and_refuses_a_map_of_other_parameters(
     finally:
         ex.shutdown()
         node.destroy_node()
+
+
+BENCH_UNIT = "config/units/bench_unit.yaml"
+
+
+def _bench_manoeuvre(i: int = 0):
+    from mfdi_core.bags.commands import bag_manoeuvres
+
+    return bag_manoeuvres("bags/bench_unit").complete[i]
+
+
+def test_compression_subtracts_the_units_healthy_baseline(ros_context, probe):
+    """unit_path on the compression node: the unit's map, its baseline subtracted before it; a
+    manoeuvre of another profile is rejected with the baseline's reason, the next one passes."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from mfdi_msgs.msg import CompressedSignal
+
+    from mfdi_core.bags.stream import chunk_signal
+    from mfdi_core.fdi.calibration import load_unit
+    from mfdi_ros.compression import CompressionNode
+    from mfdi_ros.node_common import chunk_to_msg
+    from mfdi_ros.testing import statuses
+    from mfdi_ros.topics import COMPRESSED, COMPRESSED_QOS, DIAGNOSTICS, DIAGNOSTICS_QOS
+
+    unit = load_unit(BENCH_UNIT)
+    node = CompressionNode(context=ros_context, parameter_overrides=[
+        Parameter("unit_path", value=BENCH_UNIT),
+        Parameter("diagnostic_updater.period", value=0.2)])
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(probe)
+    pub = probe.create_publisher(StatorCurrents, STATOR_CURRENTS, STATOR_CURRENTS_QOS)
+    out, diags = Collector(), Collector()
+    probe.create_subscription(CompressedSignal, COMPRESSED, out, COMPRESSED_QOS)
+    probe.create_subscription(DiagnosticArray, DIAGNOSTICS, diags, DIAGNOSTICS_QOS)
+    man = _bench_manoeuvre()
+    arrays = dict(equivalent_current=man.equivalent_current, phase_a=man.phase_currents[:, 0],
+                  phase_b=man.phase_currents[:, 1], phase_c=man.phase_currents[:, 2],
+                  position_command=man.position_command, position=man.position)
+    chirp = {k: np.resize(v, 2000) for k, v in arrays.items()}
+    try:
+        assert node.map.map_id == unit.encoding_map.map_id and node.baseline is not None
+        assert spin_until(ex, lambda: pub.get_subscription_count() > 0, 5)
+        for chunks in (chunk_signal(chirp, 100, manoeuvre_id=1, manoeuvre="chirp@1",
+                                    sample_rate_hz=2000.0),
+                       chunk_signal(arrays, 100, manoeuvre_id=2, manoeuvre="default@1",
+                                    sample_rate_hz=2000.0)):
+            for c in chunks:
+                pub.publish(chunk_to_msg(c))
+                ex.spin_once(timeout_sec=0)
+        assert spin_until(ex, lambda: len(out.msgs) >= 1, 10)
+        assert [m.manoeuvre_id for m in out.msgs] == [2] and node.rejected_manoeuvres == 1
+        sent = np.asarray(man.equivalent_current, np.float32).astype(float)  # float32 on the wire
+        want = unit.encoding_map.transform(sent - unit.baseline.discrepancy["current"])
+        np.testing.assert_allclose(np.asarray(out.msgs[0].values), want, atol=1e-9)
+        assert np.max(np.abs(want - unit.encoding_map.transform(sent))) > 0.05
+        assert spin_until(ex, lambda: "baseline is of manoeuvre 'default'" in getattr(
+            statuses(diags.msgs).get("mfdi_compression: compression"), "message", ""), 5)
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+
+
+def test_diagnosis_node_takes_the_units_map_noise_and_baseline(ros_context):
+    """unit_path on the diagnosis node: the unit's map and calibrated sensor noise, the raw
+    currents kept baseline-corrected, the baseline's variance in the local stage's noise."""
+    from mfdi_core.bags.stream import local_values
+    from mfdi_core.fdi.calibration import load_unit
+    from mfdi_ros.diagnosis import DiagnosisNode
+
+    unit = load_unit(BENCH_UNIT)
+    node = DiagnosisNode(context=ros_context, parameter_overrides=[
+        Parameter("unit_path", value=BENCH_UNIT)])
+    try:
+        assert node.map.params_hash == parameter_hash(unit.params)
+        noise = node.local_stage(full=True).noise
+        assert noise.sensor_sd == unit.sensor_sd and noise.baseline_share == unit.baseline.share
+        man = _bench_manoeuvre(1)
+        node._keep_raw([man])
+        np.testing.assert_allclose(
+            node._raw[man.manoeuvre_id],
+            local_values(unit.baseline.correct(man), node.full_observation))
+        assert not node.set_parameters([Parameter("unit_path", value="")])[0].successful
+    finally:
+        node.close()
+        node.destroy_node()
