@@ -145,10 +145,13 @@ class HealthyBaseline:
 def estimate_baseline(manoeuvres: Sequence[Any], params: Any, *, model_runs: int = MODEL_RUNS,
                       workers: int | None = None) -> HealthyBaseline:
     """δ̂ of the healthy ``manoeuvres`` (``CompletedManoeuvre``s of one profile, M ≥ 2) against
-    the HF model at k = 0 with ``params`` (module doc); ``applied`` when significant."""
+    the HF model at k = 0 with ``params`` (``EMAParameters``; None = nominal) (module doc);
+    ``applied`` when significant."""
     from mfdi_core.bags.stream import local_values
-    from mfdi_core.ema.params import parameter_hash
+    from mfdi_core.ema.params import default_parameters, parameter_hash
     from mfdi_core.fdi.identifiability import ObservedModel, measured_noise, value_channels
+
+    params = default_parameters() if params is None else params
 
     mans = list(manoeuvres)
     if len(mans) < 2:
