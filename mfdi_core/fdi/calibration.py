@@ -654,7 +654,10 @@ def load_unit(params_path: str | Path | None = None, map_path: str | Path | None
             note = "the side-car describes another parameter set"
             if doc.get("parameter_hash") == parameter_hash(params):
                 sensor = float(doc["noise"]["sensor_noise"])
-                baseline, note = _side_car_baseline(doc, parameter_hash(params))
+                try:
+                    baseline, note = _side_car_baseline(doc, parameter_hash(params))
+                except ValueError as exc:
+                    raise ValueError(f"{files['calibration']}: {exc}") from None
     path = str(default_map_path() if map_path is None else map_path)
     emap = load_map(path)
     check_map_parameters(emap, params, f"map {path}",

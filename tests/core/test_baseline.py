@@ -124,6 +124,10 @@ def test_load_unit_applies_only_a_significant_baseline_of_its_own_parameters(tmp
         side.write_text(json.dumps(d), encoding="utf-8")
         u = load_unit(tmp_path / "u.yaml")
         assert u.baseline is None and why in u.baseline_summary()["why"]
+    broken = dict(doc, baseline=dict(doc["baseline"], discrepancy={}))
+    side.write_text(json.dumps(broken), encoding="utf-8")
+    with pytest.raises(ValueError, match="u.calibration.json: healthy baseline: missing"):
+        load_unit(tmp_path / "u.yaml")
     side.write_text(json.dumps(dict(doc, baseline=None)), encoding="utf-8")
     assert "no healthy baseline" in load_unit(tmp_path / "u.yaml").baseline_note
     assert load_unit().baseline is None
