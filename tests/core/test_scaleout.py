@@ -29,8 +29,10 @@ def test_build_map_with_unreachable_scheduler_fails_fast(tmp_path, monkeypatch, 
     assert not out.exists()
 
 
+#: The paper's same-realisation references: no per-fault bounds to compute (resumption and
+#: scale-out are about the runs; the bounds have their own tests in test_campaign).
 _CAMPAIGN = ["campaign", "--faults", "3", "--methods", "mfei,ego", "--seed", "0",
-             "--budget", "6", "--costs", "0.25,1", "--workers", "2"]
+             "--budget", "6", "--costs", "0.25,1", "--workers", "2", "--reference", "same"]
 
 
 def _final(out) -> dict:
@@ -75,7 +77,7 @@ def test_interrupted_campaign_resumes_to_the_uninterrupted_results(tmp_path, cap
 
 def test_campaign_on_dask_equals_local_pool(tmp_path, dask_cluster, capsys):
     args = ["campaign", "--faults", "2", "--methods", "mfei", "--seed", "1", "--budget", "5",
-            "--costs", "0.25,1"]
+            "--costs", "0.25,1", "--reference", "same"]
     assert main(args + ["--workers", "2", "--out", str(tmp_path / "local")]) == 0
     assert main(args + ["--scheduler", dask_cluster.scheduler_address,
                         "--out", str(tmp_path / "dask")]) == 0
