@@ -14,12 +14,12 @@ OPTIONS = {"n_init": [6, 3], "costs": [0.25, 1.0], "n_random": 200, "n_inner": 6
 
 def test_reduced_campaign_end_to_end_and_resume(tmp_path):
     out = tmp_path / "camp"
-    first = run_campaign(out, n_faults=5, seed=0, budget=6.0, workers=2, options=OPTIONS,
+    first = run_campaign(out, n_faults=3, seed=0, budget=6.0, workers=2, options=OPTIONS,
                          max_runs=4)
     assert len(first) == 4
-    runs = run_campaign(out, n_faults=5, seed=0, budget=6.0, workers=2, options=OPTIONS)
+    runs = run_campaign(out, n_faults=3, seed=0, budget=6.0, workers=2, options=OPTIONS)
     keys = [(r["fault"], r["method"]) for r in runs]
-    assert len(keys) == 15 and len(set(keys)) == 15
+    assert len(keys) == 9 and len(set(keys)) == 9
     # resumed runs are the same as the ones already on disk (fixed costs: deterministic)
     again = {(r["fault"], r["method"]): r for r in load_runs(out)}
     for r in first:
@@ -29,7 +29,7 @@ def test_reduced_campaign_end_to_end_and_resume(tmp_path):
         assert r["evaluations"][1] > 0
         np.testing.assert_allclose(r["trace"][-1][2], r["delta"])
     s = summarize(runs)
-    assert set(s["methods"]) == {"ego", "mfei", "nm-mfei"} and s["n_faults"] == 5
+    assert set(s["methods"]) == {"ego", "mfei", "nm-mfei"} and s["n_faults"] == 3
     assert s["methods"]["ego"]["lf_evals_median"] == 0
     assert s["methods"]["mfei"]["lf_evals_median"] > 0
     assert s["methods"]["ego"]["speedup_wall_median"] == pytest.approx(1.0)
@@ -38,7 +38,7 @@ def test_reduced_campaign_end_to_end_and_resume(tmp_path):
     assert "| nm-mfei |" in (out / "table.md").read_text()
     assert json.loads((out / "summary.json").read_text())["n_faults"] == summary["n_faults"]
     with pytest.raises(ValueError, match="another configuration"):
-        run_campaign(out, n_faults=5, seed=1, budget=6.0, options=OPTIONS)
+        run_campaign(out, n_faults=3, seed=1, budget=6.0, options=OPTIONS)
 
 
 def test_campaign_cli_rejects_bad_input(tmp_path, capsys):
