@@ -36,6 +36,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from mfdi_ros.probe import GraphProbe  # noqa: E402
+
 SAMPLE_BAGS = ["nominal", "friction_backlash", "short_circuit_b", "eccentricity"]
 REALISATION0 = 910_000_000
 START_NS = 1735689600 * 10**9
@@ -53,20 +55,16 @@ def write_reference(path: Path, k: np.ndarray, j: int) -> None:
     bagfile.write_chunks(str(path), chunks, custom_data={"k_true": json.dumps(k.tolist())})
 
 
-class EstimateProbe:
+class EstimateProbe(GraphProbe):
     """Keeps every ``FaultEstimate`` received on the benchmark's domain."""
 
     def __init__(self, did: int) -> None:
-        import rclpy
         from mfdi_msgs.msg import FaultEstimate
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, QoSProfile
 
         from mfdi_ros.topics import FAULT_ESTIMATE, FAULT_ESTIMATE_QOS
 
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=did)
-        self.node = rclpy.create_node("mfdi_timing_probe", context=self.ctx)
+        super().__init__("mfdi_timing_probe", did)
         self.lock = threading.Lock()
         self.estimates: dict[int, Any] = {}
 
@@ -77,10 +75,7 @@ class EstimateProbe:
             FaultEstimate, FAULT_ESTIMATE, on_estimate,
             QoSProfile(depth=10, reliability=FAULT_ESTIMATE_QOS.reliability,
                        durability=DurabilityPolicy.VOLATILE))
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.ex.add_node(self.node)
-        self._spin = threading.Thread(target=self.ex.spin, daemon=True)
-        self._spin.start()
+        self.start()
 
     def wait_graph(self, services: list[str], timeout_s: float = 120.0) -> None:
         """Until the diagnosis subscribes to the compressed signal, the compression to the
@@ -107,13 +102,6 @@ class EstimateProbe:
             time.sleep(0.05)
         return None
 
-    def close(self) -> None:
-        import rclpy
-
-        self.ex.shutdown()
-        self._spin.join(timeout=2)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
 
 
 def _bag_ids(path: Path) -> list[int]:

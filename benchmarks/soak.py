@@ -43,6 +43,8 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from mfdi_ros.probe import GraphProbe  # noqa: E402
+
 DIAG, COMP = "mfdi_diagnosis", "mfdi_compression"
 QUEUE_STATUS, COMP_STATUS = f"{DIAG}: queue", f"{COMP}: compression"
 PLAYER = "bag_replay"
@@ -63,14 +65,12 @@ def _proc_mem(pid: int) -> dict[str, float]:
     return out
 
 
-class Probe:
+class Probe(GraphProbe):
     """In-process observer on the soak's domain: counts messages, keeps the latest statuses."""
 
     def __init__(self, did: int) -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from mfdi_msgs.msg import CompressedSignal, FaultEstimate, StatorCurrents
-        from rclpy.executors import SingleThreadedExecutor
 
         from mfdi_ros.topics import (
             COMPRESSED,
@@ -83,9 +83,7 @@ class Probe:
             STATOR_CURRENTS_QOS,
         )
 
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=did)
-        self.node = rclpy.create_node("mfdi_soak_probe", context=self.ctx)
+        super().__init__("mfdi_soak_probe", did)
         self.lock = threading.Lock()
         self.counts = {"stator_currents": 0, "compressed": 0, "fault_estimates": 0}
         self.estimate_ids: list[int] = []  # one per diagnosis: a few dozen in a soak
@@ -127,10 +125,7 @@ class Probe:
                               QoSProfile(depth=10, reliability=FAULT_ESTIMATE_QOS.reliability,
                                          durability=DurabilityPolicy.VOLATILE))
         n.create_subscription(DiagnosticArray, DIAGNOSTICS, on_diag, DIAGNOSTICS_QOS)
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.ex.add_node(n)
-        self._spin = threading.Thread(target=self.ex.spin, daemon=True)
-        self._spin.start()
+        self.start()
 
     def snapshot(self) -> dict[str, Any]:
         with self.lock:
@@ -150,13 +145,6 @@ class Probe:
             time.sleep(0.1)
         return False
 
-    def close(self) -> None:
-        import rclpy
-
-        self.ex.shutdown()
-        self._spin.join(timeout=2)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
 
 
 def _int(d: dict[str, str], key: str) -> int | None:

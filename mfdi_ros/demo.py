@@ -12,7 +12,6 @@ import argparse
 import json
 import os
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -21,18 +20,17 @@ import numpy as np
 
 from mfdi_ros import launcher as launch_mod
 from mfdi_ros.arguments import add_demo_arguments, parse_fault
+from mfdi_ros.probe import GraphProbe
 
 SIM, DIAG, COMP = "mfdi_ema_simulator", "mfdi_diagnosis", "mfdi_compression"
 
 
-class _Probe:
+class _Probe(GraphProbe):
     """In-process observer of the graph (a second rclpy context on the demo's domain)."""
 
     def __init__(self, did: int) -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from mfdi_msgs.msg import CompressedSignal, FaultEstimate, StatorCurrents
-        from rclpy.executors import SingleThreadedExecutor
         from std_srvs.srv import Trigger
 
         from mfdi_core.bags.stream import ManoeuvreAssembler, chunk_from_message
@@ -47,9 +45,7 @@ class _Probe:
             STATOR_CURRENTS_QOS,
         )
 
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=did)
-        self.node = rclpy.create_node("mfdi_demo_probe", context=self.ctx)
+        super().__init__("mfdi_demo_probe", did)
         self.estimates: list[Any] = []
         self.compressed: list[Any] = []
         self.status: dict[str, Any] = {}
@@ -84,10 +80,7 @@ class _Probe:
         n.create_subscription(FaultEstimate, FAULT_ESTIMATE, on_estimate, FAULT_ESTIMATE_QOS)
         n.create_subscription(DiagnosticArray, DIAGNOSTICS, on_diag, DIAGNOSTICS_QOS)
         self.trigger = n.create_client(Trigger, f"/{SIM}/run_manoeuvre")
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.ex.add_node(n)
-        self._spin = threading.Thread(target=self.ex.spin, daemon=True)
-        self._spin.start()
+        self.start()
 
     def level(self, name: str) -> bytes | None:
         st = self.status.get(name)
@@ -102,15 +95,6 @@ class _Probe:
         published before that would not reach it)."""
         return all(int(self.value(f"{DIAG}: health", key) or 0) >= 1
                    for key in ("compressed_publishers", "currents_publishers"))
-
-    def close(self) -> None:
-        import rclpy
-
-        self.ex.shutdown()
-        self._spin.join(timeout=2)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
-
 
 def _wait(cond: Any, timeout: float, what: str) -> None:
     deadline = time.monotonic() + timeout
