@@ -112,16 +112,18 @@ class HealthyBaseline:
         return replace(man, equivalent_current=np.asarray(man.equivalent_current, float)
                        - d["current"], phase_currents=phases)
 
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON (the side-car's ``baseline`` entry)."""
-        return {"manoeuvre": self.manoeuvre, "sample_rate_hz": self.sample_rate_hz,
-                "manoeuvres": self.manoeuvres, "model_runs": self.model_runs,
-                "applied": self.applied, "significance_p": SIGNIFICANCE_P,
-                "p_value": self.p_value, "chi2": self.chi2, "dof": self.dof,
-                "chi2_ratio": self.chi2_ratio(), "variance": self.variance,
-                "parameter_hash": self.parameter_hash,
-                "discrepancy": {c: np.round(v, DECIMALS).tolist()
-                                for c, v in self.discrepancy.items()}}
+    def to_dict(self, discrepancy: bool = True) -> dict[str, Any]:
+        """Plain JSON (the side-car's ``baseline`` entry; without δ̂ itself for a report)."""
+        out = {"manoeuvre": self.manoeuvre, "sample_rate_hz": self.sample_rate_hz,
+               "manoeuvres": self.manoeuvres, "model_runs": self.model_runs,
+               "applied": self.applied, "significance_p": SIGNIFICANCE_P,
+               "p_value": self.p_value, "chi2": self.chi2, "dof": self.dof,
+               "chi2_ratio": self.chi2_ratio(), "variance": self.variance,
+               "parameter_hash": self.parameter_hash}
+        if discrepancy:
+            out["discrepancy"] = {c: np.round(v, DECIMALS).tolist()
+                                  for c, v in self.discrepancy.items()}
+        return out
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> HealthyBaseline:

@@ -618,7 +618,7 @@ class Unit:
         """What the diagnosis did with the baseline (for its JSON)."""
         if self.baseline is None:
             return {"applied": False, "why": self.baseline_note}
-        d = {k: v for k, v in self.baseline.to_dict().items() if k != "discrepancy"}
+        d = self.baseline.to_dict(discrepancy=False)
         d["applied"] = bool(applied)
         if not applied:
             d["why"] = "--no-baseline"
