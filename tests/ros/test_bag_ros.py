@@ -5,6 +5,7 @@ round trip through the real ``compression`` node, and bad input of record/replay
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -161,9 +162,14 @@ def test_rosbags_bag_replays_with_timing_and_clock(tmp_path, peer_context, ros_e
         for name, arr in c.arrays().items():
             np.testing.assert_array_equal(np.asarray(getattr(msg, name)),
                                           np.asarray(arr, np.float32))
-    span = got[-1][0] - got[0][0]
+    # the pacing is the player's: its own wall time for the bag at rate 2 (what a receiver sees
+    # also depends on when its side of DDS discovery matched the writer: a reader matched after
+    # the last message gets them all at once from the reliable writer's history)
     bag_span = (chunks[-1].stamp_ns - chunks[0].stamp_ns) / 1e9  # 0.575 s
-    assert 0.6 * bag_span / 2 < span < 1.8 * bag_span / 2, span
+    played = re.search(r"in ([0-9.]+) s wall, bag span ([0-9.]+) s", out)
+    assert played, out
+    assert float(played.group(2)) == pytest.approx(bag_span, abs=1e-3)
+    assert 0.9 * bag_span / 2 < float(played.group(1)) < 1.8 * bag_span / 2, out
     assert clocks and max(clocks) == chunks[-1].stamp_ns
     assert min(clocks) >= chunks[0].stamp_ns and clocks == sorted(clocks)
 
