@@ -78,7 +78,10 @@ mfdi_diagnosis:
                                           # map's values if they did not arrive): k_std, 95 %
                                           # interval, adequacy; map = on the map's values; none =
                                           # the paper alone
-    local_budget: 800                     # HF runs of the local stage
+    local_budget: 800                     # HF runs of the local stage (300: about half the
+                                          # wall time, friction and backlash as accurate, the
+                                          # short circuits and eccentricity 3-14x worse:
+                                          # docs/identification.md, "What sets the wall time")
     sensor_noise: 0.02                    # A, current-sensor noise of the actuator
     unit_path: ""                         # the unit's calibrated YAML: its map, sensor noise and
                                           # healthy baseline (replace sensor_noise); "" = nominal
