@@ -157,7 +157,7 @@ class DiagnosisNode(Node):
                   "([0.0] = measured: mean time per fault vector of earlier successful calls, "
                   "or the Diagnoser's own measurement on the first diagnosis)",
                   validate=_check_costs)
-        p.declare("charge_decisions", False, "with measured costs, each level's cost per "
+        p.declare("charge_decisions", True, "with measured costs, each level's cost per "
                   "evaluation includes the loop's mean decision time per chosen point, and the "
                   "budget the loop's time (mfdi_core.bayes.loop, 'Budget accounting'; the costs "
                   "are then measured in each diagnosis, a model time-out included); false = "
