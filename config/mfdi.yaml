@@ -71,9 +71,9 @@ mfdi_diagnosis:
     q: 1                                  # candidates per iteration (1 = the paper; 2-4 with a pool)
     charge_decisions: true                # measured costs include the loop's decision time
                                           # (mfdi_core.bayes.loop): the budget bounds the global
-                                          # stage's wall time; as accurate with the full-signal
-                                          # local stage, ~1/3 of its non-model time (docs/
-                                          # identification.md, "In the ROS graph")
+                                          # stage's wall time; with the full-signal local stage
+                                          # as accurate, 3.6 s instead of 11 s outside the models
+                                          # (docs/identification.md, "In the ROS graph")
     local_stage: full                     # Gauss-Newton after the global stage on every sample of
                                           # I and the phases (reassembled from StatorCurrents; the
                                           # map's values if they did not arrive): k_std, 95 %
