@@ -30,7 +30,6 @@ import os
 import platform
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -66,34 +65,30 @@ def in_process(obs: Any, sizes: list[int], repeats: int) -> dict[str, dict[str, 
 
 def through_servers(obs: Any, n_values: int, sizes: list[int], repeats: int
                     ) -> dict[str, dict[str, Any]]:
-    import rclpy
     from domain_coordinator import domain_id
     from rclpy.callback_groups import ReentrantCallbackGroup
-    from rclpy.executors import MultiThreadedExecutor
 
+    from mfdi_ros import launcher
     from mfdi_ros.model_client import ServiceModel
+    from mfdi_ros.probe import GraphProbe
 
     out: dict[str, dict[str, Any]] = {}
     names = ["/bench/hf_1/evaluate", "/bench/hf_2/evaluate"]
+    graph = launcher.load_graph(None)
+    graph.nodes = [launcher.NodeSpec(f"bench_hf_{i}", "model_server",
+                                     {"fidelity": "hf", "service_name": name})
+                   for i, name in enumerate(names)]
     with domain_id() as did:
         env = dict(os.environ, ROS_DOMAIN_ID=str(did), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
         env.pop("ROS_LOCALHOST_ONLY", None)
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-        procs = [subprocess.Popen([sys.executable, "-m", "mfdi_ros.model_server", "--ros-args",
-                                   "-r", f"__node:=bench_hf_{i}", "-p", "fidelity:=hf",
-                                   "-p", f"service_name:={name}"], env=env,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-                 for i, name in enumerate(names)]
-        ctx = rclpy.Context()
-        rclpy.init(context=ctx, domain_id=did)
-        node = rclpy.create_node("bench_hf_pool", context=ctx)
-        ex = MultiThreadedExecutor(num_threads=4, context=ctx)  # as the diagnosis node's
-        ex.add_node(node)
-        spin = threading.Thread(target=ex.spin, daemon=True)
-        spin.start()
+        servers = launcher.Launcher(graph, env=env, output=None)
+        servers.start()
+        client = GraphProbe("bench_hf_pool", int(did), threads=4)  # as the diagnosis node's
+        client.start()
         try:
             for n_servers in (1, 2):
-                pool = ServiceModel(node, "hf", names[:n_servers], obs.map_id, n_values,
+                pool = ServiceModel(client.node, "hf", names[:n_servers], obs.map_id, n_values,
                                     ReentrantCallbackGroup())
                 served: list[float] = []
                 take = pool._take
@@ -123,13 +118,8 @@ def through_servers(obs: Any, n_values: int, sizes: list[int], repeats: int
                 out[f"servers_{n_servers}"] = row
                 out[f"servers_{n_servers}_call_overhead_s"] = overhead
         finally:
-            ex.shutdown()
-            node.destroy_node()
-            rclpy.try_shutdown(context=ctx)
-            for p in procs:
-                p.terminate()
-            for p in procs:
-                p.wait(10)
+            client.close()
+            servers.stop()
     return out
 
 

@@ -16,14 +16,17 @@ from typing import Any
 class GraphProbe:
     """``node`` named ``name`` on a fresh context of ``domain_id``; :meth:`close` undoes all."""
 
-    def __init__(self, name: str, domain_id: int) -> None:
+    def __init__(self, name: str, domain_id: int, threads: int = 1) -> None:
+        """``threads`` > 1: a ``MultiThreadedExecutor`` of that many threads (as the diagnosis
+        node's, for clients in a reentrant callback group)."""
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 
         self.ctx: Any = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain_id)
         self.node: Any = rclpy.create_node(name, context=self.ctx)
-        self.ex: Any = SingleThreadedExecutor(context=self.ctx)
+        self.ex: Any = SingleThreadedExecutor(context=self.ctx) if threads <= 1 else \
+            MultiThreadedExecutor(num_threads=int(threads), context=self.ctx)
         self.ex.add_node(self.node)
         self._spin = threading.Thread(target=self.ex.spin, daemon=True)
 
