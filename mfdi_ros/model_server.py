@@ -24,6 +24,7 @@ phase currents), are refused with the reason.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -32,7 +33,7 @@ from rclpy.node import Node
 from mfdi_core.ema.simulation import FIDELITIES
 from mfdi_ros import diagnostics as diag
 from mfdi_ros.compression import load_map
-from mfdi_ros.node_common import Params, as_array, run_node
+from mfdi_ros.node_common import Params, as_array, run_node, stop_requested
 from mfdi_ros.topics import MODEL_SERVICE, SERVICE_QOS
 
 NODE_NAME = "mfdi_model_server"
@@ -44,30 +45,54 @@ class RealisationModel:
     A thin adapter over :class:`mfdi_core.fdi.identifiability.ObservedModel` (simulate each
     row with its own switching realisation, then the map's values); ``realisations=None`` is
     all 0, the deterministic run (the same values as ``mfdi_core.fdi.in_process_models``).
-    Rows are simulated one after the other in the server's process (``workers=1``).
+    Rows are simulated one after the other in the server's process (``workers=1``), and
+    ``stopping()`` (if given) is asked before each HF run and each ``LF_ROWS_PER_CHECK`` LF
+    runs (≈ 70 ms of work either way): once it is true the call raises
+    :class:`AbandonedRequestError`, so a server told to stop in the middle of a long batch
+    (hundreds of HF runs) exits within one run instead of finishing the batch. Each row is
+    its own run, so the values are those of one call on the whole batch.
     """
 
     accepts_realisations = True
+    #: LF runs between two stop checks (one LF run ≈ 5 ms; a call per run would add ≈ 7 %)
+    LF_ROWS_PER_CHECK = 16
 
-    def __init__(self, encoding_map: Any, fidelity: str, params: Any = None) -> None:
+    def __init__(self, encoding_map: Any, fidelity: str, params: Any = None,
+                 stopping: Callable[[], bool] | None = None) -> None:
         from mfdi_core.fdi.identifiability import ObservedModel
 
         self.fidelity = fidelity
         self.inner = ObservedModel(encoding_map, fidelity, params=params, workers=1)
+        self.stopping = stopping
 
     def __call__(self, K: Any, realisations: Any = None) -> np.ndarray:
         K = np.atleast_2d(np.asarray(K, dtype=np.float64))
         r = np.zeros(K.shape[0], dtype=np.int64) if realisations is None else \
             np.asarray(realisations, dtype=np.int64)
-        return self.inner(K, r)
+        if self.stopping is None:
+            return self.inner(K, r)
+        step = 1 if self.fidelity == "hf" else self.LF_ROWS_PER_CHECK
+        rows = []
+        for i in range(0, K.shape[0], step):
+            if self.stopping():
+                raise AbandonedRequestError(f"the server is stopping: request abandoned after "
+                                            f"{i} of {K.shape[0]} fault vectors")
+            rows.append(self.inner(K[i:i + step], r[i:i + step]))
+        return np.concatenate(rows)
 
 
-def make_model(encoding_map: Any, fidelity: str, params: Any = None) -> RealisationModel:
+class AbandonedRequestError(RuntimeError):
+    """A request the server stopped evaluating because the node is shutting down."""
+
+
+def make_model(encoding_map: Any, fidelity: str, params: Any = None,
+               stopping: Callable[[], bool] | None = None) -> RealisationModel:
     """The in-process model of one fidelity, ``K (n, 7) [, realisations (n,)] -> (n, len(x̂))``,
-    with the unit's ``params`` (``EMAParameters``; None = nominal)."""
+    with the unit's ``params`` (``EMAParameters``; None = nominal); ``stopping`` as
+    :class:`RealisationModel`."""
     if fidelity not in FIDELITIES:
         raise ValueError(f"fidelity must be one of {', '.join(FIDELITIES)}, got {fidelity!r}")
-    return RealisationModel(encoding_map, fidelity, params)
+    return RealisationModel(encoding_map, fidelity, params, stopping)
 
 
 def check_realisations(realisations: Any, n: int) -> tuple[np.ndarray | None, str]:
@@ -154,7 +179,7 @@ class ModelServerNode(Node):
         check_map_parameters(self.map, self.unit_params, f"map {self.map.map_id}",
                              f"parameters {path}" if path else "the nominal parameters")
         self.model = model if model is not None else make_model(self.map, self.fidelity,
-                                                                self.unit_params)
+                                                                self.unit_params, self.stopping)
         self.service_name = p.value("service_name") or MODEL_SERVICE[self.fidelity]
         if p.declare("warm_up", True, "evaluate once at start-up (JIT compilation) before "
                      "offering the service, so the first request is not slow", read_only=True):
@@ -194,7 +219,7 @@ class ModelServerNode(Node):
                 return None, "", (f"map_id '{request_map_id}': channels must be in the order "
                                   f"{obs.map_id}")
             self._full_models[request_map_id] = make_model(obs, self.fidelity,
-                                                           self.unit_params)
+                                                           self.unit_params, self.stopping)
         return self._full_models[request_map_id], request_map_id, ""
 
     def _on_request(self, req: Any, resp: Any) -> Any:
@@ -208,11 +233,16 @@ class ModelServerNode(Node):
                                                   req.realisations)
             else:
                 values = np.empty(0)
+        except AbandonedRequestError as exc:  # the node is stopping: no more runs
+            values, reason = np.empty(0), str(exc)
         except Exception as exc:  # a model crash is a failed request, not a dead server
             values, reason = np.empty(0), f"model evaluation failed: {type(exc).__name__}: {exc}"
         emulated = float(self.params.value("emulated_cost_s")) * (len(req.k) // 7)
-        if emulated > 0 and not reason:
-            time.sleep(max(0.0, emulated - (time.perf_counter() - t0)))
+        while not reason and time.perf_counter() - t0 < emulated:  # a stop cuts it short
+            if self.stopping():
+                reason = "the server is stopping: request abandoned"
+                break
+            time.sleep(max(0.0, min(0.05, emulated - (time.perf_counter() - t0))))
         resp.elapsed_s = time.perf_counter() - t0
         self.busy_s += resp.elapsed_s
         self.last_elapsed_s = resp.elapsed_s
@@ -227,6 +257,10 @@ class ModelServerNode(Node):
             resp.success, resp.message = True, ""
             resp.values = as_array("d", values)
         return resp
+
+    def stopping(self) -> bool:
+        """True once this node's context is shut down (SIGINT/SIGTERM): evaluate no more."""
+        return stop_requested(self.context)
 
     def _diag(self, st: diag.Status) -> None:
         st.summary(diag.OK, f"serving {self.service_name}")

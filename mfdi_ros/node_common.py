@@ -15,11 +15,23 @@ then fails (``RCLError: failed to initialize wait set: the given context is not 
 timer or publisher may fail likewise. Such errors are part of the stop, not a failure:
 :func:`stop_requested` tells them apart, and :func:`run_node` exits 0 without a ``[FATAL]``
 line. Then the executor is shut down, the node closed and destroyed, and the context last.
+
+The first SIGINT or SIGTERM only stops the node that way: rclpy's handler shuts the context
+down and the executor leaves its loop between two callbacks (a long callback asks
+:func:`stop_requested`, as the model server does between runs). Python's own SIGINT handler,
+to which rclpy's chains, would also raise ``KeyboardInterrupt`` wherever the main thread
+happens to be: inside a model's numba kernel (a spurious "model evaluation failed"), or inside
+rclpy's executor, the likely reason why an HF server once ignored SIGINT and SIGTERM until it
+was killed (CI, ``test_graph``). :func:`run_node` therefore installs :class:`StopSignals`: the first
+signal is counted and left to rclpy, a second one (the launcher's SIGTERM after its SIGINT, or
+a second Ctrl-C) raises ``KeyboardInterrupt`` to cut a clean-up that hangs short.
 """
 from __future__ import annotations
 
 import array
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -177,6 +189,30 @@ def _cleanup(executor: Any, node: Node | None) -> str:
     return error
 
 
+class StopSignals:
+    """SIGINT/SIGTERM handlers: the first signal stops the node through rclpy only, a second
+    one raises ``KeyboardInterrupt`` (module notes). Install before ``rclpy.init``, so that
+    rclpy's handler chains to these rather than to Python's default SIGINT handler."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.received: list[int] = []
+
+    def __call__(self, signum: int, _frame: Any) -> None:
+        self.received.append(signum)
+        if len(self.received) > 1:
+            raise KeyboardInterrupt
+
+    def install(self) -> bool:
+        """Install for SIGINT and SIGTERM; False (nothing done) off the main thread."""
+        if threading.current_thread() is not threading.main_thread():
+            return False
+        for sig in self.SIGNALS:
+            signal.signal(sig, self)
+        return True
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
              executor_factory: Callable[[], Any] = SingleThreadedExecutor) -> int:
     """Create the node, spin it until SIGINT/SIGTERM, clean up; return the exit code.
@@ -185,6 +221,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     the context was shut down under it: see the module notes); 1 with one ``[FATAL]`` line when
     the node cannot start or fails while running.
     """
+    StopSignals().install()
     rclpy.init(args=args)
     node = None
     executor = None

@@ -169,7 +169,8 @@ def test_end_to_end_friction_fault(ros_env, probe):
         assert la.alive() == list(la.procs)
     finally:
         codes = la.stop()
-    assert all(c == 0 for c in codes.values()), codes
+    assert all(c == 0 for c in codes.values()), (codes, {
+        n: list(la.procs[n].lines)[-15:] for n, c in codes.items() if c != 0})
 
 
 @pytest.fixture(scope="module")

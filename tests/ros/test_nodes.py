@@ -318,6 +318,28 @@ def test_model_server_default_model_realisations(ros_context):
     np.testing.assert_array_equal(v1, again)  # a realisation is reproducible
 
 
+def test_model_server_model_stops_between_runs():
+    """A stop check between runs changes no value; once the node stops, the batch is abandoned
+    at the next check (every 16 LF runs)."""
+    from mfdi_core.compression import load_default_map
+    from mfdi_ros.model_server import AbandonedRequestError, make_model
+
+    emap = load_default_map()
+    K = np.random.default_rng(3).uniform(0.0, 0.4, (40, 7))
+    r = np.arange(1, 41)
+    whole = make_model(emap, "lf")(K, r)
+    checked = make_model(emap, "lf", stopping=lambda: False)(K, r)
+    np.testing.assert_array_equal(checked, whole)
+    asked = []
+
+    def stop_at_third_check():
+        asked.append(1)
+        return len(asked) == 3
+
+    with pytest.raises(AbandonedRequestError, match="abandoned after 32 of 40 fault vectors"):
+        make_model(emap, "lf", stopping=stop_at_third_check)(K, r)
+
+
 def test_model_server_fidelity_is_read_only(model_server):
     _, node = model_server
     res = node.set_parameters([Parameter("fidelity", value="hf")])

@@ -97,6 +97,45 @@ def _up(la: launcher.Launcher, names: set[str], timeout: float = 90.0) -> None:
         time.sleep(0.1)
 
 
+def test_a_second_signal_cuts_a_hanging_clean_up_short(ros_env):
+    """SIGINT stops the node; if its clean-up then hangs, the launcher's SIGTERM ends it
+    (exit 0, at once) instead of leaving it to SIGKILL."""
+    script = textwrap.dedent("""
+        import sys, time
+        from rclpy.node import Node
+        from mfdi_ros.node_common import run_node
+
+        class Stuck(Node):
+            def close(self):
+                print("closing", flush=True)
+                time.sleep(60)
+
+        def node():
+            n = Stuck("stuck")
+            print("ready", flush=True)
+            return n
+
+        sys.exit(run_node(node, []))
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], env=ros_env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        proc.send_signal(signal.SIGINT)
+        assert proc.stdout.readline().strip() == "closing"  # the first signal stopped it
+        time.sleep(0.5)
+        assert proc.poll() is None  # ... and the clean-up hangs
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        rest, _ = proc.communicate(timeout=10)
+        took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0 and took < 3.0, (proc.returncode, took, rest)
+    assert "FATAL" not in rest and "Traceback" not in rest, rest
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_graph_stops_cleanly_every_time(tmp_path, ros_env, sig):
     path = tmp_path / "g.yaml"
@@ -144,3 +183,56 @@ def test_bag_record_stops_cleanly_on_sigint(tmp_path, ros_env):
         # nothing was published: exit 2 ("nothing recorded"), but no traceback or FATAL
         assert proc.returncode == 2 and "nothing recorded" in text, text
         assert "FATAL" not in text and "Traceback" not in text, text
+
+
+def test_model_server_stops_in_the_middle_of_a_long_request(ros_env, peer_context):
+    """SIGINT while an HF server works through a long batch (400 runs, 15-40 s here): it
+    abandons the batch between two runs, answers the request as refused, and exits 0 within
+    seconds. The stop reaches the node as a context shutdown, not as a KeyboardInterrupt
+    raised wherever the main thread happens to be (inside the model's kernel, or inside
+    rclpy's executor, where it once left a node that never exited)."""
+    import numpy as np
+    import rclpy
+    from mfdi_msgs.srv import EvaluateModel
+    from rclpy.executors import SingleThreadedExecutor
+
+    from mfdi_ros.topics import MODEL_SERVICE, SERVICE_QOS
+
+    graph = launcher.GraphSpec(nodes=[launcher.NodeSpec("mfdi_model_hf", "model_server",
+                                                        {"fidelity": "hf"})])
+    la = launcher.Launcher(graph, env=ros_env, output=None)
+    node = rclpy.create_node("long_request_client", context=peer_context)
+    client = node.create_client(EvaluateModel, MODEL_SERVICE["hf"], qos_profile=SERVICE_QOS)
+    ex = SingleThreadedExecutor(context=peer_context)
+    ex.add_node(node)
+    la.start()
+    try:
+        _up(la, {"mfdi_model_hf"})
+        assert client.wait_for_service(timeout_sec=30)
+        req = EvaluateModel.Request()
+        K = np.zeros((400, 7))
+        K[:, 0] = np.linspace(0.0, 0.5, 400)
+        req.k = K.ravel().tolist()
+        fut = client.call_async(req)
+        ex.spin_until_future_complete(fut, timeout_sec=3.0)
+        assert not fut.done(), "the batch ended before the stop: make it longer"
+        proc = la.procs["mfdi_model_hf"].popen
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        ex.spin_until_future_complete(fut, timeout_sec=8.0)
+        try:
+            proc.wait(timeout=max(0.1, 8.0 - (time.monotonic() - t0)))
+        except subprocess.TimeoutExpired:
+            pass
+        stopped_after = time.monotonic() - t0
+    finally:
+        codes = la.stop(timeout_s=5)
+        ex.shutdown()
+        node.destroy_node()
+    text = "\n".join(la.procs["mfdi_model_hf"].lines)
+    assert stopped_after < 8.0, f"still running {stopped_after:.1f} s after SIGINT:\n{text}"
+    assert not _ended_badly(codes["mfdi_model_hf"], text), text
+    # the request was answered: refused, with the reason, not left without a response
+    assert fut.done() and not fut.result().success
+    assert "the server is stopping: request abandoned after" in fut.result().message, text
+    assert "model evaluation failed" not in text, text  # no exception inside the model
