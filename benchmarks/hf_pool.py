@@ -90,15 +90,6 @@ def through_servers(obs: Any, n_values: int, sizes: list[int], repeats: int
             for n_servers in (1, 2):
                 pool = ServiceModel(client.node, "hf", names[:n_servers], obs.map_id, n_values,
                                     ReentrantCallbackGroup())
-                served: list[float] = []
-                take = pool._take
-
-                def timed_take(resp: Any, idx: np.ndarray, Y: np.ndarray,
-                               take: Any = take, served: list[float] = served) -> str:
-                    served.append(float(resp.elapsed_s))
-                    return take(resp, idx, Y)
-
-                pool._take = timed_take  # records the servers' own time of every share
                 t0 = time.monotonic()
                 while len(pool.ready_servers()) < n_servers and time.monotonic() - t0 < 60:
                     time.sleep(0.1)
@@ -107,14 +98,11 @@ def through_servers(obs: Any, n_values: int, sizes: list[int], repeats: int
                 row: dict[str, Any] = {}
                 overhead: dict[str, float] = {}
                 for n in sizes:
-                    served.clear()
-                    calls0, lat0 = pool.calls, pool.total_s
+                    calls0, over0 = pool.overhead_calls, pool.overhead_s
                     row[str(n)] = _per_run(pool, n, repeats, 100)
-                    calls = pool.calls - calls0
-                    # a call waits for its slowest share: latency − the longest share's own time
-                    per_call = (pool.total_s - lat0) / calls
-                    shares = np.array(served).reshape(calls, -1) if served else np.zeros((1, 1))
-                    overhead[str(n)] = per_call - float(np.mean(shares.max(axis=1)))
+                    # a call's latency − its longest share's own time (ServiceModel doc)
+                    overhead[str(n)] = ((pool.overhead_s - over0)
+                                        / max(pool.overhead_calls - calls0, 1))
                 out[f"servers_{n_servers}"] = row
                 out[f"servers_{n_servers}_call_overhead_s"] = overhead
         finally:

@@ -715,6 +715,9 @@ class DiagnosisNode(Node):
         st.add("fault_vectors", m.vectors)
         st.add("last_latency_s", f"{m.last_latency_s:.4f}")
         st.add("mean_latency_s", f"{m.total_s / m.calls:.4f}" if m.calls else "")
+        st.add("served_s", f"{m.served_s:.3f}")  # the servers' own time of it (model_client)
+        st.add("mean_call_overhead_s",
+               f"{m.overhead_s / m.overhead_calls:.4f}" if m.overhead_calls else "")
         for s in m.servers:
             st.add(f"requests[{s.name}]", f"{s.requests} ({s.failures} failed)")
 

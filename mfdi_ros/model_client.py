@@ -67,6 +67,13 @@ class ServiceModel:
     Clients are created once and kept: a server that is killed (even mid-request) and
     restarted under the same name is matched again by the same client as soon as DDS
     discovers it (measured: ~1-2 s after its start, once the dead participant has expired).
+
+    Where a call's time goes: ``served_s`` sums the servers' own time of every share used
+    (``EvaluateModel`` ``elapsed_s``), and a call's *overhead* is its latency minus its longest
+    share's server time (the shares run concurrently, so the call waits for that one): the
+    request and response transport, serialisation and the client's wait. ``last_overhead_s``
+    is the last call's, ``overhead_s`` / ``overhead_calls`` the sum and count over the calls
+    that got at least one share served.
     """
 
     def __init__(self, node: Node, fidelity: str, service_names: str | list[str],
@@ -95,6 +102,10 @@ class ServiceModel:
         self.closing = False
         self.ok_s = 0.0  # wall time of successful calls, and their fault vectors
         self.ok_vectors = 0
+        self.served_s = 0.0  # the servers' own time of the shares used (class doc)
+        self.last_overhead_s = 0.0
+        self.overhead_s = 0.0
+        self.overhead_calls = 0
 
     def cost_per_vector(self) -> float | None:
         """Mean wall time per fault vector of the successful calls so far (None: no data)."""
@@ -119,8 +130,9 @@ class ServiceModel:
                 raise ValueError(f"{reals.size} realisations for {n} fault vectors")
         self.calls += 1
         t0 = time.perf_counter()
+        served: list[float] = []  # the servers' time of each share used by this call
         try:
-            Y, errors = self._call(K, reals)
+            Y, errors = self._call(K, reals, served)
         except Exception as exc:
             self.failures += 1
             self.run_failures += 1
@@ -131,6 +143,11 @@ class ServiceModel:
         finally:
             self.last_latency_s = time.perf_counter() - t0
             self.total_s += self.last_latency_s
+            if served:
+                self.served_s += sum(served)
+                self.last_overhead_s = max(0.0, self.last_latency_s - max(served))
+                self.overhead_s += self.last_overhead_s
+                self.overhead_calls += 1
         n_ok = int(np.sum(np.all(np.isfinite(Y), axis=1)))
         self.vectors += n_ok
         if errors and n_ok == n:
@@ -158,9 +175,10 @@ class ServiceModel:
             ready = self.ready_servers()
         return ready
 
-    def _call(self, K: np.ndarray, reals: np.ndarray | None = None
-              ) -> tuple[np.ndarray, list[str]]:
-        """Evaluate ``K`` over the pool; ``(Y with NaN rows for failures, error texts)``."""
+    def _call(self, K: np.ndarray, reals: np.ndarray | None = None,
+              served: list[float] | None = None) -> tuple[np.ndarray, list[str]]:
+        """Evaluate ``K`` over the pool; ``(Y with NaN rows for failures, error texts)``;
+        the server time of each share used is appended to ``served``."""
         if self.closing or not self.node.context.ok():
             raise ModelUnavailableError("node is shutting down")
         n = K.shape[0]
@@ -179,7 +197,8 @@ class ServiceModel:
             sent = [(idx, healthy[i % len(healthy)]) for i, idx in enumerate(shares)]
             failed_servers: set[str] = set()
             shares = []
-            for (idx, srv), reason in zip(sent, self._round(K, sent, Y, reals), strict=True):
+            for (idx, srv), reason in zip(sent, self._round(K, sent, Y, reals, served),
+                                          strict=True):
                 if reason:
                     errors.append(f"{srv.name}: {reason}")
                     failed_servers.add(srv.name)
@@ -190,8 +209,10 @@ class ServiceModel:
         return Y, errors
 
     def _round(self, K: np.ndarray, sent: list[tuple[np.ndarray, _Server]],
-               Y: np.ndarray, reals: np.ndarray | None = None) -> list[str]:
-        """Send each share to its server at once, gather; fill ``Y``; one reason per share."""
+               Y: np.ndarray, reals: np.ndarray | None = None,
+               served: list[float] | None = None) -> list[str]:
+        """Send each share to its server at once, gather; fill ``Y``; one reason per share;
+        the server time of each share stored is appended to ``served``."""
         futures = []
         for idx, srv in sent:
             req = self._req_type()
@@ -214,6 +235,8 @@ class ServiceModel:
                 idx, srv = sent[i]
                 if fut.done():
                     reasons[i] = self._take(fut.result(), idx, Y)
+                    if not reasons[i] and served is not None:
+                        served.append(float(fut.result().elapsed_s))
                 elif stopping or now >= deadline:
                     srv.client.remove_pending_request(fut)
                     fut.cancel()

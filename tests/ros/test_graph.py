@@ -157,6 +157,12 @@ def test_end_to_end_friction_fault(ros_env, probe):
         assert probe.value("mfdi_diagnosis: model_service_hf", "failures") == "0"
         assert probe.value("mfdi_diagnosis: model_service_lf", "failures") == "0"
         assert probe.value("mfdi_diagnosis: health", "failed") == "0"
+        # where the HF calls' time went: mostly in the servers, a little in the transport
+        served = float(probe.value("mfdi_diagnosis: model_service_hf", "served_s"))
+        overhead = float(probe.value("mfdi_diagnosis: model_service_hf",
+                                     "mean_call_overhead_s"))
+        mean_latency = float(probe.value("mfdi_diagnosis: model_service_hf", "mean_latency_s"))
+        assert served > 0 and 0 <= overhead < mean_latency
         assert e.evaluations[1] > 0
         for srv in ("mfdi_model_hf", "mfdi_model_hf_2", "mfdi_model_hf_3"):
             assert wait_until(lambda s=srv: (probe.value(f"{s}: model_hf", "requests")

@@ -136,6 +136,22 @@ def test_batch_split_across_two_named_servers(pool, core):
     assert sum(s.requests for s in r.servers) == 3
 
 
+def test_call_time_split_into_served_and_overhead(pool, core):
+    """The servers' own time of the shares and the call's overhead add up to its latency."""
+    r = pool([_Counting(core[1], delay=0.3), _Counting(core[1], delay=0.1)])
+    m = r.model
+    m(_batch(4))
+    served0, overhead0 = m.served_s, m.overhead_s
+    m(_batch(4, 1))
+    assert m.overhead_calls == 2
+    # two concurrent shares of 0.3 and 0.1 s (and the model's own few ms each)
+    assert 0.4 <= m.served_s - served0 < 0.4 + 0.3
+    # the call waited for its slowest share (>= 0.3 s): the rest is transport and waiting
+    assert m.last_latency_s >= 0.3
+    assert 0.0 <= m.last_overhead_s <= m.last_latency_s - 0.3
+    assert m.overhead_s - overhead0 == pytest.approx(m.last_overhead_s)
+
+
 @pytest.mark.parametrize("bad", [dict(delay=5.0), dict(fail=True)], ids=["hung", "refusing"])
 def test_failed_servers_share_is_served_by_the_other(pool, core, bad):
     good = _Counting(core[1])
