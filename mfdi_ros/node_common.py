@@ -24,7 +24,10 @@ happens to be: inside a model's numba kernel (a spurious "model evaluation faile
 rclpy's executor, the likely reason why an HF server once ignored SIGINT and SIGTERM until it
 was killed (CI, ``test_graph``). :func:`run_node` therefore installs :class:`StopSignals`: the first
 signal is counted and left to rclpy, a second one (the launcher's SIGTERM after its SIGINT, or
-a second Ctrl-C) raises ``KeyboardInterrupt`` to cut a clean-up that hangs short.
+a second Ctrl-C) raises ``KeyboardInterrupt`` to cut a clean-up that hangs short. rclpy's
+shutdown does not always wake an idle executor (measured: 1 stop in 60 left the executor
+waiting on its wait set); a no-op timer every ``STOP_POLL_S`` on each node bounds that wait,
+so the executor's loop sees the shut-down context within 0.25 s.
 """
 from __future__ import annotations
 
@@ -43,6 +46,7 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -189,10 +193,17 @@ def _cleanup(executor: Any, node: Node | None) -> str:
     return error
 
 
+#: Period of the no-op timer :func:`run_node` adds to every node (module notes): the longest an
+#: idle executor waits before it sees that the context was shut down.
+STOP_POLL_S = 0.25
+
+
 class StopSignals:
     """SIGINT/SIGTERM handlers: the first signal stops the node through rclpy only, a second
     one raises ``KeyboardInterrupt`` (module notes). Install before ``rclpy.init``, so that
-    rclpy's handler chains to these rather than to Python's default SIGINT handler."""
+    rclpy's handler chains to these rather than to Python's default SIGINT handler. A signal
+    while rclpy's handler is not installed (before ``rclpy.init``, after the shutdown) raises
+    ``KeyboardInterrupt`` at once: nothing else would stop the process."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -201,8 +212,19 @@ class StopSignals:
 
     def __call__(self, signum: int, _frame: Any) -> None:
         self.received.append(signum)
-        if len(self.received) > 1:
+        if len(self.received) > 1 or not self.rclpy_handles(signum):
             raise KeyboardInterrupt
+
+    @staticmethod
+    def rclpy_handles(signum: int) -> bool:
+        """True while rclpy's own handler for ``signum`` is installed (it shuts the context
+        down, then chains to this one)."""
+        from rclpy.signals import SignalHandlerOptions, get_current_signal_handlers_options
+
+        options = get_current_signal_handlers_options()
+        return options == SignalHandlerOptions.ALL or (
+            options == SignalHandlerOptions.SIGINT and signum == signal.SIGINT) or (
+            options == SignalHandlerOptions.SIGTERM and signum == signal.SIGTERM)
 
     def install(self) -> bool:
         """Install for SIGINT and SIGTERM; False (nothing done) off the main thread."""
@@ -228,8 +250,10 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     code = 0
     try:
         try:
+            executor = executor_factory()  # first: a stop while the node starts leaves it whole
             node = factory()
-            executor = executor_factory()
+            node.create_timer(STOP_POLL_S, lambda: None,
+                              callback_group=MutuallyExclusiveCallbackGroup())
             executor.add_node(node)
         except Exception as exc:
             if not stop_requested():  # start-up failure: say why, exit non-zero

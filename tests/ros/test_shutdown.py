@@ -8,11 +8,13 @@ once); the others stop real node processes, in a graph and one by one, several t
 """
 from __future__ import annotations
 
+import queue
 import random
 import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import pytest
@@ -97,9 +99,30 @@ def _up(la: launcher.Launcher, names: set[str], timeout: float = 90.0) -> None:
         time.sleep(0.1)
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_before_rclpy_is_up_stops_the_process(ros_env, sig):
+    """Before ``rclpy.init`` nothing shuts a context down: the first signal itself stops."""
+    script = textwrap.dedent(f"""
+        import os, sys, time
+        from mfdi_ros.node_common import StopSignals
+        StopSignals().install()
+        try:
+            os.kill(os.getpid(), {int(sig)})
+            time.sleep(10)
+        except KeyboardInterrupt:
+            print("stopped", flush=True)
+            sys.exit(0)
+        sys.exit(3)
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], env=ros_env, capture_output=True,
+                          text=True, timeout=30)
+    assert proc.returncode == 0 and proc.stdout.strip() == "stopped", proc
+
+
 def test_a_second_signal_cuts_a_hanging_clean_up_short(ros_env):
     """SIGINT stops the node; if its clean-up then hangs, the launcher's SIGTERM ends it
-    (exit 0, at once) instead of leaving it to SIGKILL."""
+    (exit 0, at once) instead of leaving it to SIGKILL. (A clean-up hung inside C code is
+    beyond any Python handler: SIGKILL stays the launcher's last resort.)"""
     script = textwrap.dedent("""
         import sys, time
         from rclpy.node import Node
@@ -108,30 +131,41 @@ def test_a_second_signal_cuts_a_hanging_clean_up_short(ros_env):
         class Stuck(Node):
             def close(self):
                 print("closing", flush=True)
-                time.sleep(60)
+                while True:  # a clean-up that never ends, in Python code
+                    time.sleep(0.05)
 
         def node():
             n = Stuck("stuck")
-            print("ready", flush=True)
+            n.timer = n.create_timer(0.01, lambda: print("ready", flush=True)
+                                     or n.timer.cancel())  # once, when it spins
             return n
 
         sys.exit(run_node(node, []))
     """)
     proc = subprocess.Popen([sys.executable, "-c", script], env=ros_env, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()
+
+    def next_line() -> str:
+        try:
+            return lines.get(timeout=30).strip()
+        except queue.Empty:
+            return "(nothing within 30 s)"
     try:
-        assert proc.stdout.readline().strip() == "ready"
+        assert next_line() == "ready"
         proc.send_signal(signal.SIGINT)
-        assert proc.stdout.readline().strip() == "closing"  # the first signal stopped it
+        assert next_line() == "closing"  # the first signal stopped it
         time.sleep(0.5)
         assert proc.poll() is None  # ... and the clean-up hangs
         t0 = time.monotonic()
         proc.send_signal(signal.SIGTERM)
-        rest, _ = proc.communicate(timeout=10)
+        proc.wait(timeout=10)
         took = time.monotonic() - t0
     finally:
         if proc.poll() is None:
             proc.kill()
+    rest = "\n".join(lines.queue)
     assert proc.returncode == 0 and took < 3.0, (proc.returncode, took, rest)
     assert "FATAL" not in rest and "Traceback" not in rest, rest
 
