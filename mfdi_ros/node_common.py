@@ -25,8 +25,8 @@ rclpy's executor, the likely reason why an HF server once ignored SIGINT and SIG
 was killed (CI, ``test_graph``). :func:`run_node` therefore installs :class:`StopSignals`: the first
 signal is counted and left to rclpy, a second one (the launcher's SIGTERM after its SIGINT, or
 a second Ctrl-C) raises ``KeyboardInterrupt`` to cut a clean-up that hangs short. rclpy's
-shutdown does not always wake an idle executor (under load, 1 stop in 10–60 left it waiting
-on its wait set); a no-op timer every ``STOP_POLL_S`` on each node bounds that wait,
+shutdown does not always wake an idle executor (under load, about 1 stop in 10–20 left it
+waiting on its wait set); a no-op timer every ``STOP_POLL_S`` on each node bounds that wait,
 so the executor's loop sees the shut-down context within 0.25 s.
 """
 from __future__ import annotations
