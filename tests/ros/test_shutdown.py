@@ -224,7 +224,7 @@ def test_model_server_stops_in_the_middle_of_a_long_request(ros_env, peer_contex
     abandons the batch between two runs, answers the request as refused, and exits 0 within
     seconds. The stop reaches the node as a context shutdown, not as a KeyboardInterrupt
     raised wherever the main thread happens to be (inside the model's kernel, or inside
-    rclpy's executor, where it once left a node that never exited)."""
+    rclpy's executor: the likely reason an HF server once never exited in CI)."""
     import numpy as np
     import rclpy
     from mfdi_msgs.srv import EvaluateModel
