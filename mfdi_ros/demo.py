@@ -13,6 +13,7 @@ import json
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -96,6 +97,7 @@ class _Probe(GraphProbe):
         return all(int(self.value(f"{DIAG}: health", key) or 0) >= 1
                    for key in ("compressed_publishers", "currents_publishers"))
 
+
 def _wait(cond: Any, timeout: float, what: str) -> None:
     deadline = time.monotonic() + timeout
     while not cond():
@@ -164,19 +166,11 @@ def _plot(path: Path, probe: _Probe, est: Any, k_true: np.ndarray, levels: list[
 DEMO_REALISATION = 700_000_001
 
 
-def run_demo(fault: list[float], method: str | None = None, budget: float | None = None,
-             noise: float | None = None, timeout_s: float = 170.0,
-             png: str = "results/demo_summary.png", json_path: str = "results/demo_summary.json",
-             graph_path: str | None = None, out: Any = sys.stdout) -> int:
-    """Run the demo; return the exit code (0 = estimate received and reported)."""
-    from domain_coordinator import domain_id
-
-    from mfdi_ros import diagnostics as diag
-
-    t_start = time.monotonic()
-    k_true = np.asarray(fault, dtype=float)
+def _demo_graph(fault: np.ndarray, method: str | None, budget: float | None,
+                noise: float | None, graph_path: str | None) -> launch_mod.GraphSpec:
+    """The onboard graph with the demo's fault injected and its reproducible settings."""
     graph = launch_mod.load_graph(graph_path)
-    graph.set_parameter(SIM, "fault", [float(v) for v in k_true])
+    graph.set_parameter(SIM, "fault", [float(v) for v in fault])
     graph.set_parameter(SIM, "period_s", 0.0)
     # a switching realisation of its own, as a real actuator, but the same on every demo run
     graph.set_parameter(SIM, "realisation", DEMO_REALISATION)
@@ -191,6 +185,123 @@ def run_demo(fault: list[float], method: str | None = None, budget: float | None
     graph.set_parameter(DIAG, "max_wall_s", 0.0)
     if budget is not None:
         graph.set_parameter(DIAG, "budget", float(budget))
+    return graph
+
+
+@dataclass
+class _Run:
+    """What one demo run observed: the manoeuvre, its estimate and the clock times."""
+
+    mid: int
+    est: Any
+    t_start: float
+    t_ready: float
+    t_trigger: float
+    t_done: float
+
+
+def _diagnose_one(la: launch_mod.Launcher, probe: _Probe, t_start: float, timeout_s: float,
+                  say: Any) -> _Run:
+    """Wait for the graph, trigger one manoeuvre and wait for its estimate and statuses."""
+    from std_srvs.srv import Trigger
+
+    from mfdi_ros import diagnostics as diag
+
+    hf, lf = f"{DIAG}: model_service_hf", f"{DIAG}: model_service_lf"
+    _wait(lambda: probe.level(hf) == diag.OK and probe.level(lf) == diag.OK
+          and probe.trigger.service_is_ready() and probe.inputs_seen()
+          and la.alive() == list(la.procs),
+          min(90.0, timeout_s), "the graph to come up (model services reachable, the "
+          "diagnosis node's inputs discovered)")
+    t_ready = time.monotonic()
+    say(f"[demo] graph up in {t_ready - t_start:.1f} s; triggering one manoeuvre")
+    fut = probe.trigger.call_async(Trigger.Request())
+    _wait(fut.done, 30, "the simulator to accept the manoeuvre")
+    if not fut.result().success:
+        raise RuntimeError(f"simulator refused: {fut.result().message}")
+    mid = int(fut.result().message.split("=")[1])
+    t_trigger = time.monotonic()
+    remaining = timeout_s - (t_trigger - t_start)
+    _wait(lambda: any(e.manoeuvre_id == mid for e in probe.estimates)
+          or la.alive() != list(la.procs), remaining, "the FaultEstimate")
+    if la.alive() != list(la.procs):
+        raise RuntimeError("a node of the graph died")
+    est = [e for e in probe.estimates if e.manoeuvre_id == mid][-1]
+    names = list(est.names)
+    _wait(lambda: all(probe.status.get(f"mfdi: {n}") is not None and
+                      probe.status[f"mfdi: {n}"].values and
+                      any(kv.key == "manoeuvre_id" and kv.value == str(mid)
+                          for kv in probe.status[f"mfdi: {n}"].values)
+                      for n in names), 10, "the /diagnostics fault-mode statuses")
+    _wait(lambda: probe.status.get(f"{DIAG}: health") is not None and not
+          probe.status[f"{DIAG}: health"].message.startswith("diagnosing"), 5,
+          "the diagnosis health status")
+    return _Run(mid, est, t_start, t_ready, t_trigger, time.monotonic())
+
+
+def _report(run: _Run, probe: _Probe, k_true: np.ndarray, graph: launch_mod.GraphSpec,
+            png: str, json_path: str) -> list[str]:
+    """The demo's table and figures: print lines, the summary PNG and JSON (written here)."""
+    from mfdi_ros import diagnostics as diag
+
+    est, mid = run.est, run.mid
+    names = list(est.names)
+    levels = [diag.level_name(probe.status[f"mfdi: {n}"].level) for n in names]
+    k_hat = np.asarray(est.k, dtype=float)
+    health = probe.status.get(f"{DIAG}: health")
+    tm = probe.times
+    lines = ["", "=" * 78, f"mfdi demo — manoeuvre {mid}, method {est.method}", "=" * 78]
+    lines += _table(names, k_true, k_hat, levels, est.k_low, est.k_high)
+    ev = list(est.evaluations)
+    ev_txt = ", ".join(f"{f}={v}" for f, v in zip(("LF", "HF"), ev, strict=False))
+    lines += [
+        "",
+        f"  delta* (discrepancy at k)  {est.discrepancy:.4g}",
+        f"  adequacy (chi2/nu, p)      {est.adequacy:.3g}, {est.adequacy_p_value:.2g}"
+        "  (about 1 when the models explain the manoeuvre)",
+        f"  model evaluations          {ev_txt}  (converged: {est.converged})",
+        f"  time in model services     {est.model_cost_s:.2f} s",
+        f"  diagnosis wall time        {est.elapsed_s:.2f} s",
+        f"  simulate + stream (HF, real time)  "
+        f"{tm.get('last_chunk', run.t_trigger) - run.t_trigger:.2f} s",
+        f"  trigger -> FaultEstimate   {tm.get('estimate', run.t_done) - run.t_trigger:.2f} s",
+        f"  graph start-up             {run.t_ready - run.t_start:.2f} s",
+        f"  diagnosis health           {diag.level_name(health.level)}: "
+        f"{health.message}" if health is not None else "",
+    ]
+    summary = {
+        "manoeuvre_id": mid, "names": names, "injected": k_true.tolist(),
+        "identified": k_hat.tolist(), "abs_error": np.abs(k_hat - k_true).tolist(),
+        "e_percent": [abs(h - t) / t * 100 if t > 0 else None
+                      for t, h in zip(k_true, k_hat, strict=True)],
+        "levels": levels, "discrepancy": est.discrepancy, "method": est.method,
+        "evaluations": ev, "converged": est.converged,
+        "model_cost_s": est.model_cost_s, "elapsed_s": est.elapsed_s,
+        "trigger_to_estimate_s": tm.get("estimate", run.t_done) - run.t_trigger,
+        "graph_startup_s": run.t_ready - run.t_start,
+    }
+    warn = [float(v) for v in graph.node(DIAG).parameters.get(
+        "thresholds.warn", [0.1] * 6 + [2.0])]
+    title = (f"mfdi demo: injected {k_true.round(2).tolist()} | {est.method}, "
+             f"δ*={est.discrepancy:.3g}, evaluations {ev_txt}, "
+             f"diagnosis {est.elapsed_s:.1f} s")
+    _plot(Path(png), probe, est, k_true, levels, warn, title)
+    Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+    Path(json_path).write_text(json.dumps(summary, indent=2))
+    return lines + [f"  summary figure             {png}", f"  summary JSON               "
+                    f"{json_path}", "=" * 78, ""]
+
+
+def run_demo(fault: list[float], method: str | None = None, budget: float | None = None,
+             noise: float | None = None, timeout_s: float = 170.0,
+             png: str = "results/demo_summary.png", json_path: str = "results/demo_summary.json",
+             graph_path: str | None = None, out: Any = sys.stdout) -> int:
+    """Run the demo; return the exit code (0 = estimate received and reported)."""
+    from domain_coordinator import domain_id
+
+    t_start = time.monotonic()
+    k_true = np.asarray(fault, dtype=float)
+    graph = _demo_graph(k_true, method, budget, noise, graph_path)
 
     def say(text: str) -> None:
         print(text, file=out, flush=True)
@@ -208,83 +319,8 @@ def run_demo(fault: list[float], method: str | None = None, budget: float | None
         try:
             la.start()
             probe = _Probe(int(did))
-            hf, lf = f"{DIAG}: model_service_hf", f"{DIAG}: model_service_lf"
-            _wait(lambda: probe.level(hf) == diag.OK and probe.level(lf) == diag.OK
-                  and probe.trigger.service_is_ready() and probe.inputs_seen()
-                  and la.alive() == list(la.procs),
-                  min(90.0, timeout_s), "the graph to come up (model services reachable, the "
-                  "diagnosis node's inputs discovered)")
-            t_ready = time.monotonic()
-            say(f"[demo] graph up in {t_ready - t_start:.1f} s; triggering one manoeuvre")
-            from std_srvs.srv import Trigger
-
-            fut = probe.trigger.call_async(Trigger.Request())
-            _wait(fut.done, 30, "the simulator to accept the manoeuvre")
-            if not fut.result().success:
-                raise RuntimeError(f"simulator refused: {fut.result().message}")
-            mid = int(fut.result().message.split("=")[1])
-            t_trigger = time.monotonic()
-            remaining = timeout_s - (t_trigger - t_start)
-            _wait(lambda: any(e.manoeuvre_id == mid for e in probe.estimates)
-                  or la.alive() != list(la.procs), remaining, "the FaultEstimate")
-            if la.alive() != list(la.procs):
-                raise RuntimeError("a node of the graph died")
-            est = [e for e in probe.estimates if e.manoeuvre_id == mid][-1]
-            names = list(est.names)
-            _wait(lambda: all(probe.status.get(f"mfdi: {n}") is not None and
-                              probe.status[f"mfdi: {n}"].values and
-                              any(kv.key == "manoeuvre_id" and kv.value == str(mid)
-                                  for kv in probe.status[f"mfdi: {n}"].values)
-                              for n in names), 10, "the /diagnostics fault-mode statuses")
-            _wait(lambda: probe.status.get(f"{DIAG}: health") is not None and not
-                  probe.status[f"{DIAG}: health"].message.startswith("diagnosing"), 5,
-                  "the diagnosis health status")
-            t_done = time.monotonic()
-            levels = [diag.level_name(probe.status[f"mfdi: {n}"].level) for n in names]
-            k_hat = np.asarray(est.k, dtype=float)
-            health = probe.status.get(f"{DIAG}: health")
-            tm = probe.times
-            lines = ["", "=" * 78, f"mfdi demo — manoeuvre {mid}, method {est.method}", "=" * 78]
-            lines += _table(names, k_true, k_hat, levels, est.k_low, est.k_high)
-            ev = list(est.evaluations)
-            ev_txt = ", ".join(f"{f}={v}" for f, v in zip(("LF", "HF"), ev, strict=False))
-            lines += [
-                "",
-                f"  delta* (discrepancy at k)  {est.discrepancy:.4g}",
-                f"  adequacy (chi2/nu, p)      {est.adequacy:.3g}, {est.adequacy_p_value:.2g}"
-                "  (about 1 when the models explain the manoeuvre)",
-                f"  model evaluations          {ev_txt}  (converged: {est.converged})",
-                f"  time in model services     {est.model_cost_s:.2f} s",
-                f"  diagnosis wall time        {est.elapsed_s:.2f} s",
-                f"  simulate + stream (HF, real time)  "
-                f"{tm.get('last_chunk', t_trigger) - t_trigger:.2f} s",
-                f"  trigger -> FaultEstimate   {tm.get('estimate', t_done) - t_trigger:.2f} s",
-                f"  graph start-up             {t_ready - t_start:.2f} s",
-                f"  diagnosis health           {diag.level_name(health.level)}: "
-                f"{health.message}" if health is not None else "",
-            ]
-            summary = {
-                "manoeuvre_id": mid, "names": names, "injected": k_true.tolist(),
-                "identified": k_hat.tolist(), "abs_error": np.abs(k_hat - k_true).tolist(),
-                "e_percent": [abs(h - t) / t * 100 if t > 0 else None
-                              for t, h in zip(k_true, k_hat, strict=True)],
-                "levels": levels, "discrepancy": est.discrepancy, "method": est.method,
-                "evaluations": ev, "converged": est.converged,
-                "model_cost_s": est.model_cost_s, "elapsed_s": est.elapsed_s,
-                "trigger_to_estimate_s": tm.get("estimate", t_done) - t_trigger,
-                "graph_startup_s": t_ready - t_start,
-            }
-            warn = [float(v) for v in graph.node(DIAG).parameters.get(
-                "thresholds.warn", [0.1] * 6 + [2.0])]
-            title = (f"mfdi demo: injected {k_true.round(2).tolist()} | {est.method}, "
-                     f"δ*={est.discrepancy:.3g}, evaluations {ev_txt}, "
-                     f"diagnosis {est.elapsed_s:.1f} s")
-            _plot(Path(png), probe, est, k_true, levels, warn, title)
-            Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-            Path(json_path).write_text(json.dumps(summary, indent=2))
-            lines += [f"  summary figure             {png}", f"  summary JSON               "
-                      f"{json_path}", "=" * 78, ""]
-            say("\n".join(lines))
+            run = _diagnose_one(la, probe, t_start, timeout_s, say)
+            say("\n".join(_report(run, probe, k_true, graph, png, json_path)))
             code = 0
         except (TimeoutError, RuntimeError) as exc:
             say(f"[demo] FAILED: {exc}")

@@ -19,6 +19,7 @@ from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
 
 from mfdi_ros import diagnostics as diag
+from mfdi_ros.diagnosis_statuses import LEVELS, fault_alarms
 from mfdi_ros.node_common import as_array
 from mfdi_ros.testing import Collector, wait_until
 from mfdi_ros.topics import (
@@ -172,9 +173,9 @@ def test_estimate_and_fault_mode_statuses(rig_factory):
     assert e.evaluations[1] >= r.node.last_result.local_evaluations
     assert r.servers["hf"].realisation_vectors > 0
     assert wait_until(lambda: r.status("mfdi: friction") is not None, 5)
-    levels = r.node.fault_levels(e.k, e.k_std, e.k_low)
-    for name, lvl in zip(e.names, levels, strict=True):
-        assert r.wait_status(f"mfdi: {name}", lvl, "k=")
+    alarms = fault_alarms(r.node.params, e.k, e.k_std, e.k_low)
+    for name, a in zip(e.names, alarms, strict=True):
+        assert r.wait_status(f"mfdi: {name}", LEVELS[a.level], "k=")
     st = r.status("mfdi: friction")
     assert {kv.key for kv in st.values} >= {"k", "k_std", "k_low", "k_high", "identifiable",
                                             "manoeuvre_id", "discrepancy"}
@@ -242,7 +243,7 @@ def test_bad_compressed_signal_rejected_next_processed(rig_factory, core, kw, re
         kw["values"] = np.full(len(core[0].sample_indices), np.nan)
     r.send(7, **kw)
     assert r.wait_status(HEALTH, diag.WARN, reason)
-    assert r.node.rejected == 1
+    assert r.node.counters()["rejected"] == 1
     r.send(8)
     assert wait_until(lambda: r.estimates(8), 90)
     assert not r.estimates(7)
@@ -252,7 +253,7 @@ def test_absent_model_services_report_error_then_recover(rig_factory):
     r = rig_factory(servers=())
     assert r.wait_status(HEALTH, diag.ERROR, "no model service reachable")
     r.send(11)
-    assert wait_until(lambda: r.node.failed == 1 or r.estimates(11), 60)
+    assert wait_until(lambda: r.node.counters()["failed"] == 1 or r.estimates(11), 60)
     assert not r.estimates(11)
     assert r.wait_status(HEALTH, diag.ERROR, "absent")
     assert r.wait_status("mfdi_diagnosis: model_service_lf", diag.WARN, "no server")
@@ -272,7 +273,7 @@ def test_slow_hf_times_out_and_lf_carries_on(rig_factory, core):
     r.send(21)
     # while the diagnosis runs the executor still serves: /diagnostics says "diagnosing"
     assert r.wait_status(HEALTH, diag.OK, "diagnosing manoeuvre 21", timeout=30)
-    assert wait_until(lambda: r.estimates(21) or r.node.failed, 120)
+    assert wait_until(lambda: r.estimates(21) or r.node.counters()["failed"], 120)
     hf = r.node.models[1]
     assert hf.failures >= 1 and "timed out" in (hf.last_error or "timed out")
     if r.estimates(21):  # the diagnosis continued with the LF model
@@ -286,7 +287,7 @@ def test_slow_hf_times_out_and_lf_carries_on(rig_factory, core):
 def test_hf_refusing_requests(rig_factory):
     r = rig_factory(wrap={"hf": _refuse})
     r.send(31)
-    assert wait_until(lambda: r.estimates(31) or r.node.failed, 90)
+    assert wait_until(lambda: r.estimates(31) or r.node.counters()["failed"], 90)
     hf = r.node.models[1]
     assert hf.failures >= 1
     assert r.wait_status("mfdi_diagnosis: model_service_hf", diag.WARN, "refused") or \
@@ -465,7 +466,7 @@ def test_fuse_manoeuvres_diagnoses_a_sliding_window(rig_factory, stub):
     assert stub.values[-1].ndim == 1
 
 
-# -- load beyond the diagnosis rate (issue 14, item 4) --------------------------------------
+# -- load beyond the diagnosis rate ------------------------------------------------------
 QUEUE = "mfdi_diagnosis: queue"
 
 
@@ -554,7 +555,7 @@ def test_deeper_queue_with_fusion_keeps_the_backlog_in_the_diagnosis(rig_factory
     # the node counts a diagnosis once published; the probe gets the estimate a moment later
     assert wait_until(lambda: [e.manoeuvre_id for e in r.est.msgs] == [201, 205, 206], 5), \
         [e.manoeuvre_id for e in r.est.msgs]
-    assert len(r.node._window) == 3 and len(r.node._queue) == 0
+    assert len(r.node.jobs.window_ids()) == 3 and r.node.counters()["queued"] == 0
     # lowering the depth at run time skips (and counts) the oldest that no longer fits
     for mid in (207, 208, 209):
         r.send(mid)
