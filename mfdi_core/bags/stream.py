@@ -94,6 +94,22 @@ class CompletedManoeuvre:
     def n_samples(self) -> int:
         return int(self.equivalent_current.shape[0])
 
+    def signal_values(self, observation: Any) -> np.ndarray:
+        """The manoeuvre in a full-signal observation: every sample of each of its channels.
+
+        ``observation`` is a :class:`~mfdi_core.compression.channels.FullSignal` (``channels``
+        among ``current``, ``phase_a``, ``phase_b``, ``phase_c``; ``n_samples``); the values
+        are the channels' samples concatenated in its channel order. Raises ``ValueError`` when
+        the recording does not have the observation's sample count.
+        """
+        columns = {"current": self.equivalent_current, "phase_a": self.phase_currents[:, 0],
+                   "phase_b": self.phase_currents[:, 1], "phase_c": self.phase_currents[:, 2]}
+        if self.n_samples != observation.n_samples:
+            raise ValueError(f"the local stage needs {observation.n_samples} samples at the "
+                             f"model's rate, the manoeuvre has {self.n_samples} at "
+                             f"{self.sample_rate_hz:g} Hz (use --local map)")
+        return np.concatenate([np.asarray(columns[c], float) for c in observation.channels])
+
 
 @dataclass
 class DroppedManoeuvre:
@@ -408,6 +424,10 @@ class ManoeuvreAssembler:
                                             f"(> {self.timeout_s:g} s); {missing}"))
         return out
 
+    def drop_pending(self, reason: str) -> list[DroppedManoeuvre]:
+        """Drop every manoeuvre still being assembled (the end of a recording), with ``reason``."""
+        return [self._drop(pend, reason) for pend in list(self._pending.values())]
+
     # -- internals -------------------------------------------------------------------------
     @staticmethod
     def _check_consistent(pend: _Pending, chunk: Chunk) -> None:
@@ -473,14 +493,5 @@ class ManoeuvreAssembler:
 
 
 def local_values(man: CompletedManoeuvre, observation: Any) -> np.ndarray:
-    """A recorded manoeuvre in the local stage's observation (full signals of its channels).
-
-    Raises ``ValueError`` when the recording does not have the observation's sample count.
-    """
-    columns = {"current": man.equivalent_current, "phase_a": man.phase_currents[:, 0],
-               "phase_b": man.phase_currents[:, 1], "phase_c": man.phase_currents[:, 2]}
-    if man.n_samples != observation.n_samples:
-        raise ValueError(f"the local stage needs {observation.n_samples} samples at the "
-                         f"model's rate, the manoeuvre has {man.n_samples} at "
-                         f"{man.sample_rate_hz:g} Hz (use --local map)")
-    return np.concatenate([np.asarray(columns[c], float) for c in observation.channels])
+    """:meth:`CompletedManoeuvre.signal_values` of ``man`` (its full-signal values)."""
+    return man.signal_values(observation)

@@ -146,10 +146,10 @@ class HealthyBaseline:
 
 def estimate_baseline(manoeuvres: Sequence[Any], params: Any, *, model_runs: int = MODEL_RUNS,
                       workers: int | None = None) -> HealthyBaseline:
-    """δ̂ of the healthy ``manoeuvres`` (``CompletedManoeuvre``s of one profile, M ≥ 2) against
+    """δ̂ of the healthy ``manoeuvres`` (``CompletedManoeuvre``s of one profile, M ≥ 2; their
+    ``signal_values(observation)`` give the full-signal values) against
     the HF model at k = 0 with ``params`` (``EMAParameters``; None = nominal) (module doc);
     ``applied`` when significant."""
-    from mfdi_core.bags.stream import local_values
     from mfdi_core.ema.params import default_parameters, parameter_hash
     from mfdi_core.fdi.identifiability import ObservedModel, measured_noise, value_channels
 
@@ -163,7 +163,7 @@ def estimate_baseline(manoeuvres: Sequence[Any], params: Any, *, model_runs: int
     if len(keys) != 1:
         raise ValueError(f"the healthy manoeuvres are of several profiles ({', '.join(keys)})")
     obs = FullSignal.of(keys.pop(), CHANNELS)
-    Y = np.array([local_values(m, obs) for m in mans])
+    Y = np.array([m.signal_values(obs) for m in mans])
     M, R = len(mans), int(model_runs)
     chans = np.asarray(value_channels(obs))
     ref = measured_noise(Y, list(chans))
