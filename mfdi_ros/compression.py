@@ -1,50 +1,33 @@
 """``compression`` node: reassembles manoeuvres from ``StatorCurrents`` and applies the map.
 
-Chunks are reassembled by :class:`mfdi_core.bags.stream.ManoeuvreAssembler` (ordered by
-``first_sample``, duplicates ignored, malformed chunks rejected with the reason); a complete
-manoeuvre goes through the ``EncodingMap`` (which refuses a manoeuvre, sample rate or length it
-was not built for) and is published as one ``CompressedSignal``; with a calibrated unit
-(``unit_path``) its healthy baseline is subtracted first (:mod:`mfdi_core.fdi.baseline`). A
-manoeuvre whose chunks stop coming is dropped after ``chunk_timeout_s``. Every rejection or drop
-is logged and turns the node's ``/diagnostics`` status WARN for ``warn_hold_s``; good data around
-it is still processed.
+Chunks go through the manoeuvre intake (:class:`mfdi_core.bags.intake.ManoeuvreIntake`:
+ordered by ``first_sample``, duplicates ignored, malformed chunks rejected with the reason);
+with a calibrated unit (``unit_path``) its healthy baseline is subtracted from a complete
+manoeuvre (:mod:`mfdi_core.fdi.baseline`), then the ``EncodingMap`` (which refuses a
+manoeuvre, sample rate or length it was not built for) gives its values, published as one
+``CompressedSignal``. A manoeuvre whose chunks stop coming is dropped after
+``chunk_timeout_s``. Every rejection or drop is logged and turns the node's ``/diagnostics``
+status WARN for ``warn_hold_s``; good data around it is still processed.
 """
 from __future__ import annotations
 
 import time
 from typing import Any
 
-import numpy as np
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 
-from mfdi_core.bags.stream import chunk_from_message
+from mfdi_core.bags.intake import CHUNK, DROPPED, ManoeuvreIntake, Rejection
 from mfdi_ros import diagnostics as diag
 from mfdi_ros.node_common import Params, as_array, run_node
+from mfdi_ros.node_maps import load_node_unit
 from mfdi_ros.topics import COMPRESSED, COMPRESSED_QOS, STATOR_CURRENTS, STATOR_CURRENTS_QOS
 
 NODE_NAME = "mfdi_compression"
 
-
-def load_map(path: str) -> Any:
-    """The encoding map at ``path``, or the packaged default map for ``""``."""
-    from mfdi_core.compression import EncodingMap, load_default_map
-
-    return EncodingMap.load(path) if path else load_default_map()
-
-
-def load_unit_map(map_path: str, unit_path: str) -> tuple[Any, Any, float | None]:
-    """(encoding map, the unit's healthy baseline or None, its calibrated sensor noise or None)
-    of a node's ``map_path`` and ``unit_path``: without a unit, :func:`load_map`; with one
-    (``mfdi calibrate``'s YAML), its map unless ``map_path``, the parameter check of
-    :func:`mfdi_core.fdi.calibration.load_unit` and its baseline when the calibration found it
-    significant."""
-    if not unit_path:
-        return load_map(map_path), None, None
-    from mfdi_core.fdi.calibration import load_unit
-
-    unit = load_unit(unit_path, map_path or None)
-    return unit.encoding_map, unit.baseline, unit.sensor_sd
+#: Transitional name of :func:`mfdi_ros.node_maps.load_node_unit` for the diagnosis node, until
+#: it imports it from :mod:`mfdi_ros.node_maps`.
+load_unit_map = load_node_unit
 
 
 class CompressionNode(Node):
@@ -53,8 +36,6 @@ class CompressionNode(Node):
     def __init__(self, encoding_map: Any = None, **kwargs: Any) -> None:
         super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
         from mfdi_msgs.msg import CompressedSignal, StatorCurrents
-
-        from mfdi_core.bags.stream import ManoeuvreAssembler, catalogue_total
 
         p = self.params = Params(self)
         p.declare("map_path", "", "encoding map file ('' = the packaged default map)",
@@ -69,11 +50,11 @@ class CompressionNode(Node):
                   int_range=(1, 1000), read_only=True)
         p.declare("warn_hold_s", 10.0, "keep the status WARN this long after a rejection/drop",
                   float_range=(0.0, 86400.0))
-        self.map, self.baseline, _ = load_unit_map(p.value("map_path"), p.value("unit_path"))\
+        self.map, self.baseline, _ = load_node_unit(p.value("map_path"), p.value("unit_path"))\
             if encoding_map is None else (encoding_map, None, None)
-        self.assembler = ManoeuvreAssembler(
-            timeout_s=p.value("chunk_timeout_s"), resolve_total=catalogue_total,
-            max_pending=p.value("max_pending"))
+        self.intake = ManoeuvreIntake({"map": self.map}, baseline=self.baseline,
+                                      timeout_s=p.value("chunk_timeout_s"),
+                                      max_pending=p.value("max_pending"))
         self._out_type = CompressedSignal
         self.published = 0
         self.rejected_manoeuvres = 0
@@ -94,8 +75,13 @@ class CompressionNode(Node):
                                f"; unit {p.value('unit_path')}: healthy baseline "
                                f"{self.baseline.summary()}"))
 
+    @property
+    def assembler(self) -> Any:
+        """The intake's :class:`~mfdi_core.bags.stream.ManoeuvreAssembler` (its counts)."""
+        return self.intake.assembler
+
     def _set_timeout(self, value: float) -> None:
-        self.assembler.timeout_s = float(value)
+        self.intake.timeout_s = float(value)
 
     def _problem(self, text: str) -> None:
         self.last_problem = text
@@ -104,48 +90,39 @@ class CompressionNode(Node):
         self.updater.force_update()
 
     def _on_chunk(self, msg: Any) -> None:
-        chunk = chunk_from_message(msg)
-        try:
-            results = self.assembler.add(chunk)
-        except ValueError as exc:
-            self._problem(f"rejected StatorCurrents (manoeuvre {msg.manoeuvre_id}, "
-                          f"first_sample {msg.first_sample}): {exc}")
-            return
-        self._handle(results)
+        self._handle(self.intake.add_message(msg))
 
     def _expire(self) -> None:
-        self._handle(self.assembler.expire())
+        self._handle(self.intake.expire())
 
     def _handle(self, results: list) -> None:
-        from mfdi_core.bags.stream import DroppedManoeuvre
-
         for r in results:
-            if isinstance(r, DroppedManoeuvre):
-                self._problem(f"dropped manoeuvre {r.manoeuvre_id}: {r.reason}")
+            if isinstance(r, Rejection):
+                self._reject(r)
                 continue
-            try:
-                if self.baseline is not None:
-                    r = self.baseline.correct(r)
-                values = np.asarray(self.map.transform(r.equivalent_current,
-                                                       manoeuvre=r.manoeuvre,
-                                                       sample_rate_hz=r.sample_rate_hz),
-                                    dtype=np.float64)
-            except ValueError as exc:
-                self.rejected_manoeuvres += 1
-                self._problem(f"rejected manoeuvre {r.manoeuvre_id}: {exc}")
-                continue
+            man, values = r.manoeuvre, r.values["map"]
             out = self._out_type()
-            out.header.stamp.sec, out.header.stamp.nanosec = divmod(int(r.stamp_ns), 10**9)
-            out.manoeuvre_id = int(r.manoeuvre_id)
+            out.header.stamp.sec, out.header.stamp.nanosec = divmod(int(man.stamp_ns), 10**9)
+            out.manoeuvre_id = int(man.manoeuvre_id)
             out.map_id = str(self.map.map_id)
             out.sample_indices = as_array("I", self.map.sample_indices)
             out.values = as_array("d", values)
             self._pub.publish(out)
             self.published += 1
-            self.last_published = {"manoeuvre_id": r.manoeuvre_id, "samples": r.n_samples,
-                                   "chunks": r.n_chunks, "duplicates": r.duplicates}
-            self.get_logger().info(f"manoeuvre {r.manoeuvre_id} compressed: {r.n_samples} "
-                                   f"samples from {r.n_chunks} chunks -> {values.size} values")
+            self.last_published = {"manoeuvre_id": man.manoeuvre_id, "samples": man.n_samples,
+                                   "chunks": man.n_chunks, "duplicates": man.duplicates}
+            self.get_logger().info(f"manoeuvre {man.manoeuvre_id} compressed: {man.n_samples} "
+                                   f"samples from {man.n_chunks} chunks -> {values.size} values")
+
+    def _reject(self, r: Rejection) -> None:
+        if r.step == CHUNK:
+            self._problem(f"rejected StatorCurrents (manoeuvre {r.manoeuvre_id}, "
+                          f"first_sample {r.first_sample}): {r.reason}")
+        elif r.step == DROPPED:
+            self._problem(f"dropped manoeuvre {r.manoeuvre_id}: {r.reason}")
+        else:  # BASELINE or "map": the complete manoeuvre refused
+            self.rejected_manoeuvres += 1
+            self._problem(f"rejected manoeuvre {r.manoeuvre_id}: {r.reason}")
 
     def _diag(self, st: diag.Status) -> None:
         recent = time.monotonic() - self._problem_t <= float(self.params.value("warn_hold_s"))
@@ -158,10 +135,10 @@ class CompressionNode(Node):
         st.add("healthy_baseline", "none" if self.baseline is None else
                f"{self.baseline.manoeuvres} manoeuvres, {self.baseline.manoeuvre}")
         st.add("published", self.published)
-        for key, val in self.assembler.stats.items():
+        for key, val in self.intake.stats.items():
             st.add(f"chunks_{key}" if key in ("duplicates", "rejected", "late") else key, val)
         st.add("rejected_manoeuvres", self.rejected_manoeuvres)
-        st.add("pending", self.assembler.pending_ids)
+        st.add("pending", self.intake.pending_ids)
         st.add("last_problem", self.last_problem)
 
 

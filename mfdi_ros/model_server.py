@@ -32,8 +32,8 @@ from rclpy.node import Node
 
 from mfdi_core.ema.simulation import FIDELITIES
 from mfdi_ros import diagnostics as diag
-from mfdi_ros.compression import load_map
 from mfdi_ros.node_common import Params, as_array, run_node, stop_requested
+from mfdi_ros.node_maps import load_node_map as load_map
 from mfdi_ros.topics import MODEL_SERVICE, SERVICE_QOS
 
 NODE_NAME = "mfdi_model_server"

@@ -1,0 +1,33 @@
+"""What the nodes load from their ``map_path`` and ``unit_path`` parameters (no rclpy).
+
+The compression, diagnosis and model-server nodes name their encoding map by a file path
+(``map_path``, ``""`` = the packaged default map) and, for a calibrated unit, its parameter YAML
+(``unit_path``, written by ``mfdi calibrate``). :func:`load_node_map` reads the first,
+:func:`load_node_unit` both: the unit's map (``<stem>.map.json`` unless ``map_path``), its
+healthy baseline and its calibrated sensor noise. Reading a map file of either kind without the
+node defaults is :func:`mfdi_core.compression.load_map`.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+
+def load_node_map(map_path: str) -> Any:
+    """The encoding map at a node's ``map_path``, or the packaged default map for ``""``."""
+    from mfdi_core.compression import EncodingMap, load_default_map
+
+    return EncodingMap.load(map_path) if map_path else load_default_map()
+
+
+def load_node_unit(map_path: str, unit_path: str) -> tuple[Any, Any, float | None]:
+    """(encoding map, the unit's healthy baseline or None, its calibrated sensor noise or None)
+    of a node's ``map_path`` and ``unit_path``: without a unit, :func:`load_node_map`; with one
+    (``mfdi calibrate``'s YAML), its map unless ``map_path``, the parameter check of
+    :func:`mfdi_core.fdi.calibration.load_unit` and its baseline when the calibration found it
+    significant."""
+    if not unit_path:
+        return load_node_map(map_path), None, None
+    from mfdi_core.fdi.calibration import load_unit
+
+    unit = load_unit(unit_path, map_path or None)
+    return unit.encoding_map, unit.baseline, unit.sensor_sd
