@@ -24,6 +24,8 @@ from mfdi_ros.arguments import add_demo_arguments, parse_fault
 from mfdi_ros.probe import GraphProbe
 
 SIM, DIAG, COMP = "mfdi_ema_simulator", "mfdi_diagnosis", "mfdi_compression"
+#: The probe's intake time-out: a manoeuvre whose chunks stop this long is not plotted [s].
+PROBE_TIMEOUT_S = 5.0
 
 
 class _Probe(GraphProbe):
@@ -34,7 +36,7 @@ class _Probe(GraphProbe):
         from mfdi_msgs.msg import CompressedSignal, FaultEstimate, StatorCurrents
         from std_srvs.srv import Trigger
 
-        from mfdi_core.bags.stream import ManoeuvreAssembler, chunk_from_message
+        from mfdi_core.bags.intake import ManoeuvreIntake, ReadyManoeuvre
         from mfdi_ros.topics import (
             COMPRESSED,
             COMPRESSED_QOS,
@@ -52,16 +54,14 @@ class _Probe(GraphProbe):
         self.status: dict[str, Any] = {}
         self.manoeuvres: list[Any] = []
         self.times: dict[str, float] = {}
-        self._asm = ManoeuvreAssembler(timeout_s=5.0)
-        self._to_chunk = chunk_from_message
+        #: the one manoeuvre intake, reassembling the manoeuvres of the summary figure
+        self._intake = ManoeuvreIntake(timeout_s=PROBE_TIMEOUT_S)
 
         def on_chunk(msg: Any) -> None:
             self.times.setdefault("first_chunk", time.monotonic())
             self.times["last_chunk"] = time.monotonic()
-            try:
-                self.manoeuvres += self._asm.add(self._to_chunk(msg))
-            except ValueError:
-                pass
+            self.manoeuvres += [r.manoeuvre for r in self._intake.add_message(msg)
+                                if isinstance(r, ReadyManoeuvre)]
 
         def on_compressed(msg: Any) -> None:
             self.times.setdefault("compressed", time.monotonic())

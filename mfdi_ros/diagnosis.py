@@ -20,13 +20,14 @@ after the global stage the Diagnoser fits, with bounded Gauss–Newton on the HF
 own switching realisation through ``EvaluateModel.realisations``; noise model: switching plus
 ``sensor_noise`` A), every sample of I and phases A, B of the manoeuvre (``full``: the node
 reassembles the manoeuvre from ``/ema/stator_currents`` itself, as the compression node does,
-in :mod:`mfdi_ros.raw_currents`, and asks the HF servers for ``map_id`` ``full:current+phase_a+
-phase_b``), or the map's values (``map``; also a ``full`` diagnosis whose raw currents did not
-arrive within ``RAW_WAIT_S``: logged, counted in ``local_fallbacks``). It gives every fault a
-standard deviation and a 95 % interval and the fit its adequacy (χ²/ν and p-value), published in
-``FaultEstimate``. The fault-mode levels then come from the interval
-(:mod:`mfdi_core.fdi.alarm`): WARN / ERROR when the *lower* 95 % bound reaches the threshold, so
-noise alone never raises an alarm; a fault whose interval is wider than
+through the one manoeuvre intake, :mod:`mfdi_ros.raw_currents`, and asks the HF servers for
+``map_id`` ``full:current+phase_a+phase_b``), or the map's values (``map``; also a ``full``
+diagnosis whose raw currents did not complete within the intake's time-out, ``RAW_TIMEOUT_S``:
+logged, counted in ``local_fallbacks``). It gives every fault a standard deviation and a 95 %
+interval and the fit its adequacy (χ²/ν and p-value), published in ``FaultEstimate``. The
+fault-mode levels then come from the interval (:mod:`mfdi_core.fdi.alarm`): WARN / ERROR when
+the *lower* 95 % bound reaches the threshold, so noise alone never raises an alarm; a fault
+whose interval is wider than
 ``thresholds.max_interval_width`` (2·1.96·k_std, before clipping to [0, 1]) or whose sd is
 unknown is reported "not identifiable" (level OK unless the lower bound still clears a
 threshold); ``"<prefix>: model adequacy"`` is WARN when the p-value is below
@@ -74,12 +75,12 @@ from rclpy.node import Node
 from mfdi_core.ema.simulation import FIDELITIES
 from mfdi_ros import diagnosis_statuses as statuses
 from mfdi_ros import diagnostics as diag
-from mfdi_ros.compression import load_unit_map
 from mfdi_ros.diagnosis_jobs import DiagnosisJobs, Job
 from mfdi_ros.diagnosis_parameters import DiagnoserSettings, declare_parameters, service_names
 from mfdi_ros.model_client import RealisationServiceModel, ServiceModel
 from mfdi_ros.node_common import Params, run_node
-from mfdi_ros.raw_currents import RAW_WAIT_S, RawCurrents
+from mfdi_ros.node_maps import load_node_unit
+from mfdi_ros.raw_currents import RawCurrents
 from mfdi_ros.topics import (
     COMPRESSED,
     COMPRESSED_QOS,
@@ -106,7 +107,7 @@ class DiagnosisNode(Node):
                            on_skip_log_period=lambda v: setattr(self.jobs,
                                                                 "skip_log_period_s", float(v)))
         self.map, self.baseline, self.unit_sensor_sd = \
-            load_unit_map(p.value("map_path"), p.value("unit_path")) if encoding_map is None \
+            load_node_unit(p.value("map_path"), p.value("unit_path")) if encoding_map is None \
             else (encoding_map, None, None)
         self.jobs = DiagnosisJobs(int(p.value("queue_depth")), int(p.value("fuse_manoeuvres")),
                                   float(p.value("skip_log_period_s")), log=self.get_logger())
@@ -183,9 +184,10 @@ class DiagnosisNode(Node):
             m.timeout_per_k_s = float(self.params.value(f"timeouts.{m.fidelity}_per_vector_s"))
             m.discovery_s = float(self.params.value("timeouts.discovery_s"))
 
-    def _keep_raw(self, results: list) -> None:
-        """Keep completed raw manoeuvres (:meth:`RawCurrents.keep`)."""
-        self.raw.keep(results)
+    def _keep_raw(self, manoeuvres: list) -> None:
+        """Take completed raw manoeuvres (:meth:`RawCurrents.add_manoeuvre`)."""
+        for man in manoeuvres:
+            self.raw.add_manoeuvre(man)
 
     @property
     def _raw(self) -> dict[int, np.ndarray]:
@@ -321,7 +323,7 @@ class DiagnosisNode(Node):
         in ``local_fallbacks`` and logged)."""
         kind = str(self.params.value("local_stage"))
         if kind == "full":
-            raw = self.raw.values_for(rows, RAW_WAIT_S, self._stop)
+            raw = self.raw.values_for(rows, self._stop)
             if raw is not None:
                 self.last_local_observation = "full"
                 return self.local_stage(full=True), raw[0] if len(rows) == 1 else raw

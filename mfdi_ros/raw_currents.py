@@ -1,11 +1,13 @@
-"""The diagnosis node's raw currents: ``StatorCurrents`` chunks reassembled into the full-signal
-values of each manoeuvre, for the full-signal local stage (plain Python, no rclpy).
+"""The diagnosis node's raw currents: the full-signal values of each manoeuvre, by id, for the
+full-signal local stage (plain Python, no rclpy).
 
-Chunks are reassembled by :class:`mfdi_core.bags.stream.ManoeuvreAssembler` (a manoeuvre whose
-chunks stop for ``assembly_timeout_s`` is dropped); a completed manoeuvre is corrected by the
-unit's healthy baseline (when there is one) and reduced to the values of the full-signal
-observation (:func:`mfdi_core.bags.stream.local_values`). The newest :data:`MAX_RAW` are kept;
-:meth:`RawCurrents.values_for` waits for those of a diagnosis' rows.
+``StatorCurrents`` chunks go through the one manoeuvre intake,
+:class:`mfdi_core.bags.intake.ManoeuvreIntake` (reassembly, the unit's healthy baseline, the
+values of the full-signal observation; a manoeuvre whose chunks stop for ``timeout_s`` is
+dropped). The newest :data:`MAX_RAW` complete manoeuvres are kept, and
+:meth:`RawCurrents.values_for` waits, at most the same ``timeout_s``, for those of a diagnosis'
+rows: the compression node publishes a manoeuvre's ``CompressedSignal`` once it has its last
+chunk, so its raw currents complete here within a chunk time-out or not at all.
 """
 from __future__ import annotations
 
@@ -15,73 +17,66 @@ from typing import Any
 
 import numpy as np
 
-from mfdi_core.bags.stream import (
-    DroppedManoeuvre,
-    ManoeuvreAssembler,
-    catalogue_total,
-    chunk_from_message,
-    local_values,
-)
+from mfdi_core.bags.intake import ManoeuvreIntake, ReadyManoeuvre, Rejection
+from mfdi_core.bags.stream import CompletedManoeuvre, chunk_signal
 from mfdi_ros.diagnosis_jobs import SkipLogger
 
 #: Completed raw manoeuvres kept for the full-signal local stage (newest last).
 MAX_RAW = 16
-#: How long a diagnosis waits for the raw currents of its manoeuvre to complete [s].
-RAW_WAIT_S = 2.0
-#: The assembler's time-out: a manoeuvre whose chunks stop this long is dropped [s].
-ASSEMBLY_TIMEOUT_S = 2.0
+#: The intake's time-out [s]: a manoeuvre whose chunks stop this long is dropped, and a
+#: diagnosis waits at most this long for the raw currents of its manoeuvre to complete.
+RAW_TIMEOUT_S = 2.0
+#: The name of the full-signal observation in the intake.
+FULL = "full"
 
 
 class RawCurrents:
-    """Full-signal values of the latest completed raw manoeuvres, by manoeuvre id."""
+    """Full-signal values of the latest complete raw manoeuvres, by manoeuvre id."""
 
     def __init__(self, observation: Any, baseline: Any = None, log: SkipLogger | None = None,
-                 assembly_timeout_s: float = ASSEMBLY_TIMEOUT_S, keep: int = MAX_RAW) -> None:
-        self.observation, self.baseline, self.log, self.keep_n = observation, baseline, log, keep
-        self._assembler = ManoeuvreAssembler(timeout_s=assembly_timeout_s,
-                                             resolve_total=catalogue_total)
+                 timeout_s: float = RAW_TIMEOUT_S, keep: int = MAX_RAW) -> None:
+        self.intake = ManoeuvreIntake({FULL: observation}, baseline=baseline,
+                                      timeout_s=timeout_s)
+        self.log, self.keep_n = log, int(keep)
         #: manoeuvre id -> full-signal values, oldest first
         self.values: dict[int, np.ndarray] = {}
         self._cv = threading.Condition()
 
     def add_message(self, msg: Any) -> None:
-        """One ``StatorCurrents`` message (a malformed chunk is logged at DEBUG and ignored:
-        the compression node reports bad chunks)."""
-        try:
-            done = self._assembler.add(chunk_from_message(msg))
-        except ValueError as exc:
-            self._debug(f"raw chunk of manoeuvre {msg.manoeuvre_id} ignored: {exc}")
-            return
-        self.keep(done)
+        """One ``StatorCurrents`` message."""
+        self._keep(self.intake.add_message(msg))
+
+    def add_manoeuvre(self, man: CompletedManoeuvre) -> None:
+        """A manoeuvre reassembled elsewhere (e.g. read from a recording), through the same
+        intake as one chunk (baseline, full-signal values)."""
+        self._keep(self.intake.add(chunk_signal(
+            man, max(1, man.n_samples), manoeuvre_id=man.manoeuvre_id,
+            sample_rate_hz=man.sample_rate_hz, manoeuvre=man.manoeuvre,
+            start_ns=man.stamp_ns)[0]))
 
     def expire(self) -> None:
         """Drop the manoeuvres whose chunks stopped arriving (a timer calls it)."""
-        self.keep(self._assembler.expire())
+        self._keep(self.intake.expire())
 
-    def keep(self, results: list) -> None:
-        """Keep the full-signal values of completed manoeuvres (the newest ``keep_n``)."""
+    def _keep(self, results: list[ReadyManoeuvre | Rejection]) -> None:
+        """Keep the values of complete manoeuvres (the newest ``keep_n``); a rejection is
+        logged at DEBUG (the compression node reports bad chunks and drops)."""
         for r in results:
-            if isinstance(r, DroppedManoeuvre):
-                continue
-            try:
-                if self.baseline is not None:
-                    r = self.baseline.correct(r)
-                values = local_values(r, self.observation)
-            except ValueError as exc:
+            if isinstance(r, Rejection):
                 self._debug(f"raw manoeuvre {r.manoeuvre_id} not usable for the full-signal "
-                            f"local stage: {exc}")
+                            f"local stage ({r.step}): {r.reason}")
                 continue
             with self._cv:
-                self.values[int(r.manoeuvre_id)] = values
+                self.values[r.manoeuvre_id] = r.values[FULL]
                 while len(self.values) > self.keep_n:
                     self.values.pop(next(iter(self.values)))
                 self._cv.notify_all()
 
-    def values_for(self, rows: tuple[int, ...], timeout_s: float,
-                   stop: threading.Event | None = None) -> np.ndarray | None:
-        """The full-signal values of ``rows`` (one row each), waiting up to ``timeout_s`` for
-        them to complete; None when some did not (or ``stop`` was set)."""
-        deadline = time.monotonic() + timeout_s
+    def values_for(self, rows: tuple[int, ...], stop: threading.Event | None = None
+                   ) -> np.ndarray | None:
+        """The full-signal values of ``rows`` (one row each), waiting up to the intake's
+        ``timeout_s`` for them to complete; None when some did not (or ``stop`` was set)."""
+        deadline = time.monotonic() + self.intake.timeout_s
         with self._cv:
             while not all(r in self.values for r in rows):
                 left = deadline - time.monotonic()
