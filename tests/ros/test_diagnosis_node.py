@@ -210,7 +210,8 @@ def test_full_signal_stage_on_the_raw_currents_of_the_manoeuvre(rig_factory, cor
     values = np.asarray(emap.transform(sim.current, manoeuvre=emap.manoeuvre,
                                        sample_rate_hz=emap.sample_rate_hz))
     r.send(21, values=values)
-    assert wait_until(lambda: r.estimates(21), 120)
+    # 180 runs of the real HF model: a generous bound (a loaded machine took over 120 s)
+    assert wait_until(lambda: r.estimates(21), 300)
     e = r.estimates(21)[0]
     assert r.node.last_local_observation == "full" and r.node.local_fallbacks == 0
     assert r.node.full_pool.vectors > 0 and r.servers["hf"].realisation_vectors > 0
