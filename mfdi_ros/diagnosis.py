@@ -104,8 +104,7 @@ class DiagnosisNode(Node):
         declare_parameters(p, on_timeouts=self._set_timeouts,
                            on_depth=lambda v: self.jobs.set_depth(v),
                            on_fuse=lambda v: self.jobs.set_fuse(v),
-                           on_skip_log_period=lambda v: setattr(self.jobs,
-                                                                "skip_log_period_s", float(v)))
+                           on_skip_log_period=lambda v: self.jobs.set_skip_log_period(v))
         self.map, self.baseline, self.unit_sensor_sd = \
             load_node_unit(p.value("map_path"), p.value("unit_path")) if encoding_map is None \
             else (encoding_map, None, None)

@@ -61,8 +61,8 @@ class DiagnosisJobs:
 
     Thread-safe: the subscription thread calls :meth:`put` / :meth:`reject`, the worker
     :meth:`take` and :meth:`done`, the diagnostics timer :meth:`counters` / :meth:`log_skips`.
-    ``depth``, ``fuse`` and ``skip_log_period_s`` may be changed at run time
-    (:meth:`set_depth` applies a lower depth at once by skipping the oldest waiting ones).
+    ``depth``, ``fuse`` and ``skip_log_period_s`` may be changed at run time (``set_*``;
+    :meth:`set_depth` applies a lower depth at once by skipping the oldest waiting ones).
     """
 
     def __init__(self, depth: int = 1, fuse: int = 1, skip_log_period_s: float = 10.0,
@@ -120,6 +120,11 @@ class DiagnosisJobs:
         """A new fusion window length (from the next accepted manoeuvre on)."""
         with self._cv:
             self.fuse = _bounded("fuse", fuse, MAX_FUSE)
+
+    def set_skip_log_period(self, period_s: float) -> None:
+        """A new least time between two WARN lines about skips [s]."""
+        with self._cv:
+            self.skip_log_period_s = float(period_s)
 
     def _make_room(self, keep: int, arriving: int | None = None) -> None:
         """Skip the oldest waiting jobs until at most ``keep`` wait (lock held)."""

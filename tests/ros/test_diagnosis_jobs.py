@@ -145,6 +145,9 @@ def test_skips_are_summed_up_at_most_every_period():
                                     "the manoeuvre rate); 2 skipped of 3 received")
     jobs.log_skips()
     assert len(log.warning_lines) == 2  # nothing new to report
+    jobs.set_skip_log_period(0.0)
+    jobs.put(4, _values(4))
+    assert len(log.warning_lines) == 3 and log.warning_lines[2].startswith("1 manoeuvre(s)")
 
 
 def test_an_outcome_outside_the_queue_is_counted_once_and_leaves_the_busy_job():
