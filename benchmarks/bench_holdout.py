@@ -36,7 +36,9 @@ def _entry(r: dict) -> dict:
 
 
 def main() -> int:
-    from mfdi_core.bags.commands import bag_manoeuvres, calibrate_unit, diagnose_bag
+    from mfdi_core.bags.calibration import calibrate_unit
+    from mfdi_core.bags.diagnosis import diagnose_bag
+    from mfdi_core.bags.manoeuvres import bag_manoeuvres
     from mfdi_core.fdi.calibration import load_unit
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

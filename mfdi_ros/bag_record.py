@@ -1,7 +1,7 @@
 """Record live topics into a rosbag2 MCAP bag (``mfdi bag record DIR [--topics ...]``).
 
 Subscriptions are raw (the CDR bytes go to the bag untouched), written with the receive time
-(node clock) as log time by :class:`mfdi_core.bags.bagfile.BagWriter` (rosbags, metadata.yaml v9).
+(node clock) as log time by :class:`mfdi_core.bags.rosbag.BagWriter` (rosbags, metadata.yaml v9).
 
 * The mfdi topics (:data:`mfdi_core.interfaces.TOPICS`) are subscribed at once with their
   documented QoS, so nothing published after the recorder is up is missed. Other topics are
@@ -37,7 +37,7 @@ from rosbags.interfaces import (
 )
 
 from mfdi_core import interfaces
-from mfdi_core.bags import bagfile
+from mfdi_core.bags import rosbag
 from mfdi_ros.arguments import add_record_arguments
 from mfdi_ros.node_common import stop_requested
 from mfdi_ros.topics import message_class, qos_profile
@@ -67,7 +67,7 @@ def to_bag_qos(profile: QoSProfile) -> Qos:
 
 
 class BagRecorderNode(Node):
-    """Subscribe raw to topics and append every message to a :class:`bagfile.BagWriter`."""
+    """Subscribe raw to topics and append every message to a :class:`rosbag.BagWriter`."""
 
     def __init__(self, out: str, *, topics: Sequence[str] | None = None, all_topics: bool = False,
                  max_messages: int = 0, **kwargs: Any) -> None:
@@ -81,7 +81,7 @@ class BagRecorderNode(Node):
         self._types: dict[str, str] = {}
         self._sub_qos: dict[str, QoSProfile] = {}
         self._skipped: set[str] = set()
-        self.writer = bagfile.BagWriter(out, custom_data={"mfdi.recorder": NODE_NAME})
+        self.writer = rosbag.BagWriter(out, custom_data={"mfdi.recorder": NODE_NAME})
         self.writer.open()
         for topic in self.wanted:
             if topic in interfaces.TOPICS:  # known type and QoS: subscribe before publishers
@@ -98,8 +98,8 @@ class BagRecorderNode(Node):
     def _subscribe(self, topic: str, msgtype: str, qos: QoSProfile) -> None:
         try:
             cls = message_class(msgtype)
-            bagfile.resolve_type(self.writer.ts, msgtype)
-        except (LookupError, bagfile.BagError) as exc:
+            rosbag.resolve_type(self.writer.ts, msgtype)
+        except (LookupError, rosbag.BagError) as exc:
             if topic not in self._skipped:
                 self._skipped.add(topic)
                 self.problems.append(f"{topic}: {exc}")
@@ -184,7 +184,7 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
         except Exception:
             if not stop_requested():  # else: the context went away under the executor
                 raise
-    except bagfile.BagError as exc:
+    except rosbag.BagError as exc:
         print(f"mfdi bag record: error: {exc}", file=sys.stderr, flush=True)
         code = 2
     finally:

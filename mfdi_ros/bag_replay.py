@@ -19,7 +19,7 @@ ignores the repeats as late duplicates. Such messages are decoded, changed and r
 Run it as ``mfdi bag replay DIR [--rate R] [--loop] [--clock]``, as the console script
 ``bag_replay DIR ...``, or ``python -m mfdi_ros.bag_replay DIR ...``; ``--ros-args`` are passed
 to rclpy (remaps, domain, node name). Keep it in its own process: it is a timing loop (see
-``spec/ros2_platform.md`` §4.4).
+``docs/platform.md`` §4.4).
 
 A bag whose stored definition of a type differs from the installed one (type hash) is refused:
 its raw bytes would not decode on the live graph. The exception is ``StatorCurrents`` of the
@@ -45,7 +45,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from mfdi_core import interfaces
-from mfdi_core.bags import bagfile
+from mfdi_core.bags import bagfile, rosbag
 from mfdi_ros.arguments import add_replay_arguments
 from mfdi_ros.node_common import stop_requested
 from mfdi_ros.topics import message_class, qos_profile
@@ -101,7 +101,7 @@ class BagReplayNode(Node):
         self.stats = ReplayStats()
         self.manoeuvre = manoeuvre
         self._convert: dict[str, bagfile.StatorConverter] = {}
-        self._bag = bagfile.BagReader(bag)
+        self._bag = rosbag.BagReader(bag)
         self._bag.open()
         try:
             self._setup(topics)
@@ -114,21 +114,21 @@ class BagReplayNode(Node):
         if topics:
             missing = [t for t in topics if t not in infos]
             if missing:
-                raise bagfile.BagError(f"{self._bag.path}: topic(s) not in the bag: "
+                raise rosbag.BagError(f"{self._bag.path}: topic(s) not in the bag: "
                                      f"{', '.join(missing)} (bag has: {', '.join(infos)})")
             infos = {name: infos[name] for name in topics}
         if not infos:
-            raise bagfile.BagError(f"{self._bag.path}: the bag has no topics to replay")
-        installed = bagfile.typestore()
+            raise rosbag.BagError(f"{self._bag.path}: the bag has no topics to replay")
+        installed = rosbag.typestore()
         self._pubs: dict[str, Any] = {}
         for name, info in infos.items():
             reason = self._bag.undecodable_reason(info.msgtype)
             if reason is not None:
-                raise bagfile.BagError(f"{self._bag.path}: topic {name} ({info.msgtype}): {reason}")
+                raise rosbag.BagError(f"{self._bag.path}: topic {name} ({info.msgtype}): {reason}")
             try:
                 cls = message_class(info.msgtype)
             except LookupError as exc:
-                raise bagfile.BagError(f"{self._bag.path}: topic {name}: {exc}") from None
+                raise rosbag.BagError(f"{self._bag.path}: topic {name}: {exc}") from None
             if self._check_hash(installed, info):
                 self._convert[name] = self._converter(installed, info)
             self._pubs[name] = self.create_publisher(cls, name,
@@ -149,11 +149,11 @@ class BagReplayNode(Node):
             + (f"; fresh manoeuvre ids every pass on {', '.join(self._ids)}" if self._ids
                else ""))
 
-    def _check_hash(self, installed: Any, info: bagfile.TopicInfo) -> bool:
+    def _check_hash(self, installed: Any, info: rosbag.TopicInfo) -> bool:
         """True when the bag's definition differs from the installed one and the topic's
         messages must be converted; raise :class:`BagError` when they cannot be."""
         try:
-            bagfile.resolve_type(installed, info.msgtype)
+            rosbag.resolve_type(installed, info.msgtype)
             want = installed.hash_rihs01(info.msgtype)
         except Exception:  # noqa: BLE001 - no installed definition to compare with
             return False
@@ -167,16 +167,16 @@ class BagReplayNode(Node):
             missing = bagfile.StatorConverter.missing_fields(self._bag, info.msgtype)
             if not missing:
                 return True
-            raise bagfile.BagError(
+            raise rosbag.BagError(
                 f"{self._bag.path}: topic {info.name}: the bag's {info.msgtype} definition "
                 "differs from the installed one and lacks field(s) of the published contract "
                 f"({', '.join(missing)}); it cannot be converted for the live graph")
-        raise bagfile.BagError(
+        raise rosbag.BagError(
             f"{self._bag.path}: topic {info.name}: the bag's {info.msgtype} definition "
             f"differs from the installed one (type hash {have[:20]}… vs {want[:20]}…); "
             "its raw messages would not decode on the live graph")
 
-    def _converter(self, installed: Any, info: bagfile.TopicInfo) -> bagfile.StatorConverter:
+    def _converter(self, installed: Any, info: rosbag.TopicInfo) -> bagfile.StatorConverter:
         key, source = bagfile.bag_profile(self._bag, self.manoeuvre)
         self.get_logger().info(
             f"{info.name}: the bag's {info.msgtype} definition differs from the installed one "
@@ -267,7 +267,7 @@ class BagReplayNode(Node):
             if convert is not None:
                 try:
                     raw = convert(conn, raw)
-                except bagfile.BagError as exc:  # one bad message: skip it, keep playing
+                except rosbag.BagError as exc:  # one bad message: skip it, keep playing
                     self.get_logger().warning(f"message at {t_ns} ns not replayed: {exc}")
                     continue
             if conn.topic in self._ids:
@@ -315,7 +315,7 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
         node.play()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except bagfile.BagError as exc:
+    except rosbag.BagError as exc:
         print(f"mfdi bag replay: error: {exc}", file=sys.stderr, flush=True)
         code = 2
     except Exception:

@@ -21,9 +21,10 @@ CSV format (documented for users in ``docs/bags.md``; example: ``bags/example_be
   ==================== ====== ===========================================================
 
 * When ``equivalent_current`` is absent, I is computed per row by the contract formula
-  I = ½(|iA|+|iB|+|iC|)·sign(Tm) (DESIGN.md contract 2). If the acquisition rate (from the
-  time column) is an integer multiple m of ``--sample-rate``, every m consecutive rows are
-  box-averaged into one output sample (I is computed before averaging, as the contract says).
+  I = ½(|iA|+|iB|+|iC|)·sign(Tm) (the monitored-signal contract, ``docs/contracts.md``). If
+  the acquisition rate (from the time column) is an integer multiple m of ``--sample-rate``,
+  every m consecutive rows are box-averaged into one output sample (I is computed before
+  averaging, as the contract says).
 
 Errors are :class:`CsvError` (a ``ValueError``) with one line ``FILE[:LINE]: problem``.
 """

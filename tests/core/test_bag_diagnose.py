@@ -12,6 +12,9 @@ import numpy as np
 
 from mfdi_core.bags import bagfile
 from mfdi_core.bags import commands as bag_commands
+from mfdi_core.bags.diagnosis import diagnose_bag
+from mfdi_core.bags.info import bag_info
+from mfdi_core.bags.manoeuvres import bag_manoeuvres
 from mfdi_core.bags.stream import chunk_signal
 from mfdi_core.cli import main as cli_main
 
@@ -65,7 +68,7 @@ def test_good_manoeuvres_diagnosed_bad_ones_listed(tmp_path):
         made.append(StubDiagnoser(m, **kw))
         return made[-1]
 
-    diag = bag_commands.diagnose_bag(tmp_path / "mixed", diagnoser_factory=factory)
+    diag = diagnose_bag(tmp_path / "mixed", diagnoser_factory=factory)
     assert [r["manoeuvre_id"] for r in diag.results] == [1]
     r = diag.results[0]
     assert r["method"] == "NM-MFEI" and r["samples"] == 1200 and r["map_id"]
@@ -103,14 +106,14 @@ def test_a_unit_baseline_is_subtracted_and_a_manoeuvre_it_does_not_fit_is_reject
         made.append(StubDiagnoser(m, **kw))
         return made[-1]
 
-    diag = bag_commands.diagnose_bag(tmp_path / "mixed", diagnoser_factory=factory,
+    diag = diagnose_bag(tmp_path / "mixed", diagnoser_factory=factory,
                                      baseline=base)
     assert [r["manoeuvre_id"] for r in diag.results] == [1]      # the good one still diagnosed
     reasons = {b.manoeuvre_id: b.reason for b in diag.rejected}
     assert "baseline is of manoeuvre 'default'" in reasons[4] and "other@2" in reasons[4]
     assert "baseline has 1200 samples, this manoeuvre 1100" in reasons[5]
     (stub,) = made
-    raw = bag_commands.bag_manoeuvres(tmp_path / "mixed").complete[0]
+    raw = bag_manoeuvres(tmp_path / "mixed").complete[0]
     emap = load_default_map()
     assert np.allclose(stub.calls[0], emap.transform(raw.equivalent_current - ramp))
     local = stub.local_calls[0].reshape(3, n)
@@ -135,12 +138,12 @@ def test_fuse_diagnoses_one_health_state_together(tmp_path):
         made.append(StubDiagnoser(m, **kw))
         return made[-1]
 
-    diag = bag_commands.diagnose_bag(tmp_path / "three", diagnoser_factory=factory, fuse=True)
+    diag = diagnose_bag(tmp_path / "three", diagnoser_factory=factory, fuse=True)
     (r,) = diag.results
     assert r["manoeuvre_ids"] == [1, 2, 3]
     (stub,) = made
     assert stub.calls[0].shape[0] == 3 and stub.local_calls[0].shape == (3, 3600)
-    alone = bag_commands.diagnose_bag(tmp_path / "three", diagnoser_factory=factory,
+    alone = diagnose_bag(tmp_path / "three", diagnoser_factory=factory,
                                       local="none")
     assert len(alone.results) == 3 and made[-1].kwargs["local_stage"] is None
 
@@ -181,14 +184,14 @@ def test_sample_bags_match_their_documentation():
     readme = (BAGS / "README.md").read_text()
     for name in names:
         truth = SAMPLES[name]
-        info = bag_commands.bag_info(BAGS / name)
+        info = bag_info(BAGS / name)
         assert info["custom_data"]["mfdi.true_k"] == json.dumps(truth["k"])
         (man,) = info["manoeuvres"]
         assert man["status"] == "complete" and man["manoeuvre_id"] == truth["manoeuvre_id"]
         assert name in readme and str(truth["seed"]) in readme
 
 
-#: What the campaigns claim (issue 5 target): median relative error e(k_i) <= 5 % for friction
+#: What the campaigns claim: median relative error e(k_i) <= 5 % for friction
 #: and the three short circuits; backlash and eccentricity carry no accuracy claim and are not
 #: asserted. One run on a noisy bag may have twice the median error on a faulted component, and
 #: 0.05 absolute on a healthy one.
@@ -206,7 +209,7 @@ def test_diagnose_sample_bag_recovers_documented_fault():
 
     name = "friction_backlash"
     truth = np.asarray(SAMPLES[name]["k"])
-    diag = bag_commands.diagnose_bag(BAGS / name, costs=COSTS)
+    diag = diagnose_bag(BAGS / name, costs=COSTS)
     assert diag.rejected == [] and diag.problems == []
     (r,) = diag.results
     assert r["manoeuvre_id"] == SAMPLES[name]["manoeuvre_id"] and r["method"]

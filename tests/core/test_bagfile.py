@@ -22,8 +22,9 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from mfdi_core.bags import bagfile
-from mfdi_core.bags.commands import bag_info, bag_manoeuvres
+from mfdi_core.bags import bagfile, rosbag
+from mfdi_core.bags.info import bag_info
+from mfdi_core.bags.manoeuvres import bag_manoeuvres
 from mfdi_core.bags.stream import chunk_signal
 from mfdi_core.cli import main as cli_main
 
@@ -246,13 +247,13 @@ def test_mcap_file_follows_ros2_profile(tmp_path):
 
 def test_writer_is_atomic(tmp_path):
     out = tmp_path / "bag"
-    with pytest.raises(RuntimeError), bagfile.BagWriter(out) as w:
+    with pytest.raises(RuntimeError), rosbag.BagWriter(out) as w:
         w.add_topic("/ema/stator_currents", bagfile.STATOR_CURRENTS_TYPE)
         w.write_raw("/ema/stator_currents", 1, b"\0\1\0\0")
         raise RuntimeError("boom")
     assert list(tmp_path.iterdir()) == []
     bagfile.write_chunks(out, _chunks())
-    with pytest.raises(bagfile.BagError, match="already exists"):
+    with pytest.raises(rosbag.BagError, match="already exists"):
         bagfile.write_chunks(out, _chunks())
 
 
@@ -311,7 +312,7 @@ def test_corrupt_message_payload_is_reported_per_message(tmp_path):
 
 def test_bag_without_stator_currents(tmp_path, capsys):
     ts = get_typestore(Stores.ROS2_JAZZY)
-    with bagfile.BagWriter(tmp_path / "other", ts=ts) as w:
+    with rosbag.BagWriter(tmp_path / "other", ts=ts) as w:
         w.add_topic("/chatter", "std_msgs/msg/String")
         w.write("/chatter", 5, ts.types["std_msgs/msg/String"](data="hi"))
     code, out, err = _cli(capsys, "diagnose", "--bag", str(tmp_path / "other"))
@@ -323,7 +324,7 @@ def test_bag_without_stator_currents(tmp_path, capsys):
 
 def test_wrong_type_on_stator_topic(tmp_path, capsys):
     ts = get_typestore(Stores.ROS2_JAZZY)
-    with bagfile.BagWriter(tmp_path / "wrong", ts=ts) as w:
+    with rosbag.BagWriter(tmp_path / "wrong", ts=ts) as w:
         w.add_topic("/ema/stator_currents", "std_msgs/msg/String")
         w.write("/ema/stator_currents", 5, ts.types["std_msgs/msg/String"](data="hi"))
     code, _, err = _cli(capsys, "diagnose", "--bag", str(tmp_path / "wrong"))
@@ -334,7 +335,7 @@ def test_wrong_type_on_stator_topic(tmp_path, capsys):
 def test_unknown_message_type(tmp_path, capsys):
     """A foreign type on the stator topic; then one with no definition in the bag or installed."""
     msgdef = "int32 x\n"
-    with bagfile.BagWriter(tmp_path / "unk") as w:
+    with rosbag.BagWriter(tmp_path / "unk") as w:
         w.add_topic("/ema/stator_currents", "acme_msgs/msg/Currents", msgdef=msgdef,
                     rihs01="RIHS01_" + "0" * 64)
         w.write_raw("/ema/stator_currents", 5, b"\0\1\0\0\7\0\0\0")

@@ -1,4 +1,4 @@
-"""The unit's healthy baseline (issue 14, bench target): mfdi_core.fdi.baseline."""
+"""The unit's healthy baseline (the bench unit's model-form discrepancy): mfdi_core.fdi.baseline."""
 from __future__ import annotations
 
 import dataclasses

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mfdi_core.bags import bagfile, csvimport
-from mfdi_core.bags.commands import bag_manoeuvres
+from mfdi_core.bags import csvimport, rosbag
+from mfdi_core.bags.manoeuvres import bag_manoeuvres
 from mfdi_core.cli import main as cli_main
 
 BAGS = Path(__file__).resolve().parents[2] / "bags"
@@ -152,7 +152,7 @@ def test_existing_output_is_not_overwritten(tmp_path, capsys):
                         "--out", str(tmp_path / "out"))
     assert code != 0 and "already exists" in err
     assert list((tmp_path / "out").iterdir()) == []
-    assert bagfile.BagError.__mro__[1] is ValueError
+    assert rosbag.BagError.__mro__[1] is ValueError
 
 
 @pytest.mark.parametrize("spec", ["phase_a", "nosuch=ia", "time="])

@@ -24,7 +24,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosgraph_msgs.msg import Clock
 
 from mfdi_core import interfaces
-from mfdi_core.bags import bagfile
+from mfdi_core.bags import bagfile, rosbag
 from mfdi_core.bags.stream import chunk_signal
 from mfdi_ros import topics
 from mfdi_ros.testing import spin_until
@@ -62,7 +62,7 @@ def _rosbags_write(path: Path, chunks) -> None:
     msg_t = ts.types["mfdi_msgs/msg/StatorCurrents"]
     h, tm = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
-        offered = [bagfile.bag_qos(interfaces.STATOR_CURRENTS_QOS)]
+        offered = [rosbag.bag_qos(interfaces.STATOR_CURRENTS_QOS)]
         conn = w.add_connection(STATOR_CURRENTS, msg_t.__msgtype__, typestore=ts,
                                 offered_qos_profiles=offered)
         for c in chunks:
@@ -105,7 +105,7 @@ def _finish(proc: subprocess.Popen, timeout: float = 20.0) -> tuple[int, str]:
 
 @pytest.mark.parametrize("topic", sorted(interfaces.TOPICS))
 def test_rclpy_profiles_and_bag_records_match_the_interface_table(topic):
-    """``mfdi_ros.topics`` (rclpy) and ``bagfile.bag_qos`` (rosbags) render the one table."""
+    """``mfdi_ros.topics`` (rclpy) and ``rosbag.bag_qos`` (rosbags) render the one table."""
     _, spec = interfaces.TOPICS[topic]
     by_topic = {STATOR_CURRENTS: topics.STATOR_CURRENTS_QOS, COMPRESSED: topics.COMPRESSED_QOS,
                 FAULT_ESTIMATE: topics.FAULT_ESTIMATE_QOS,
@@ -117,7 +117,7 @@ def test_rclpy_profiles_and_bag_records_match_the_interface_table(topic):
         assert q.durability == (DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local
                                 else DurabilityPolicy.VOLATILE)
         assert q.history == (HistoryPolicy.KEEP_ALL if spec.keep_all else HistoryPolicy.KEEP_LAST)
-    b = bagfile.bag_qos(spec)
+    b = rosbag.bag_qos(spec)
     rq = by_topic[topic]
     assert b.depth == rq.depth
     assert b.reliability.value == int(rq.reliability)
@@ -346,7 +346,7 @@ def test_replay_bad_input(tmp_path, capsys):
     lines = [x for x in err.splitlines() if x.strip()]
     assert len(lines) == 1 and "missing" in lines[0] and "not found" in lines[0]
     # a type whose definition the bag stores but whose package is not installed
-    with bagfile.BagWriter(tmp_path / "acme") as w:
+    with rosbag.BagWriter(tmp_path / "acme") as w:
         w.add_topic("/acme", "acme_msgs/msg/Foo", msgdef="int32 x\n", rihs01="RIHS01_" + "0" * 64)
         w.write_raw("/acme", 5, b"\0\1\0\0\7\0\0\0")
     code = cli_main(["bag", "replay", str(tmp_path / "acme"), "--wait-for-subscribers", "0"])
@@ -362,7 +362,7 @@ def test_replay_bad_input(tmp_path, capsys):
                                           "float32[] position ")))
     ts = get_typestore(Stores.ROS2_JAZZY)
     ts.register(get_types_from_msg(text, "mfdi_msgs/msg/StatorCurrents"))
-    with bagfile.BagWriter(tmp_path / "old", ts=ts) as w:
+    with rosbag.BagWriter(tmp_path / "old", ts=ts) as w:
         w.add_topic(STATOR_CURRENTS, "mfdi_msgs/msg/StatorCurrents")
         w.write(STATOR_CURRENTS, 5, ts.types["mfdi_msgs/msg/StatorCurrents"](
             header=ts.types["std_msgs/msg/Header"](

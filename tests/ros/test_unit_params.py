@@ -105,7 +105,7 @@ BENCH_UNIT = "config/units/bench_unit.yaml"
 
 
 def _bench_manoeuvre(i: int = 0):
-    from mfdi_core.bags.commands import bag_manoeuvres
+    from mfdi_core.bags.manoeuvres import bag_manoeuvres
 
     return bag_manoeuvres("bags/bench_unit").complete[i]
 
