@@ -35,7 +35,7 @@ from mfdi_core.interfaces import STATOR_CURRENTS, STATOR_CURRENTS_QOS, STATOR_CU
 #: ``custom_data`` key of a bag that names the manoeuvre profile of its recordings.
 PROFILE_KEY = "mfdi.manoeuvre"
 
-#: The StatorCurrents fields of the published contract (``docs/contracts.md``), without
+#: The StatorCurrents fields of the published contract (``docs/contracts.md`` §4.1), without
 #: the mfdi additions ``manoeuvre`` and ``total_samples``.
 CONTRACT_FIELDS: tuple[str, ...] = ("header", "manoeuvre_id", "first_sample", "sample_rate_hz",
                                     "phase_a", "phase_b", "phase_c", "equivalent_current",

@@ -21,7 +21,7 @@ CSV format (documented for users in ``docs/bags.md``; example: ``bags/example_be
   ==================== ====== ===========================================================
 
 * When ``equivalent_current`` is absent, I is computed per row by the contract formula
-  I = ½(|iA|+|iB|+|iC|)·sign(Tm) (the monitored-signal contract, ``docs/contracts.md``). If
+  I = ½(|iA|+|iB|+|iC|)·sign(Tm) (the monitored-signal contract, ``docs/contracts.md`` §2). If
   the acquisition rate (from the time column) is an integer multiple m of ``--sample-rate``,
   every m consecutive rows are box-averaged into one output sample (I is computed before
   averaging, as the contract says).
