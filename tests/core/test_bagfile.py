@@ -3,6 +3,7 @@ layout (spec ros2_platform.md §5.1), and bad input (one clear error line, nothi
 """
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 from types import SimpleNamespace
@@ -380,3 +381,28 @@ def test_bad_manoeuvres_are_listed_good_ones_kept(tmp_path):
     assert "non-finite" in bad[3]
     info = bag_info(tmp_path / "mixed")
     assert [m["status"] for m in info["manoeuvres"]] == ["complete", "bad", "bad", "complete"]
+
+
+def test_read_manoeuvres_gives_the_map_values_and_names_the_refusals(tmp_path):
+    """Through the intake: the good manoeuvre with its map values, the one the map refuses
+    listed with the reason, and a corrupt re-send of a completed one as a problem."""
+    from mfdi_core.bags.manoeuvres import read_manoeuvres
+    from mfdi_core.compression import load_default_map
+
+    good = _chunks(mid=1)
+    resend = dataclasses.replace(good[2], phase_a=np.full(len(good[2]), np.inf))
+    foreign = chunk_signal(_signal(3), 50, manoeuvre_id=4, sample_rate_hz=RATE,
+                           manoeuvre="nosuch@9", start_ns=T0 + 3 * 10**9)
+    bagfile.write_chunks(tmp_path / "b", good + [resend] + foreign)
+    emap = load_default_map()
+    found = read_manoeuvres(tmp_path / "b", {"map": emap})
+    (ready,) = found.ready
+    assert ready.manoeuvre_id == 1
+    np.testing.assert_allclose(ready.values["map"], emap.transform(
+        np.asarray(_signal(0).current, np.float32).astype(float)))
+    (bad,) = found.bad
+    assert (bad.manoeuvre_id, bad.step) == (4, "map")
+    assert bad.reason.startswith("encoding map refused it: ") and "nosuch@9" in bad.reason
+    assert found.completed_ids() == {1, 4}
+    (problem,) = found.problems
+    assert problem.startswith("manoeuvre 1: chunk at sample 100 rejected") and "phase_a" in problem
