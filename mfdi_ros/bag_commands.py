@@ -2,7 +2,7 @@
 
 This is the one home of the ``bag`` group (registered through the entry-point group
 ``mfdi.commands``). ``record`` and ``replay`` need rclpy and import it only when they run;
-``info`` and ``from-csv`` are pure core commands whose arguments and implementations live in
+``info`` and ``from-csv`` are pure core commands whose arguments and ``run_*`` functions live in
 :mod:`mfdi_core.bags.commands` (``mfdi diagnose --bag`` is registered there too). The arguments of
 ``record`` and ``replay`` live in :mod:`mfdi_ros.arguments`, shared with the nodes' own mains.
 Importing this module never imports rclpy.
