@@ -3,6 +3,7 @@ layout (spec ros2_platform.md §5.1), and bad input (one clear error line, nothi
 """
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 from types import SimpleNamespace
@@ -22,8 +23,9 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from mfdi_core.bags import bagfile
-from mfdi_core.bags.commands import bag_info, bag_manoeuvres
+from mfdi_core.bags import bagfile, rosbag
+from mfdi_core.bags.info import bag_info
+from mfdi_core.bags.manoeuvres import bag_manoeuvres
 from mfdi_core.bags.stream import chunk_signal
 from mfdi_core.cli import main as cli_main
 
@@ -246,13 +248,13 @@ def test_mcap_file_follows_ros2_profile(tmp_path):
 
 def test_writer_is_atomic(tmp_path):
     out = tmp_path / "bag"
-    with pytest.raises(RuntimeError), bagfile.BagWriter(out) as w:
+    with pytest.raises(RuntimeError), rosbag.BagWriter(out) as w:
         w.add_topic("/ema/stator_currents", bagfile.STATOR_CURRENTS_TYPE)
         w.write_raw("/ema/stator_currents", 1, b"\0\1\0\0")
         raise RuntimeError("boom")
     assert list(tmp_path.iterdir()) == []
     bagfile.write_chunks(out, _chunks())
-    with pytest.raises(bagfile.BagError, match="already exists"):
+    with pytest.raises(rosbag.BagError, match="already exists"):
         bagfile.write_chunks(out, _chunks())
 
 
@@ -311,7 +313,7 @@ def test_corrupt_message_payload_is_reported_per_message(tmp_path):
 
 def test_bag_without_stator_currents(tmp_path, capsys):
     ts = get_typestore(Stores.ROS2_JAZZY)
-    with bagfile.BagWriter(tmp_path / "other", ts=ts) as w:
+    with rosbag.BagWriter(tmp_path / "other", ts=ts) as w:
         w.add_topic("/chatter", "std_msgs/msg/String")
         w.write("/chatter", 5, ts.types["std_msgs/msg/String"](data="hi"))
     code, out, err = _cli(capsys, "diagnose", "--bag", str(tmp_path / "other"))
@@ -323,7 +325,7 @@ def test_bag_without_stator_currents(tmp_path, capsys):
 
 def test_wrong_type_on_stator_topic(tmp_path, capsys):
     ts = get_typestore(Stores.ROS2_JAZZY)
-    with bagfile.BagWriter(tmp_path / "wrong", ts=ts) as w:
+    with rosbag.BagWriter(tmp_path / "wrong", ts=ts) as w:
         w.add_topic("/ema/stator_currents", "std_msgs/msg/String")
         w.write("/ema/stator_currents", 5, ts.types["std_msgs/msg/String"](data="hi"))
     code, _, err = _cli(capsys, "diagnose", "--bag", str(tmp_path / "wrong"))
@@ -334,7 +336,7 @@ def test_wrong_type_on_stator_topic(tmp_path, capsys):
 def test_unknown_message_type(tmp_path, capsys):
     """A foreign type on the stator topic; then one with no definition in the bag or installed."""
     msgdef = "int32 x\n"
-    with bagfile.BagWriter(tmp_path / "unk") as w:
+    with rosbag.BagWriter(tmp_path / "unk") as w:
         w.add_topic("/ema/stator_currents", "acme_msgs/msg/Currents", msgdef=msgdef,
                     rihs01="RIHS01_" + "0" * 64)
         w.write_raw("/ema/stator_currents", 5, b"\0\1\0\0\7\0\0\0")
@@ -379,3 +381,28 @@ def test_bad_manoeuvres_are_listed_good_ones_kept(tmp_path):
     assert "non-finite" in bad[3]
     info = bag_info(tmp_path / "mixed")
     assert [m["status"] for m in info["manoeuvres"]] == ["complete", "bad", "bad", "complete"]
+
+
+def test_read_manoeuvres_gives_the_map_values_and_names_the_refusals(tmp_path):
+    """Through the intake: the good manoeuvre with its map values, the one the map refuses
+    listed with the reason, and a corrupt re-send of a completed one as a problem."""
+    from mfdi_core.bags.manoeuvres import read_manoeuvres
+    from mfdi_core.compression import load_default_map
+
+    good = _chunks(mid=1)
+    resend = dataclasses.replace(good[2], phase_a=np.full(len(good[2]), np.inf))
+    foreign = chunk_signal(_signal(3), 50, manoeuvre_id=4, sample_rate_hz=RATE,
+                           manoeuvre="nosuch@9", start_ns=T0 + 3 * 10**9)
+    bagfile.write_chunks(tmp_path / "b", good + [resend] + foreign)
+    emap = load_default_map()
+    found = read_manoeuvres(tmp_path / "b", {"map": emap})
+    (ready,) = found.ready
+    assert ready.manoeuvre_id == 1
+    np.testing.assert_allclose(ready.values["map"], emap.transform(
+        np.asarray(_signal(0).current, np.float32).astype(float)))
+    (bad,) = found.bad
+    assert (bad.manoeuvre_id, bad.step) == (4, "map")
+    assert bad.reason.startswith("encoding map refused it: ") and "nosuch@9" in bad.reason
+    assert found.completed_ids() == {1, 4}
+    (problem,) = found.problems
+    assert problem.startswith("manoeuvre 1: chunk at sample 100 rejected") and "phase_a" in problem
