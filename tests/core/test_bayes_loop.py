@@ -219,3 +219,23 @@ def test_charged_decisions_enter_the_measured_costs():
                  charge_decisions=True).run()
     assert fixed.costs == pytest.approx(list(b.costs))
     assert fixed.spent == pytest.approx(0.1 * fixed.evaluations[0] + fixed.evaluations[1])
+
+
+def test_option_groups_and_flat_keywords_are_the_same_run():
+    """Options given as groups or as the flat keywords every caller uses give the same run;
+    a keyword of no group is refused by name."""
+    from mfdi_core.bayes.loop import SearchOptions, StopOptions, SurrogateOptions
+
+    b = get_benchmark("forrester")
+    flat = MFBO(b.levels, b.bounds, method="mfei", budget=30.0, costs=b.costs, seed=2, q=2,
+                n_random=100, refit_growth=0.0, max_iter=3).run()
+    grouped = MFBO(b.levels, b.bounds, method="mfei", budget=30.0, costs=b.costs, seed=2,
+                   search=SearchOptions(q=2, n_random=100),
+                   surrogate=SurrogateOptions(refit_growth=0.0),
+                   stop=StopOptions(max_iter=3)).run()
+    assert [h["x"] for h in flat.history] == [h["x"] for h in grouped.history]
+    assert flat.stop_reason == grouped.stop_reason == "max_iter"
+    with pytest.raises(TypeError, match="n_randoms"):
+        MFBO(b.levels, b.bounds, n_randoms=10)
+    with pytest.raises(ValueError, match="q must be"):
+        MFBO(b.levels, b.bounds, search=SearchOptions(q=2), q=0)
