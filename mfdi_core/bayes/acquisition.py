@@ -1,7 +1,7 @@
 """Acquisition functions for minimisation: EI, MFEI (Huang et al. 2006), NM-MFEI, EGO.
 
-All functions work on a :class:`~mfdi_core.bayes.mfgp.PosteriorCache` (posterior of a fixed point
-set at every level), so one posterior evaluation feeds every level and every factor.
+All functions work on a :class:`~mfdi_core.bayes.posterior_cache.PosteriorCache` (posterior of a
+fixed point set at every level), so one posterior evaluation feeds every level and every factor.
 
 Expected improvement (Jones, Schonlau & Welch 1998, JGO 13:455; minimisation)::
 
@@ -48,7 +48,8 @@ import numpy as np
 from numpy.polynomial.hermite_e import hermegauss
 from scipy.special import ndtr
 
-from mfdi_core.bayes.mfgp import AR1MFGP, PosteriorCache, _concat
+from mfdi_core.bayes.mfgp import AR1MFGP
+from mfdi_core.bayes.posterior_cache import PosteriorCache, concat_caches
 
 #: Risk-aversion constant c of the effective best solution (Huang 2006; mfpml, mlr3mbo) [C].
 RISK_AVERSION = 1.0
@@ -199,7 +200,7 @@ class NonMyopicMFEI:
             keep = np.ones_like(keep)
         self.sampled = xs_all[keep]
         self._m_inner = self.inner.shape[0]
-        self.cache = _concat(model.precompute(self.inner), _subset_cache(c_all, keep))
+        self.cache = concat_caches(model.precompute(self.inner), _subset_cache(c_all, keep))
         xs, self.y_best = effective_best(model, self.c)
 
     def one_step(self, x1: np.ndarray, level1: int) -> np.ndarray:

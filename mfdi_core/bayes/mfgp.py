@@ -32,16 +32,9 @@ not be nested, item 4) with multi-start L-BFGS-B and the analytic gradient
 where p_j(n) = P(j, l_n) if j <= l_n else 0. With L = 1 the model is exactly
 :class:`mfdi_core.bayes.gp.GaussianProcess` (tested).
 
-Incremental conditioning (issue 13) at fixed θ **and fixed output standardisation** (m_l, s of the
-last fit): appending B observations with cross-covariance k_new = K(X, X_new) (N × B) and
-K_nn = K(X_new, X_new) + Σ_ε,new + jitter·I extends the lower factor without refactorising
-(block Cholesky; Golub & Van Loan 2013, *Matrix Computations* §4.2; GPML §A.3)::
-
-    C = L⁻¹ k_new,   D = chol(K_nn − CᵀC),   L' = [[L, 0], [Cᵀ, D]],   α' = L'⁻ᵀ L'⁻¹ ỹ'
-
-O(N² B) instead of O(N³); ``update`` returns exactly the posterior a fresh Cholesky of the
-enlarged matrix gives (tested to 1e-8). θ is re-estimated only by ``fit`` (on a schedule chosen
-by the loop, :mod:`mfdi_core.bayes.loop`).
+Incremental conditioning at fixed θ (:meth:`AR1MFGP.update`) is the block Cholesky extension
+of :mod:`mfdi_core.bayes.mfgp_update`; θ is re-estimated only by ``fit`` (on a schedule chosen
+by the loop, :mod:`mfdi_core.bayes.refit_schedule`).
 
 Fantasy updates (NM-MFEI, seed eqs 19–20, spec §1.2) keep θ fixed and use the Cholesky factor:
 for a candidate v = (x1, l1), the posterior cross-covariance Σ((x,l), v) with any point follows in
@@ -49,11 +42,8 @@ O(N) per point from the cached ``L⁻¹ k_*`` (see :meth:`AR1MFGP.fantasy_cov`).
 """
 from __future__ import annotations
 
-import itertools
-from dataclasses import dataclass
-
 import numpy as np
-from scipy.linalg import LinAlgError, cholesky, lapack, solve_triangular
+from scipy.linalg import lapack
 
 from mfdi_core.bayes.gp import (
     LOG_LENGTHSCALE_BOUNDS,
@@ -70,30 +60,14 @@ from mfdi_core.bayes.kernels import (
     sq_dists,
     tri_solve,
 )
-
-#: Process-wide factor versions: every factorisation/update gets a fresh one (cache keys).
-_VERSIONS = itertools.count(1)
+from mfdi_core.bayes.mfgp_update import BlockCholeskyUpdate
+from mfdi_core.bayes.posterior_cache import FACTOR_VERSIONS, PosteriorCache
 
 #: Bounds of the AR1 scale factors ρ [A].
 RHO_BOUNDS = (-5.0, 5.0)
 
 
-@dataclass
-class PosteriorCache:
-    """Posterior quantities of a fixed point set E at every level (original output units).
-
-    ``mean``, ``var``, ``cov_top`` have shape ``(L, m)``; ``v`` holds ``L⁻¹ k_{(E,l)}`` with
-    shape ``(L, N, m)`` (standardised units) for the rank-1 fantasy updates.
-    """
-
-    u: np.ndarray
-    mean: np.ndarray
-    var: np.ndarray
-    cov_top: np.ndarray
-    v: np.ndarray
-
-
-class AR1MFGP:
+class AR1MFGP(BlockCholeskyUpdate):
     """Joint AR1 multifidelity GP (see module docstring). Levels are 0 (lowest) .. L-1 (highest)."""
 
     def __init__(self, n_levels: int, noise_std: float | np.ndarray = 0.0, fit_noise: bool = False,
@@ -269,7 +243,7 @@ class AR1MFGP:
         return self
 
     def _factorise(self) -> None:
-        self._version = next(_VERSIONS)
+        self._version = next(FACTOR_VERSIONS)
         ell, var, rho, nv = self._unpack(self.theta)
         self._ell, self._var, self._rho, self._nv = ell, var, rho, nv
         self._p = self._coef_matrix(rho, self._lev)
@@ -304,102 +278,6 @@ class AR1MFGP:
         """Fresh Cholesky factor of the current data at the current θ (reference for ``update``)."""
         self._factorise()
         return self
-
-    def update(self, x_new: np.ndarray, levels_new: np.ndarray, y_new: np.ndarray) -> AR1MFGP:
-        """Append observations in place with θ and the output standardisation held fixed.
-
-        Block Cholesky extension (module docstring): ``C = L⁻¹ k_new``, ``D = chol(K_nn − CᵀC)``,
-        ``L' = [[L, 0], [Cᵀ, D]]``; cost O(N² B). The new diagonal carries the same jitter as
-        the current factor. If ``K_nn − CᵀC`` is not numerically positive definite (e.g. an
-        exact duplicate of a noise-free point), the factor is recomputed from scratch with the
-        jitter escalation of :func:`~mfdi_core.bayes.kernels.robust_cholesky`.
-        """
-        x_new = np.atleast_2d(np.asarray(x_new, float))
-        lev_new = np.asarray(levels_new, int).ravel()
-        y_new = np.asarray(y_new, float).ravel()
-        if not (x_new.shape[0] == lev_new.shape[0] == y_new.shape[0]):
-            raise ValueError(f"x, levels, y must have the same length: {x_new.shape}, "
-                             f"{lev_new.shape}, {y_new.shape}")
-        if x_new.shape[0] == 0:
-            return self
-        if x_new.shape[1] != self._d:
-            raise ValueError(f"expected points of dimension {self._d}, got {x_new.shape}")
-        if np.any(lev_new < 0) or np.any(lev_new >= self.n_levels):
-            raise ValueError(f"levels must be in 0..{self.n_levels - 1}")
-        if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(y_new))):
-            raise ValueError("AR1MFGP.update: non-finite data")
-        u_new = self.scaling.to_unit(x_new)
-        ytil_new = (y_new - self.level_means[lev_new]) / self.y_scale
-        n, b = self._u.shape[0], u_new.shape[0]
-        k_new = self._joint_k(self._ell, self._var, self._rho, self._lev, self._u, lev_new, u_new)
-        k_nn = self._joint_k(self._ell, self._var, self._rho, lev_new, u_new, lev_new, u_new)
-        k_nn[np.diag_indices(b)] += self._nv[lev_new] + self.jitter
-        c = tri_solve(self._chol, k_new)                                   # (N, B)
-        self._x = np.vstack([self._x, x_new])
-        self._lev = np.concatenate([self._lev, lev_new])
-        self._y = np.concatenate([self._y, y_new])
-        self._u = np.vstack([self._u, u_new])
-        self._ytil = np.concatenate([self._ytil, ytil_new])
-        self._p = self._ptable[:, self._lev]
-        self._d2f = None
-        try:
-            dfac = cholesky(k_nn - c.T @ c, lower=True, check_finite=True)
-            ok = bool(np.all(np.diag(dfac) > 1e-12 * np.sqrt(np.max(np.diag(k_nn)))))
-        except (LinAlgError, ValueError):
-            ok = False
-        if not ok:
-            self._factorise()
-            return self
-        beta_new = solve_triangular(dfac, ytil_new - c.T @ self._beta, lower=True,
-                                    check_finite=False)
-        sampled = getattr(self, "_sampled", None)
-        if sampled is not None and sampled[0] == self._version:
-            sampled = self._update_cache(sampled[1], sampled[2], lev_new, u_new, c, dfac,
-                                         beta_new)
-        low = np.zeros((n + b, n + b))
-        low[:n, :n] = self._chol
-        low[n:, :n] = c.T
-        low[n:, n:] = dfac
-        self._chol = low
-        self._beta = np.concatenate([self._beta, beta_new])
-        self._alpha = chol_solve(low, self._ytil)
-        self._version = next(_VERSIONS)
-        if sampled is not None:
-            xs, cache = sampled
-            fresh = ~np.any(np.all(x_new[:, None, :] == xs[None, :, :], axis=2), axis=1)
-            x_add = np.unique(x_new[fresh], axis=0)
-            if len(x_add):
-                xs = np.vstack([xs, x_add])
-                cache = _concat(cache, self.precompute(x_add))
-            self._sampled = (self._version, xs, cache)
-        return self
-
-    def _update_cache(self, xs: np.ndarray, cache: PosteriorCache, lev_new: np.ndarray,
-                      u_new: np.ndarray, c: np.ndarray, dfac: np.ndarray, beta_new: np.ndarray
-                      ) -> tuple[np.ndarray, PosteriorCache]:
-        """Rank-B update of a point set's posterior for the block extension of the factor.
-
-        With v' = L'⁻¹ k' = [v; w], w_l = D⁻¹ (k((E,l), new)ᵀ − Cᵀ v_l) and β' = L'⁻¹ ỹ'
-        = [β; β_n], β_n = D⁻¹ (ỹ_n − Cᵀ β) (standardised units)::
-
-            μ_l' = μ_l + s w_lᵀ β_n,   s_l'² = s_l² − s² Σ w_l²,   cov_lL' = cov_lL − s² Σ w_l w_L
-
-        — O(N m B) instead of the O(N² m) of a fresh :meth:`precompute`.
-        """
-        s = self.y_scale
-        m = cache.u.shape[0]
-        w = np.empty((self.n_levels, u_new.shape[0], m))
-        for lv in range(self.n_levels):
-            kn = self._joint_k(self._ell, self._var, self._rho, lev_new, u_new,
-                               np.full(m, lv), cache.u)                      # (B, m)
-            w[lv] = solve_triangular(dfac, kn - c.T @ cache.v[lv], lower=True,
-                                     check_finite=False)
-        top = self.n_levels - 1
-        mean = cache.mean + s * np.einsum("lbm,b->lm", w, beta_new)
-        var = np.maximum(cache.var - s**2 * np.sum(w**2, axis=1), 0.0)
-        cov_top = cache.cov_top - s**2 * np.sum(w * w[top][None], axis=1)
-        return xs, PosteriorCache(u=cache.u, mean=mean, var=var, cov_top=cov_top,
-                                  v=np.concatenate([cache.v, w], axis=1))
 
     def sampled_posterior(self) -> tuple[np.ndarray, PosteriorCache]:
         """The distinct training inputs (any level) and their posterior cache.
@@ -554,10 +432,3 @@ def _inverse_from_factor(low: np.ndarray) -> np.ndarray:
         return chol_solve(low, np.eye(low.shape[0]))
     inv = np.tril(inv)
     return inv + np.tril(inv, -1).T
-
-
-def _concat(a: PosteriorCache, b: PosteriorCache) -> PosteriorCache:
-    """Posterior caches of two point sets side by side."""
-    return PosteriorCache(u=np.vstack([a.u, b.u]), mean=np.hstack([a.mean, b.mean]),
-                          var=np.hstack([a.var, b.var]), cov_top=np.hstack([a.cov_top, b.cov_top]),
-                          v=np.concatenate([a.v, b.v], axis=2))
