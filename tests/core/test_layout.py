@@ -347,7 +347,7 @@ def test_cited_documents_and_sections_exist():
     for doc in (ROOT / "docs").glob("*.md"):
         secs = set()
         for line in doc.read_text().splitlines():
-            m = re.match(r"#+\s+(?:§\s*)?([0-9A-Z][0-9.]*[0-9A-Z]?)[.\s]", line + " ")
+            m = re.match(r"#+\s+(?:§\s*)?([0-9A-Z][0-9.]*[0-9A-Z]?)[.\s–]", line + " ")
             if m:
                 secs.add(m.group(1).rstrip("."))
         headings[doc.stem] = secs
