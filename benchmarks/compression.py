@@ -3,7 +3,7 @@
 ``--mode crlb`` (default; issue 12 item 6) — how much of the full signal's information a map
 keeps. For every selector (``dmd-som`` (paper), ``qdeim``, ``uniform``, ``fisher``), every
 total number of points N (``--points``, default 40,120,240,480) and two channel sets (I only,
-the paper's mode; I + phase A + phase B, ``spec/identifiability.md`` §7) it reports the
+the paper's mode; I + phase A + phase B, docs/identifiability.md §7) it reports the
 Cramér–Rao bound of each fault component on the map's values divided by
 
 * the CRLB of the full 2 kHz signal of the same channels (``ratio_same``), and
@@ -42,7 +42,7 @@ All selectors keep the same number of samples ``n_p`` and are scored on **held-o
 faults (a second design, ``--test-seed``), never on the training database:
 
 * ``e_rec`` — reconstruction error of the full signal from its ``n_p`` values (gappy POD with
-  the training POD basis, spec ``compression.md`` §5.1 (1)):
+  the training POD basis, docs/compression.md §5.1 item 1):
   ``||Ŷ − Y_te||_F / ||Y_te − ȳ||_F``; ``e_rec_floor`` is the best any point set can do with
   that basis, ``noise_gain`` is ``||(U_r[x̂])⁺||₂`` (amplification of measurement noise).
 * ``logdet_fisher`` — identifiability of k (§5.1 (2)): ``F = Jᵀ J / σ²`` with

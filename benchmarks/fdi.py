@@ -7,7 +7,7 @@
         [--max-runs N]
 
 Default protocol: independent references (another switching realisation plus 0.02 A sensor
-noise, ``spec/identifiability.md`` §4), accuracy as |error|, e(k_i) (k_i* > 0.02), |error|/CRLB
+noise, docs/identifiability.md §4), accuracy as |error|, e(k_i) (k_i* > 0.02), |error|/CRLB
 (the bound of the signal each method uses) and 95 % interval coverage. ``--reference same
 --out benchmarks/results/fdi`` is the paper's protocol (the model's own realisation).
 

@@ -1,6 +1,6 @@
 """The mfdi ROS interfaces as plain data: topic and service names, message types, QoS.
 
-This is the single home of the default names and QoS fixed in ``spec/ros_interfaces.md`` (all
+This is the single home of the default names and QoS fixed in docs/contracts.md §4 (all
 names are remappable). It imports neither rclpy nor rosbags, so both sides use it: the nodes
 turn the :class:`QosSpec` records into rclpy ``QoSProfile`` objects (:mod:`mfdi_ros.topics`),
 the bag files into rosbags ``Qos`` records (:mod:`mfdi_core.bags.bagfile`).

@@ -10,7 +10,7 @@ Expected improvement (Jones, Schonlau & Welch 1998, JGO 13:455; minimisation)::
 Seed paper eq. 14 prints ``σ (I Φ(I)) + N(I; 0, 1)``; the bracket is misplaced — the correct form,
 used here, is ``σ · (I Φ(I) + φ(I))``. Where s → 0, EI → max(y_best − μ, 0).
 
-Multifidelity EI (seed eqs 13, 15–17; spec mfbo.md §2.2)::
+Multifidelity EI (seed eqs 13, 15–17; docs/mfbo.md §2.2)::
 
     MFEI(x, l) = EI_L(x) · α1(x, l) · α2(x, l) · α3(l)
     α1 = |cov_post[f_l(x), f_L(x)]| / (s_l(x) s_L(x))  clipped to [0, 1], α1(x, L) = 1
@@ -22,9 +22,9 @@ EI_L uses the *effective best solution* (Huang, Allen, Notz & Zeng 2006, JGO 34:
     x** = argmin_{x ∈ all sampled x, any level} μ_L(x) + c s_L(x),  c = 1,   y** = μ_L(x**)
 
 — the top-level posterior mean, never the pooled minimum of observations (Emukit #468;
-pitfall 1 of spec §3.6).
+pitfall 1 of docs/mfbo.md §3.6).
 
-Non-myopic MFEI (seed eqs 18–20; Di Fiore & Mainini 2024; spec §1.2) — two-step lookahead::
+Non-myopic MFEI (seed eqs 18–20; Di Fiore & Mainini 2024; docs/mfbo.md §1.2) — two-step lookahead::
 
     U(x1, l1) = MFEI_z(x1, l1) + E_ω[ max_{x2, l2} MFEI_{z+1}(x2, l2 | y1(ω)) ]
     y1 = μ_{l1}(x1) + sqrt(s²_{l1}(x1) + σ²_{ε,l1}) ω,   ω ~ N(0, 1)
@@ -38,7 +38,8 @@ The fantasy keeps θ fixed; with v = (x1, l1), Σ = Σ_z(·, v), S_v² = s²_{l1
 The expectation uses an ``n_nodes``-point Gauss–Hermite rule in ω [A] (deterministic, exact for
 the scalar Gaussian up to the smoothness of the inner max; 10 nodes by default); the inner max
 runs over a fixed candidate set shared by all fantasies (common random numbers, [A]); the
-incumbent y** is recomputed inside every fantasy over the sampled points plus x1 (spec §1.2 [A]).
+incumbent y** is recomputed inside every fantasy over the sampled points plus x1
+(docs/mfbo.md §1.2 [A]).
 With L = 1 and noise-free data this is exactly the two-step EI of Wu & Frazier (2019) with the
 fantasy value included in the stage-2 incumbent (tested).
 """
@@ -65,7 +66,7 @@ def expected_improvement(mean: np.ndarray, var: np.ndarray, best: float | np.nda
     with np.errstate(divide="ignore", invalid="ignore"):
         u = np.where(s > 0, imp / np.where(s > 0, s, 1.0), 0.0)
         # Φ by scipy.special.ndtr, φ(u) = exp(−u²/2)/√(2π): the same values as scipy.stats.norm
-        # without its per-call overhead (issue 13)
+        # without its per-call overhead
         ei = np.where(s > 1e-12 * (np.abs(imp) + 1.0),
                       imp * ndtr(u) + s * (_INV_SQRT_2PI * np.exp(-0.5 * u * u)),
                       np.maximum(imp, 0.0))
@@ -188,7 +189,7 @@ class NonMyopicMFEI:
         self.inner = np.atleast_2d(np.asarray(inner, float))
         self.top = model.n_levels - 1
         xs_all, c_all = sampled_posterior(model)
-        # Exact pruning of the per-fantasy incumbent set [A] (issue 13): in a fantasy
+        # Exact pruning of the per-fantasy incumbent set [A]: in a fantasy
         # |Δμ_L(x)| = |Σ((x,L),v)| |ω| / S_v <= s_L(x) |ω| (Cauchy–Schwarz, S_v >= s(v)) and
         # 0 <= s_{z+1} <= s_z, so q_{z+1}(x) = μ + c s lies in [μ − ω̄ s, μ + (ω̄ + c) s] with
         # ω̄ = max |ω_i|. A sampled x whose lower bound exceeds the smallest upper bound can

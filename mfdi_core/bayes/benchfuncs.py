@@ -1,14 +1,14 @@
-"""Multifidelity benchmark functions (spec mfbo.md §4), vectorised, minimisation.
+"""Multifidelity benchmark functions (docs/mfbo.md §4), vectorised, minimisation.
 
 Every benchmark is a :class:`Benchmark` with ``levels`` ordered low → high fidelity, each a
 callable ``(n, d) -> (n,)``, its box, default costs and the known HF optimum (recomputed values
-of spec §4, re-asserted in the tests). Variants are pinned by name:
+of docs/mfbo.md §4, re-asserted in the tests). Variants are pinned by name:
 
 * ``forrester`` — Forrester, Sóbester & Keane (2008) 2-level: f_H = (6x−2)² sin(12x−4),
   f_L = 0.5 f_H + 10(x − 0.5) **+ 5** (their C = −5; also Emukit's ``forrester_low``).
   f* = −6.020740 at x* = 0.757249. Costs [0.1, 1] [A].
 * ``forrester_m5`` — the same 2-level pair with the LF variant f_L = 0.5 f_H + 10(x − 0.5)
-  **− 5** (the AVT-331 sign; the variant of the issue-13 BoTorch peer figures). Costs [0.1, 1].
+  **− 5** (the AVT-331 sign; the variant of the BoTorch peer figures). Costs [0.1, 1].
 * ``forrester_avt4`` — AVT-331 4-level set (arXiv 2204.07867; smt-optim avt311): f1 uses **− 5**,
   f2 = 0.75 f_H + 5(x − 0.5) − 2, f3 = (5.5x − 2.5)² sin(12x − 4), f4 = f_H. Costs
   [0.01, 0.1, 0.3, 1] [A] (the published cost table is not available).
@@ -27,7 +27,7 @@ of spec §4, re-asserted in the tests). Variants are pinned by name:
 
 ``f_max`` is the HF maximum on the box (recomputed by differential evolution: Forrester 15.8297
 at x = 1, Currin 13.7987, Park91a 25.5893, Park91b 5.9260, Borehole 309.5756), so that
-:meth:`Benchmark.target` can state the issue-13 criterion "within 1 % of the function's range
+:meth:`Benchmark.target` can state the criterion "within 1 % of the function's range
 above the global optimum": f ≤ f* + 0.01 (f_max − f*).
 """
 from __future__ import annotations

@@ -1,10 +1,10 @@
 """Single-fidelity Gaussian-process regression on Cholesky factors (GPML Algorithm 2.1).
 
 Why our own GP and not scikit-learn's: the multifidelity loop needs things a generic regressor
-does not expose — the Cholesky factor for O(n²) rank-1 fantasy updates (NM-MFEI, spec mfbo.md
-§1.2), a noise term σ_ε kept apart from numerical jitter (α2, spec §3.6 item 3), warm-started
-hyperparameter fits between iterations, and the same code path as the AR1 model. scikit-learn's
-``GaussianProcessRegressor`` is used in the tests as an independent cross-check.
+does not expose — the Cholesky factor for O(n²) rank-1 fantasy updates (NM-MFEI, docs/mfbo.md
+§1.2), a noise term σ_ε kept apart from numerical jitter (α2, docs/mfbo.md §3.6 item 3),
+warm-started hyperparameter fits between iterations, and the same code path as the AR1 model.
+scikit-learn's ``GaussianProcessRegressor`` is used in the tests as an independent cross-check.
 
 Model (inputs scaled to the unit box by ``bounds``, outputs standardised ``ỹ = (y − m)/s``)::
 

@@ -13,7 +13,7 @@ Jitter policy [A] (one home, used by :mod:`mfdi_core.bayes.gp` and :mod:`mfdi_co
 a small diagonal ``jitter`` (relative to the unit prior variance of the standardised outputs) is
 always added; if the Cholesky factorisation still fails the jitter grows ×10 up to
 ``MAX_JITTER``. The jitter is *numerical* only: it is never treated as observation noise σ_ε and
-never enters α2 (spec mfbo.md §2.2, §3.6 item 3).
+never enters α2 (docs/mfbo.md §2.2, §3.6 item 3).
 """
 from __future__ import annotations
 

@@ -23,7 +23,7 @@ Output scaling [A]: per-level mean m_l (mean of that level's data) and one commo
 std of the residuals y − m_l), so ρ keeps its meaning across levels.
 
 Hyperparameters θ = (log ℓ_j, log σ_j for every level, ρ_1..ρ_{L-1}[, log σ̃_{ε,j}]) are fitted
-**jointly** by maximum likelihood (spec mfbo.md §3.6 item 5: joint, cost O((Σ n_l)³); designs need
+**jointly** by maximum likelihood (docs/mfbo.md §3.6 item 5: joint, cost O((Σ n_l)³); designs need
 not be nested, item 4) with multi-start L-BFGS-B and the analytic gradient
 
     ∂K/∂ log ℓ_{j,d} = (p_j p_jᵀ) ∘ K_j ∘ Δ²_d / ℓ²_{j,d},   ∂K/∂ log σ_j = 2 (p_j p_jᵀ) ∘ K_j,
@@ -36,9 +36,9 @@ Incremental conditioning at fixed θ (:meth:`AR1MFGP.update`) is the block Chole
 of :mod:`mfdi_core.bayes.mfgp_update`; θ is re-estimated only by ``fit`` (on a schedule chosen
 by the loop, :mod:`mfdi_core.bayes.refit_schedule`).
 
-Fantasy updates (NM-MFEI, seed eqs 19–20, spec §1.2) keep θ fixed and use the Cholesky factor:
-for a candidate v = (x1, l1), the posterior cross-covariance Σ((x,l), v) with any point follows in
-O(N) per point from the cached ``L⁻¹ k_*`` (see :meth:`AR1MFGP.fantasy_cov`).
+Fantasy updates (NM-MFEI, seed eqs 19–20, docs/mfbo.md §1.2) keep θ fixed and use the Cholesky
+factor: for a candidate v = (x1, l1), the posterior cross-covariance Σ((x,l), v) with any point
+follows in O(N) per point from the cached ``L⁻¹ k_*`` (see :meth:`AR1MFGP.fantasy_cov`).
 """
 from __future__ import annotations
 
@@ -258,7 +258,7 @@ class AR1MFGP(BlockCholeskyUpdate):
         """Return a copy conditioned on extra data with θ **and output scaling held fixed**.
 
         Used for batch (Kriging-believer) fantasies and for conditioning tests; real data
-        should go through :meth:`fit` (spec §3.6 item 6: refit θ only on real data).
+        should go through :meth:`fit` (docs/mfbo.md §3.6 item 6: refit θ only on real data).
         """
         new = object.__new__(AR1MFGP)
         new.__dict__.update(self.__dict__)
@@ -401,7 +401,7 @@ class AR1MFGP(BlockCholeskyUpdate):
 
             c = L_K⁻¹ k_v,    Σ_z((x,l), v) = k((x,l), v) − (L_K⁻¹ k_{(x,l)})ᵀ c
 
-        Cost O(N (m + N) B): no refactorisation (spec mfbo.md §1.2). ``x1_cache`` (the
+        Cost O(N (m + N) B): no refactorisation (docs/mfbo.md §1.2). ``x1_cache`` (the
         :meth:`precompute` of ``x1``) supplies ``c`` and s²_z(v) when the caller has it already.
         """
         u1 = self.scaling.to_unit(np.atleast_2d(x1))

@@ -1,7 +1,7 @@
 """Acquisition maximisation over the unit box [0, 1]^d: screening plus multi-start L-BFGS-B.
 
 Strategy [A] (documented choice; mirrors the "one optimiser per level, then compare" practice of
-mfpml/Huang, spec mfbo.md §2.2, with a cheaper optimiser than DE):
+mfpml/Huang, docs/mfbo.md §2.2, with a cheaper optimiser than DE):
 
 1. **Screening**: evaluate the (vectorised) acquisition on ``n_random`` uniform points plus
    ``local`` points — Gaussian perturbations (σ = 0.02 and 0.1) around "anchors" such as the
@@ -66,7 +66,7 @@ def polish_from(fn: Callable[[np.ndarray], np.ndarray], xs: np.ndarray, fs: np.n
     """Steps 2–3 of :func:`maximize` on an already evaluated screening set ``(xs, fs)``.
 
     Lets several acquisitions that share one posterior evaluation of the screening set (MFEI
-    at every level, issue 13) polish their own optimum without re-evaluating it.
+    at every level) polish their own optimum without re-evaluating it.
     """
     d = xs.shape[1]
     fs = np.where(np.isfinite(fs), np.asarray(fs, float), -np.inf)

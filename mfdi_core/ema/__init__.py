@@ -7,7 +7,7 @@ Public API (other rooms code against these names):
 * parameters: :mod:`mfdi_core.ema.params` (``EMAParameters``, ``default_parameters``, …)
 * manoeuvres: :mod:`mfdi_core.ema.manoeuvre` (``Manoeuvre``, ``get_manoeuvre``, …)
 
-Spec: ``shared/spec/ema_models.md`` (§1 fault mapping and §2 parameters are a contract).
+Models: docs/models.md (§1 fault mapping and §2 parameters are a contract).
 """
 from mfdi_core.ema.faults import (
                                   FAULT_NAMES,

@@ -1,6 +1,6 @@
 """The fault vector k ∈ [0, 1]^7 and its mapping to physical parameters — the one home.
 
-Contract (``shared/spec/ema_models.md`` §1, ``DESIGN.md`` contract 1): order and meaning are
+Contract (docs/models.md §1, docs/contracts.md §1): order and meaning are
 fixed, k = 0 is the nominal actuator, k = 1 full failure, and the same mapping feeds the HF and
 the LF model. The mapping is the project's [A] linear, monotone law with physically bounded end
 points (the paper's exact mapping is not available):
@@ -53,7 +53,7 @@ FAULT_SIGNATURES: dict[str, dict[str, object]] = {
     # measured (HF, dt 1 µs, commit of MODEL_VERSION ema-1): ΔI_rms 0.88 A, mean|I| 1.91→2.15 A
     "friction": {"metric": "mean_abs", "direction": +1, "min_rms_change_a": 0.5,
                  "why": "more dry friction torque must be supplied by the motor: mean |I| grows"},
-    # measured ΔI_rms 0.17 A (of the order of the HF–LF discrepancy, spec §7)
+    # measured ΔI_rms 0.17 A (of the order of the HF–LF discrepancy, docs/models.md §7)
     "backlash": {"metric": "rms_change", "direction": +1, "min_rms_change_a": 0.10,
                  "why": "free play delays the output at each reversal: I departs from nominal"},
     # measured ΔI_rms 0.72 / 0.85 / 0.79 A, mean|I| 1.91→2.04 A
@@ -151,7 +151,7 @@ class FaultedPhysics:
 
 
 def physical_parameters(k: object, params: EMAParameters) -> FaultedPhysics:
-    """Map a fault vector to physical parameters (spec §1 contract; used by HF and LF).
+    """Map a fault vector to physical parameters (docs/models.md §1, a contract; used by HF and LF).
 
     With k = 0 every value equals its nominal parameter exactly (factors are exactly 1, the
     additive terms exactly 0).

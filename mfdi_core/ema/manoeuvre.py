@@ -1,11 +1,11 @@
 """Diagnostic manoeuvres: named, versioned position-command profiles (the one home).
 
-Contract 3 of ``DESIGN.md``: an encoding map records the manoeuvre key (``name@version``) and
+Contract 3 (docs/contracts.md §3): an encoding map records the manoeuvre key (``name@version``) and
 output rate it was built for. Changing a registered profile's shape requires a new version.
 
 Registered entries:
 
-* ``default@1`` — spec ``ema_models.md`` §5 [A]: θcmd = 0 for t < 0.02 s, then a 5° step; from
+* ``default@1`` — docs/models.md §5 [A]: θcmd = 0 for t < 0.02 s, then a 5° step; from
   t = 0.25 s add 3° · sin(2π · 2 Hz · (t − 0.25)); 0.6 s at 2 kHz output (1200 samples).
 * ``chirp@1`` — [A]: 2° step at 0.02 s, then from 0.1 s add a 2° linear chirp 1 → 6 Hz
   (peak surface rate ≈ 75 °/s, below the ≈ 115 °/s ω_ref limit); 1.0 s at 2 kHz.
@@ -115,7 +115,8 @@ register_manoeuvre(Manoeuvre(
     name="default", version=1, duration_s=0.6, output_rate_hz=2000.0, kind="step_sine",
     shape=(("step_time_s", 0.02), ("step_deg", 5.0), ("sine_start_s", 0.25), ("sine_deg", 3.0),
            ("sine_hz", 2.0)),
-    description="spec §5: 5° step at 0.02 s, +3° 2 Hz sine from 0.25 s, 0.6 s, 2 kHz [A]"))
+    description="docs/models.md §5: 5° step at 0.02 s, +3° 2 Hz sine from 0.25 s, 0.6 s, "
+                "2 kHz [A]"))
 register_manoeuvre(Manoeuvre(
     name="chirp", version=1, duration_s=1.0, output_rate_hz=2000.0, kind="chirp",
     shape=(("step_time_s", 0.02), ("step_deg", 2.0), ("chirp_start_s", 0.1), ("chirp_deg", 2.0),

@@ -1,5 +1,5 @@
 """Bag I/O without ROS: interop with the independent rosbags and mcap libraries, the rosbag2 v9
-layout (spec ros2_platform.md §5.1), and bad input (one clear error line, nothing left behind).
+layout (docs/platform.md §5.1), and bad input (one clear error line, nothing left behind).
 """
 from __future__ import annotations
 
@@ -55,7 +55,7 @@ def _independent_typestore():
 
 
 def _rosbags_write(path: Path, chunks, *, topic="/ema/stator_currents", ts=None) -> None:
-    """Write a bag with rosbags alone (spec §5.2 recipe), not with mfdi."""
+    """Write a bag with rosbags alone (docs/platform.md §5.2), not with mfdi."""
     ts = ts or _independent_typestore()
     z = QosTime(sec=0, nsec=0)
     qos = Qos(history=QosHistory.KEEP_LAST, depth=256, reliability=QosReliability.RELIABLE,
@@ -151,7 +151,7 @@ def test_bare_mcap_without_metadata_is_read(tmp_path):
 
 
 def test_older_interface_without_mfdi_additions_is_read(tmp_path):
-    """A producer using the original spec definition (no manoeuvre/total_samples fields)."""
+    """A producer using the published definition (no manoeuvre/total_samples fields)."""
     text = "\n".join(line for line in (MSG_DIR / "StatorCurrents.msg").read_text().splitlines()
                      if not line.startswith(("string manoeuvre", "uint32 total_samples")))
     ts = get_typestore(Stores.ROS2_JAZZY)
@@ -173,7 +173,7 @@ def test_older_interface_without_mfdi_additions_is_read(tmp_path):
     assert read.contract == "published" and read.profile_source == "default manoeuvre"
 
 
-# -- the rosbag2 v9 layout (spec §5.1) -----------------------------------------------------
+# -- the rosbag2 v9 layout (docs/platform.md §5.1) -------------------------------------------------
 
 QOS_KEYS = {"history", "depth", "reliability", "durability", "deadline", "lifespan",
             "liveliness", "liveliness_lease_duration", "avoid_ros_namespace_conventions"}

@@ -1,4 +1,4 @@
-"""EI, MFEI factors, incumbent and NM-MFEI: formulas, limits and spec §3.6 pitfalls."""
+"""EI, MFEI factors, incumbent and NM-MFEI: formulas, limits, pitfalls (docs/mfbo.md §3.6)."""
 import numpy as np
 import pytest
 from sklearn.gaussian_process import GaussianProcessRegressor
@@ -48,7 +48,7 @@ def test_alpha1_alpha3_are_one_at_top_level_and_alpha1_bounded():
     assert alpha3([0.1, 1.0], 0) == pytest.approx(10.0)
     a = alpha1(c, 0)
     assert np.all((a >= 0) & (a <= 1)) and np.max(a) > 0.5
-    # ρ -> 0 decouples the levels: α1 -> 0 for the lower level (spec §3.6 item 2)
+    # ρ -> 0 decouples the levels: α1 -> 0 for the lower level (docs/mfbo.md §3.6 item 2)
     m0, _ = _mf_model(rho=1e-6)
     assert np.max(alpha1(m0.precompute(xt), 0)) < 1e-3
 

@@ -1,4 +1,4 @@
-"""Issue 13: incremental conditioning (block Cholesky update), the loop's model schedule and the
+"""Incremental conditioning (block Cholesky update), the loop's model schedule and the
 batched acquisition search — same posterior at fixed θ as a fresh factorisation."""
 import numpy as np
 import pytest
@@ -95,7 +95,7 @@ def test_refit_schedule_parameters_are_validated():
     b = get_benchmark("forrester")
     with pytest.raises(ValueError, match="restart_growth"):
         MFBO(b.levels, b.bounds, restart_growth=0.5)
-    # refit_growth = 0: θ re-estimated at every iteration (the pre-issue-13 behaviour)
+    # refit_growth = 0: θ re-estimated at every iteration (the behaviour before the refit schedule)
     r = MFBO(b.levels, b.bounds, method="mfei", budget=6.0, costs=b.costs, seed=0,
              refit_growth=0.0).run()
     assert all(o["model"] in ("warm", "full") for o in r.overhead)

@@ -1,4 +1,4 @@
-"""The MFBO loop on the spec §4 benchmark functions, budget accounting and bad input."""
+"""The MFBO loop on the benchmark functions of docs/mfbo.md §4, budget accounting and bad input."""
 import numpy as np
 import pytest
 

@@ -1,4 +1,4 @@
-"""Bags of the published contract (``spec/ros_interfaces.md``: ``StatorCurrents`` without the mfdi
+"""Bags of the published contract (docs/contracts.md §4.1: ``StatorCurrents`` without the mfdi
 additions ``manoeuvre`` and ``total_samples``), written by ``rosbags`` alone with that original
 definition registered here: a manoeuvre is complete when its contiguous samples reach the length
 of its profile at the bag's rate (profile from the bag, else ``--manoeuvre``, else the default),

@@ -41,7 +41,7 @@ REPO = Path(__file__).resolve().parents[2]
 DEG = math.pi / 180.0
 
 #: Documented tolerances [A] (also in the README text of issue 3).
-HF_LF_NOMINAL_RMS_BOUND_A = 0.30     # measured 0.24 A (spec §7: ≈ 0.2 A)
+HF_LF_NOMINAL_RMS_BOUND_A = 0.30     # measured 0.24 A (docs/models.md §7: ≈ 0.2 A)
 DT_HALVING_RMS_TOL_A = 0.15          # 1 µs vs 0.5 µs, measured 0.11 A (ripple-aliasing floor)
 POWER_BALANCE_TOL = 0.02
 
@@ -206,8 +206,8 @@ def test_hall_speed_option_tracks() -> None:
 def test_jacobian_nonzero_and_condition_number() -> None:
     """Finite-difference sensitivity of I to every k_i at incipient points (identifiability).
 
-    I is smoothed over 5 ms (10 samples, as spec §7) so that the comparison is not dominated
-    by the hysteresis-ripple aliasing; each column (forward step h = 0.1) must exceed both
+    I is smoothed over 5 ms (10 samples, as docs/models.md §7) so that the comparison is not
+    dominated by the hysteresis-ripple aliasing; each column (forward step h = 0.1) must exceed both
     0.015 A RMS and the "switching-chaos floor" of the same component (the change caused by
     a 1e-7 perturbation, non-zero where the discontinuous friction / dead-zone logic flips).
     """
