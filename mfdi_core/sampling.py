@@ -6,7 +6,7 @@ Two designs, one home:
   the initial designs of the Bayesian loop.
 * :func:`scaled_lhs` — the "scaled Latin hypercube" of incipient faults (Berri et al., AIAA
   SciTech 2019 idea; exact transformation not published, so the law is the project's [A]
-  choice, spec ``ema_models.md`` §8 option 1): draw a standard LHS ``x`` and map the damage
+  choice, docs/models.md §8 option 1): draw a standard LHS ``x`` and map the damage
   magnitudes component-wise, ``k_i = x_i ** gamma`` for i = 1..6, which keeps the per-dimension
   stratification and gives the marginal density ``p(k) ∝ k**(1/gamma - 1)`` (highest near the
   nominal k = 0). ``k7`` (eccentricity phase) is angular and stays uniform.
@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import qmc
 
-#: Default exponent of the scaled LHS [A] (spec suggests 2-3).
+#: Default exponent of the scaled LHS [A] (2–3 is the plausible range, docs/models.md §8).
 DEFAULT_GAMMA = 2.0
 
 

@@ -1,10 +1,10 @@
-"""High-fidelity EMA model driver (spec ``ema_models.md`` §3; kernel in ``kernels.hf_kernel``).
+"""High-fidelity EMA model driver (docs/models.md §3; kernel in ``kernels.hf_kernel``).
 
-Time step [A, spec §6]: ``dt_hf = 1 µs`` by default. The accuracy rule is that each excursion
-across the hysteresis band is resolved in ≥ 10 steps, dt ≤ h L_eq / (10 Vdc) ≈ 1.9 µs with
+Time step [A, docs/models.md §6]: ``dt_hf = 1 µs`` by default. The accuracy rule is that each
+excursion across the hysteresis band is resolved in ≥ 10 steps, dt ≤ h L_eq / (10 Vdc) ≈ 1.9 µs with
 the nominal set (L_eq = 2 L0 = 5 mH); 1 µs satisfies it with margin. A step is *rejected*
-(``ValueError``) when it exceeds the stability limit :func:`max_dt`: one step would move a
-phase current by more than the whole band h, so the comparators can no longer regulate.
+(``ValueError``) when it exceeds the stability limit :func:`max_dt`: one step would move a phase
+current by more than the whole band h, so the comparators can no longer regulate.
 """
 from __future__ import annotations
 

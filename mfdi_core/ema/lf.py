@@ -1,10 +1,10 @@
-"""Low-fidelity "monitor" EMA model driver (spec ``ema_models.md`` §4; ``kernels.lf_kernel``).
+"""Low-fidelity "monitor" EMA model driver (docs/models.md §4; ``kernels.lf_kernel``).
 
-Time step [A, spec §6]: ``dt_lf = 10 µs`` by default: the ideal sign-function current control
-chatters by ≈ Vdc·dt/L_eq = 0.54 A peak to peak at the nominal L_eq = 5 mH, comparable to the
-HF band, and the box average over each 0.5 ms output sample removes most of it. A step is
-rejected (``ValueError``) above :func:`max_dt`, where the chattering would reach half the
-current limit and the current loop no longer regulates.
+Time step [A, docs/models.md §6]: ``dt_lf = 10 µs`` by default: the ideal sign-function current
+control chatters by ≈ Vdc·dt/L_eq = 0.54 A peak to peak at the nominal L_eq = 5 mH, comparable to
+the HF band, and the box average over each 0.5 ms output sample removes most of it. A step is
+rejected (``ValueError``) above :func:`max_dt`, where the chattering would reach half the current
+limit and the current loop no longer regulates.
 """
 from __future__ import annotations
 

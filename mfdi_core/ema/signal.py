@@ -3,10 +3,10 @@
 The compiled kernels compute the same quantities step by step; these functions are the
 reference forms used by tests, plots and other rooms:
 
-    I(t) = ½ (|iA| + |iB| + |iC|) · sign(Tm)           (target paper; spec §1, §3.4)
+    I(t) = ½ (|iA| + |iB| + |iC|) · sign(Tm)           (target paper; docs/models.md §1, §3.4)
 
-box-averaged over each output sample interval (spec §3.4: the tens-of-kHz hysteresis ripple
-would alias on plain decimation).
+box-averaged over each output sample interval (docs/models.md §3.4: the tens-of-kHz hysteresis
+ripple would alias on plain decimation).
 """
 from __future__ import annotations
 
