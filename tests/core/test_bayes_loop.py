@@ -239,3 +239,26 @@ def test_option_groups_and_flat_keywords_are_the_same_run():
         MFBO(b.levels, b.bounds, n_randoms=10)
     with pytest.raises(ValueError, match="q must be"):
         MFBO(b.levels, b.bounds, search=SearchOptions(q=2), q=0)
+
+
+def test_one_strategy_class_per_method_behind_one_interface():
+    """Each method is a SelectionStrategy; a pick is a point of the unit box at a level the
+    method may query (EGO: the top level only), and a batch holds q distinct picks."""
+    from mfdi_core.bayes.strategies import STRATEGIES, Pick, SelectionStrategy
+
+    b = get_benchmark("currin")
+    assert tuple(STRATEGIES) == ("ego", "mfei", "nm-mfei")
+    for method, cls in STRATEGIES.items():
+        assert issubclass(cls, SelectionStrategy) and cls.name == method
+        opt = MFBO(b.levels, b.bounds, method=method, budget=30.0, costs=b.costs, seed=0,
+                   n_random=100, n_inner=32, n_nodes=4, max_iter=1)
+        assert type(opt.strategy) is cls
+        opt.run()
+        model, _ = opt.schedule.model_for(opt.data, 2)
+        picks = opt.strategy.select_batch(model, opt.data, opt.costs(), 2)
+        assert len(picks) == 2 and all(isinstance(p, Pick) for p in picks)
+        for p in picks:
+            assert p.u.shape == (2,) and np.all((p.u >= 0) & (p.u <= 1))
+            assert p.level in ((0,) if method == "ego" else (0, 1))
+            assert p.value >= 0 and p.ei_top >= 0
+        assert not np.allclose(picks[0].u, picks[1].u)
