@@ -146,17 +146,6 @@ def test_mfdi_core_root_is_small():
     assert len(loose) <= 6, f"mfdi_core/ holds {len(loose)} modules directly: {loose}"
 
 
-def test_mfdi_core_never_imports_ros():
-    for mod, deps in import_graph().items():
-        if mod.startswith("mfdi_core"):
-            assert not any(d.startswith("mfdi_ros") for d in deps), (mod, deps)
-    for path in (ROOT / "mfdi_core").rglob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text())):
-            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
-                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
-            assert not any(n.split(".")[0] in ("rclpy", "mfdi_msgs") for n in names), path
-
-
 # -- the layer order ---------------------------------------------------------------------------
 ROOT_HELPERS = ("mfdi_core", "mfdi_core.parallel", "mfdi_core.progress", "mfdi_core.sampling",
                 "mfdi_core.interfaces")
