@@ -108,7 +108,7 @@ def measured_bound(k_true: np.ndarray, observation: Any, noise: NoiseModel, *,
     ``runs`` HF runs of a folded-over design at ±``step`` around k* give J (regression), and
     ``replicate_runs`` runs at k* the covariance of the switching noise projected on the fault
     signatures; with the sensor noise and the reference's share of both, the covariance of the
-    linear estimator B r (:func:`mfdi_core.fdi.local_stage.measured_covariance`):
+    linear estimator B r (:func:`mfdi_core.fdi.fit_covariance.measured_covariance`):
 
         Cov = a · Cov(B e_run) + Cov(B e_sensor),   a = ρ/M + 1/R,
 
@@ -122,8 +122,8 @@ def measured_bound(k_true: np.ndarray, observation: Any, noise: NoiseModel, *,
     """
     from mfdi_core.fdi.design import design_runs, regression_jacobian
     from mfdi_core.fdi.fit_coordinates import covariance_to_fault, model_in_fit_coordinates, to_fit
+    from mfdi_core.fdi.fit_covariance import measured_covariance, reference_noise
     from mfdi_core.fdi.identifiability import ObservedModel, Realisations
-    from mfdi_core.fdi.local_stage import measured_covariance, reference_noise
     from mfdi_core.fdi.noise_profile import NoiseProfile
 
     k = np.asarray(k_true, float)

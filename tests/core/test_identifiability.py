@@ -11,9 +11,11 @@ import pytest
 from mfdi_core.compression.channels import FullSignal
 from mfdi_core.ema import simulate
 from mfdi_core.fdi.design import design_runs, projected_noise, regression_jacobian
+from mfdi_core.fdi.gauss_newton import bounded_step, local_fit
 from mfdi_core.fdi.identifiability import (
     NoiseModel,
     ObservedModel,
+    Realisations,
     central_jacobian,
     crlb_sd,
     difference_spans,
@@ -22,13 +24,7 @@ from mfdi_core.fdi.identifiability import (
     jacobian_noise_var,
     observe,
 )
-from mfdi_core.fdi.local_stage import (
-    LocalStage,
-    Realisations,
-    _gn_step,
-    local_fit,
-    permuted_starts,
-)
+from mfdi_core.fdi.local_stage import LocalStage, permuted_starts
 
 K0 = np.array([0.3, 0.1, 0.2, 0.05, 0.05, 0.1, 0.5])
 
@@ -212,8 +208,8 @@ def test_corrected_step_removes_the_attenuation_of_a_noisy_jacobian():
     plain, fixed = [], []
     for _ in range(200):
         J = J0 + 0.05 * rng.normal(size=(n, d))
-        plain.append(_gn_step(J, r, sd, c, 1.0))
-        fixed.append(_gn_step(J, r, sd, c, 1.0, v))
+        plain.append(bounded_step(J, r, sd, c, 1.0))
+        fixed.append(bounded_step(J, r, sd, c, 1.0, v))
     plain, fixed = np.mean(plain, axis=0), np.mean(fixed, axis=0)
     assert plain[2] < 0.9 * truth[2]
     np.testing.assert_allclose(fixed, truth, rtol=0.1)
