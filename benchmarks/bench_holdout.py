@@ -37,7 +37,7 @@ def _entry(r: dict) -> dict:
 
 def main() -> int:
     from mfdi_core.bags.commands import bag_manoeuvres, calibrate_unit, diagnose_bag
-    from mfdi_core.fdi.calibration import load_unit
+    from mfdi_core.fdi.unit import load_unit
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bag", default=str(ROOT / "bags" / "bench_unit"))
@@ -90,9 +90,9 @@ def _eccentricity_bound(workers: int) -> dict:
     parameters and noise (its baseline's share included) and with the simulated references'
     sensor noise (0.02 A, no baseline): what a single manoeuvre can say about k6."""
     from mfdi_core.compression.channels import FullSignal
-    from mfdi_core.fdi.calibration import load_unit
     from mfdi_core.fdi.identifiability import NoiseModel
     from mfdi_core.fdi.references import measured_bound
+    from mfdi_core.fdi.unit import load_unit
 
     unit = load_unit(ROOT / "config" / "units" / "bench_unit.yaml")
     share = unit.baseline.share if unit.baseline is not None else 0.0

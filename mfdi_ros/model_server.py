@@ -172,7 +172,7 @@ class ModelServerNode(Node):
                   float_range=(0.0, 3600.0))
         self.map = encoding_map if encoding_map is not None else load_map(p.value("map_path"))
         from mfdi_core.ema.params import EMAParameters
-        from mfdi_core.fdi.calibration import check_map_parameters
+        from mfdi_core.fdi.unit import check_map_parameters
 
         path = str(p.value("params_path"))
         self.unit_params = EMAParameters.from_yaml(path) if path else None

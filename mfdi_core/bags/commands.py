@@ -343,7 +343,7 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
         from mfdi_core.compression import load_default_map
 
         encoding_map = load_default_map()
-    from mfdi_core.fdi.calibration import check_map_parameters
+    from mfdi_core.fdi.unit import check_map_parameters
 
     check_map_parameters(encoding_map, params)
     observation = local_observation(local, encoding_map)
@@ -447,7 +447,7 @@ def _print_diagnosis(diag: BagDiagnosis, out: TextIO | None = None) -> None:
 
 def run_diagnose(args: argparse.Namespace) -> int:
     """``mfdi diagnose --bag DIR``."""
-    from mfdi_core.fdi.calibration import load_unit
+    from mfdi_core.fdi.unit import load_unit
 
     progress = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
     unit = load_unit(args.params, args.map)
@@ -499,7 +499,8 @@ def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
     from mfdi_core.compression import DEFAULT_N_POINTS, DEFAULT_SELECTOR, EncodingMap
     from mfdi_core.compression.channels import FullSignal
     from mfdi_core.compression.database import build_database
-    from mfdi_core.fdi.calibration import CANDIDATES, calibrate, unit_files
+    from mfdi_core.fdi.calibration import CANDIDATES, calibrate
+    from mfdi_core.fdi.unit import unit_files
 
     mans = list(manoeuvres)
     if not mans:

@@ -70,9 +70,9 @@ def parse_method(method: str) -> tuple[str, bool]:
 def _observations(item: dict[str, Any]) -> tuple[Any, dict[str, Any], Any]:
     """(map, observations by kind, unit parameters) of a run: the nominal set and the shipped
     map, or the unit's file (``params_path``) and its map; a parameter/map mismatch is refused
-    (:func:`~mfdi_core.fdi.calibration.load_unit`)."""
-    from mfdi_core.fdi.calibration import load_unit
+    (:func:`~mfdi_core.fdi.unit.load_unit`)."""
     from mfdi_core.fdi.diagnoser import local_observation
+    from mfdi_core.fdi.unit import load_unit
 
     unit = load_unit(item.get("params_path"), item["map_path"])
     emap = unit.encoding_map
@@ -282,7 +282,7 @@ def run_campaign(out_dir: str | os.PathLike, n_faults: int = 50,
     if not (np.isfinite(budget) and budget > 0):
         raise ValueError(f"budget must be positive, got {budget}")
     if params_path is not None:  # refuse a missing file or a parameter/map mismatch up front
-        from mfdi_core.fdi.calibration import load_unit
+        from mfdi_core.fdi.unit import load_unit
 
         load_unit(params_path, map_path)
     out = Path(out_dir)

@@ -160,7 +160,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
         raise ValueError(f"--sensor-noise must be >= 0 A, got {args.sensor_noise}")
     if args.local_budget < 1:
         raise ValueError(f"--local-budget must be >= 1, got {args.local_budget}")
-    from mfdi_core.fdi.calibration import load_unit
+    from mfdi_core.fdi.unit import load_unit
 
     unit = load_unit(args.params, args.map)
     emap, params = unit.encoding_map, unit.params

@@ -14,7 +14,7 @@ from mfdi_core.ema.manoeuvre import get_manoeuvre
 from mfdi_core.ema.params import default_parameters, parameter_hash
 from mfdi_core.fdi import in_process_local_stage
 from mfdi_core.fdi.baseline import SIGNIFICANCE_P, HealthyBaseline, estimate_baseline
-from mfdi_core.fdi.calibration import load_unit
+from mfdi_core.fdi.unit import load_unit
 
 NOM = default_parameters()
 RATE = 1.0 / get_manoeuvre("default").sample_interval_s

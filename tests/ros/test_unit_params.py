@@ -117,7 +117,7 @@ def test_compression_subtracts_the_units_healthy_baseline(ros_context, probe):
     from mfdi_msgs.msg import CompressedSignal
 
     from mfdi_core.bags.stream import chunk_signal
-    from mfdi_core.fdi.calibration import load_unit
+    from mfdi_core.fdi.unit import load_unit
     from mfdi_ros.compression import CompressionNode
     from mfdi_ros.node_common import chunk_to_msg
     from mfdi_ros.testing import statuses
@@ -166,7 +166,7 @@ def test_diagnosis_node_takes_the_units_map_noise_and_baseline(ros_context):
     """unit_path on the diagnosis node: the unit's map and calibrated sensor noise, the raw
     currents kept baseline-corrected, the baseline's variance in the local stage's noise."""
     from mfdi_core.bags.stream import local_values
-    from mfdi_core.fdi.calibration import load_unit
+    from mfdi_core.fdi.unit import load_unit
     from mfdi_ros.diagnosis import DiagnosisNode
 
     unit = load_unit(BENCH_UNIT)
