@@ -1,6 +1,6 @@
 """Baseline point selectors compared with the paper's DMD–SOM at equal point counts.
 
-* **Uniform decimation** (spec §5.2): ``idx = round(linspace(0, n_e − 1, n_p))``.
+* **Uniform decimation** (``docs/compression.md`` §5.2): ``idx = round(linspace(0, n_e − 1, n_p))``.
 * **Q-DEIM** (Drmač & Gugercin, "A new selection operator for the discrete empirical
   interpolation method", SIAM J. Sci. Comput. 38(2), 2016): the first ``n_p`` pivots of the QR
   factorisation with column pivoting of ``U_pᵀ``, ``U_p`` the first ``n_p`` POD modes of the

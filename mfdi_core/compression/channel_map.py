@@ -4,15 +4,15 @@ The paper's :class:`~mfdi_core.compression.encoder.EncodingMap` keeps samples of
 current I only. ``ChannelMap`` keeps, per channel (``current``, ``phase_a``, ``phase_b``,
 ``phase_c``; :mod:`.channels`), a sorted set of sample indices of one manoeuvre's 2 kHz grid,
 and observes the concatenation, channel by channel in canonical order, of the signal values at
-those samples (``spec/identifiability.md`` §7: the phases carry what I throws away; issue 12
-items 6 and 8). ``EncodingMap`` is unchanged and stays the paper's I-only mode.
+those samples (``docs/identifiability.md`` §7: the phases carry what I throws away).
+``EncodingMap`` is unchanged and stays the paper's I-only mode.
 
 Selectors (``selector=``):
 
 * ``"fisher"`` — greedy D-optimal choice of ``n_points`` values among all samples of all the
   map's channels (:mod:`.fisher`), from Jacobians of the expected signal at scaled-LHS training
   faults (:class:`~mfdi_core.compression.jacobians.JacobianSet`) and the noise sd of each value
-  (:class:`mfdi_core.fdi.identifiability.NoiseModel`). The number of values per channel is
+  (:class:`mfdi_core.ema.noise_model.NoiseModel`). The number of values per channel is
   whatever the information says.
 * ``"dmd-som"``, ``"qdeim"``, ``"uniform"`` — the I-only selectors applied channel by channel to
   per-channel snapshot databases (:func:`~mfdi_core.compression.channels.build_channel_databases`),
@@ -157,7 +157,7 @@ class ChannelMap:
 
     def _fit_fisher(self, jset: Any) -> ChannelMap:
         from mfdi_core.compression.jacobians import JacobianSet
-        from mfdi_core.fdi.identifiability import NoiseModel
+        from mfdi_core.ema.noise_model import NoiseModel
 
         if not isinstance(jset, JacobianSet):
             raise TypeError(f"the fisher selector is fitted on a JacobianSet, got "

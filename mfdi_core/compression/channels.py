@@ -1,14 +1,14 @@
 """Signal channels of a multi-channel encoding map: I and the phase currents of a simulation.
 
 The HF model outputs the monitored current ``I`` (``SimulationResult.current``) and the three
-phase currents (``SimulationResult.phase_currents[:, 0:3]``); ``spec/identifiability.md`` §7
+phase currents (``SimulationResult.phase_currents[:, 0:3]``); ``docs/identifiability.md`` §7
 shows that the phases carry information about the short circuits and backlash that ``I``
 throws away. This module is the one place that knows how to read a channel from a run:
 
 * :data:`CHANNELS` — the channel names, in canonical order (``current``, ``phase_a``,
   ``phase_b``, ``phase_c``); :func:`parse_channels` validates and orders a list of them.
 * :func:`channel_kind` — ``"current"`` or ``"phase"``: the noise class of a channel (what
-  :meth:`mfdi_core.fdi.identifiability.NoiseModel.value_sd` needs).
+  :meth:`mfdi_core.ema.noise_model.NoiseModel.value_sd` needs).
 * :func:`channel_signal` — one channel of a ``SimulationResult``.
 * :class:`FullSignal` — the observation "every sample of these channels" (the full-signal
   reference of the CRLB comparison, and what the Jacobians of the Fisher selector are taken
@@ -36,7 +36,7 @@ from mfdi_core.sampling import DEFAULT_GAMMA, scaled_lhs
 #: Channel names in canonical order.
 CHANNELS: tuple[str, ...] = ("current", "phase_a", "phase_b", "phase_c")
 #: The default channels of a multi-channel map: I and two phases (the three phases sum to zero
-#: through the floating neutral, so the third adds little; spec §7).
+#: through the floating neutral, so the third adds little; ``docs/identifiability.md`` §7).
 DEFAULT_CHANNELS: tuple[str, ...] = ("current", "phase_a", "phase_b")
 
 

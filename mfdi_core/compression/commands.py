@@ -136,7 +136,7 @@ def _build_channel_map(args: argparse.Namespace, channels: tuple[str, ...]) -> i
                          "local process pool (--workers)")
     t0 = time.perf_counter()
     if args.selector == "fisher":
-        from mfdi_core.fdi.identifiability import NoiseModel
+        from mfdi_core.ema.noise_model import NoiseModel
 
         if args.model_realisations < 0:
             raise ValueError("--model-realisations must be >= 0")

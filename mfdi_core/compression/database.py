@@ -8,7 +8,7 @@ one column per incipient fault condition ``k_j`` (``mfdi_core.sampling.scaled_lh
 manoeuvre's sample grid ``x`` (seconds since the start of the manoeuvre), together with what is
 needed to know what it is: manoeuvre key, sample rate, EMA parameter hash, model version,
 fidelity and the design seed. The column order is the design order and is part of the data (DMD
-over a hypercube depends on it, spec ``compression.md`` §3).
+over a hypercube depends on it, ``docs/compression.md`` §3).
 
 File format [A]: one ``.npz`` (``numpy.savez``, no pickles) with arrays ``K`` (n_s, 7), ``Y``
 (n_e, n_s), ``x`` (n_e,) and ``metadata`` (a JSON string with ``format = "mfdi-fault-database"``).

@@ -3,7 +3,7 @@
 This module *is* the paper's algorithm (Di Fiore, Berri, Mainini, §III.A.1), written for the
 project rather than wrapped from a library; PyDMD is used only as a test-time oracle.
 
-Notation (spec ``compression.md`` §4.1): ``Y ∈ R^{n_e × n_s}`` holds one HF signal per fault
+Notation (``docs/compression.md`` §4.1): ``Y ∈ R^{n_e × n_s}`` holds one HF signal per fault
 condition ``k_j`` in its columns, ``x ∈ R^{n_e}`` is the common sample grid.
 
 1. *Rank by cumulative energy.* With the thin SVD ``Y_c = U S Vᵀ`` (``Y_c = Y − ȳ 1ᵀ`` when
@@ -21,15 +21,17 @@ condition ``k_j`` in its columns, ``x ∈ R^{n_e}`` is the common sample grid.
 
 3. *Modes.* ``A W = W Λ``; projected modes ``Φ = U_r W`` (the paper's lifting by ``B``; PyDMD
    ``exact=False``) or exact modes ``Φ = X1 V_r S_r⁻¹ W`` (Tu et al. 2014; PyDMD ``exact=True``).
-4. *Real features* [A] (spec §3.5): a real ``A`` has real eigenvalues and conjugate pairs; a pair
-   contributes ``[Re φ, Im φ]`` of its member with ``Im λ > 0`` and a real eigenvalue ``Re φ``,
-   so exactly ``n_w`` real columns span the same real subspace. Groups are ordered by decreasing
-   amplitude ``|b|``, ``b = Φ⁺ y_1`` (first snapshot), and each mode's phase/sign is fixed so its
-   largest-modulus entry is real positive: the result is deterministic.
+4. *Real features* [A] (``docs/compression.md`` §3.5): a real ``A`` has real eigenvalues and
+   conjugate pairs; a pair contributes ``[Re φ, Im φ]`` of its member with ``Im λ > 0`` and a
+   real eigenvalue ``Re φ``, so exactly ``n_w`` real columns span the same real subspace.
+   Groups are ordered by decreasing amplitude ``|b|``, ``b = Φ⁺ y_1`` (first snapshot), and
+   each mode's phase/sign is fixed so its largest-modulus entry is real positive: the result
+   is deterministic.
 
-DMD across a Latin hypercube of faults has no dynamical meaning (spec §3): eigenvalues depend on
-the column order, which therefore is fixed and stored (the database order). ``basis='pod'``
-(``V = U[:, :n_w]``) is offered as the ablation the spec recommends.
+DMD across a Latin hypercube of faults has no dynamical meaning (``docs/compression.md`` §3):
+eigenvalues depend on the column order, which therefore is fixed and stored (the database
+order). ``basis='pod'`` (``V = U[:, :n_w]``) is offered as the ablation
+``docs/compression.md`` recommends.
 
 Sources: Schmid, J. Fluid Mech. 656 (2010); Tu et al., J. Comput. Dyn. 1(2) (2014); Di Fiore,
 Berri, Mainini (seed paper) eqs. (2)–(4).
@@ -132,7 +134,8 @@ def dmd(Y: np.ndarray, rank: int, exact: bool = False) -> DMDResult:
 
 def real_features(res: DMDResult, tol: float = 1e-10) -> np.ndarray:
     """Real feature columns (n_e, n_w) of a DMD: ``[Re φ, Im φ]`` per conjugate pair, ``Re φ``
-    per real eigenvalue, in the order of :attr:`DMDResult.modes` (spec §3.5) [A]."""
+    per real eigenvalue, in the order of :attr:`DMDResult.modes` (``docs/compression.md``
+    §3.5) [A]."""
     lam, phi = res.eigenvalues, res.modes
     scale = max(1.0, float(np.abs(lam).max()))
     cols: list[np.ndarray] = []

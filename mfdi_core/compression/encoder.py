@@ -13,7 +13,7 @@ Selectors (``selector=``):
 * ``"qdeim"``: pivoted QR on the POD basis (Drmač & Gugercin 2016), same number of points.
 * ``"uniform"``: evenly spaced samples, same number of points.
 
-Project choices [A] (spec ``compression.md``; recorded in the map and pinned by tests):
+Project choices [A] (``docs/compression.md``; recorded in the map and pinned by tests):
 
 * **Sizes**: ``n_points = 40`` samples (of 1200 for ``default@1``: compression 30×) and the
   energy threshold ``0.95`` for ``n_w`` (:data:`~mfdi_core.compression.dmd.DEFAULT_ENERGY`). On

@@ -3,9 +3,9 @@
 ``JacobianSet`` holds ``J_f = ∂μ/∂k`` (``n_values × 7``, all samples of some channels
 concatenated in channel order, :class:`~mfdi_core.compression.channels.FullSignal`) at fault
 vectors ``K[f]`` drawn like the map builder's training set (``scaled_lhs(n, seed, gamma)``).
-Each J is :func:`mfdi_core.fdi.identifiability.jacobian`: central differences with a step
+Each J is :func:`mfdi_core.ema.observed.observed_jacobian`: central differences with a step
 large against the switching floor, each side the mean of ``realisations`` independent HF runs
-(``spec/identifiability.md`` §3). Cost: ``14 · realisations`` HF runs per fault.
+(``docs/identifiability.md`` §3). Cost: ``14 · realisations`` HF runs per fault.
 
 File format [A]: one ``.npz`` (no pickles) with ``K`` (F, 7), ``J`` (F, n, 7), ``done`` (F,)
 and ``metadata`` (JSON: ``format = "mfdi-jacobian-set"``, manoeuvre, channels, step,
@@ -28,7 +28,8 @@ from mfdi_core.compression.database import model_identity
 from mfdi_core.sampling import DEFAULT_GAMMA, scaled_lhs
 
 JACOBIAN_SET_FORMAT = "mfdi-jacobian-set"
-#: Defaults of the training Jacobians (spec §3: step 0.03; 2 realisations keep the cost modest).
+#: Defaults of the training Jacobians (``docs/identifiability.md`` §3: step 0.03; 2
+#: realisations keep the cost modest).
 DEFAULT_STEP = 0.03
 DEFAULT_REALISATIONS = 2
 #: Default number of training faults of the Fisher selector [A].
@@ -171,7 +172,7 @@ def build_jacobians(manoeuvre: str = "default", n_faults: int = DEFAULT_FISHER_F
     ``params`` (``EMAParameters``, default nominal): the unit simulated (its hash recorded).
     """
     from mfdi_core.ema.manoeuvre import get_manoeuvre
-    from mfdi_core.fdi.identifiability import jacobian
+    from mfdi_core.ema.observed import observed_jacobian
 
     man = get_manoeuvre(manoeuvre)
     obs = FullSignal.of(man.key, channels)
@@ -201,8 +202,8 @@ def build_jacobians(manoeuvre: str = "default", n_faults: int = DEFAULT_FISHER_F
                              "or choose another path")
         J, done = z["J"], z["done"].astype(bool)
     for f in np.flatnonzero(~done):
-        J[f] = jacobian(KK[f], step=step, realisations=int(realisations), encoding_map=obs,
-                        params=params, workers=workers)
+        J[f] = observed_jacobian(KK[f], obs, step=step, realisations=int(realisations),
+                                 params=params, workers=workers)
         done[f] = True
         if p is not None:
             _savez(p, K=KK, J=J, done=done, metadata=np.array(json.dumps(meta, sort_keys=True)))

@@ -16,8 +16,8 @@ Quality: quantisation error ``QE = mean_i ||τ_i − w_{l(i)}||`` and topographi
 fraction of rows whose first and second winners are not grid neighbours (8-neighbourhood, as in
 MiniSom's rectangular topology).
 
-Selection of one informative sample per neuron (spec §4.1 step 7, a documented project choice
-[A], switchable): ``rule='prototype'`` keeps the member nearest the weight vector,
+Selection of one informative sample per neuron (``docs/compression.md`` §4.1 step 7, a documented
+project choice [A], switchable): ``rule='prototype'`` keeps the member nearest the weight vector,
 ``rule='maxvar'`` the member with the largest fault sensitivity (across-snapshot variance).
 """
 from __future__ import annotations

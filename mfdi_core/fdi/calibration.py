@@ -1,6 +1,6 @@
 """Unit calibration: the identifiable nominal parameters of one actuator from healthy runs.
 
-A bench unit is not the nominal parameter set (``spec/identifiability.md`` §6); uncorrected, the
+A bench unit is not the nominal parameter set (``docs/identifiability.md`` §6); uncorrected, the
 difference reads as faults. Given M healthy manoeuvres y_1 … y_M (k = 0) in an observation
 (a :class:`FullSignal`; ``mfdi calibrate`` uses the full I: the phase currents' commutation
 edges make χ² rugged in the parameters — measured on a synthetic unit, χ²/ν along the straight

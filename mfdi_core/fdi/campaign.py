@@ -2,7 +2,7 @@
 
 ``run_campaign(out_dir, n_faults, methods, seed, budget, ...)``:
 
-* faults k*_j = ``scaled_lhs(n_faults, seed)`` (incipient faults, spec ema_models.md §8);
+* faults k*_j = ``scaled_lhs(n_faults, seed)`` (incipient faults, ``docs/models.md`` §8);
 * reference ŷ(k*_j) = encoding-map values of the **HF** model at k*_j (numerical case);
 * every (fault, method) run is one :class:`~mfdi_core.fdi.Diagnoser` call with its own seed
   ``seed * 100003 + j`` (the same design seed for every method on a fault), executed through
@@ -48,7 +48,8 @@ CONFIG_FILE = "campaign.json"
 CRLB_FILE = "crlb.jsonl"
 #: The peer estimator's method name (``references.least_squares_peer``).
 PEER = "least-squares"
-#: e(k_i) only where k_i* exceeds this (below it the ratio measures nothing, spec §4).
+#: e(k_i) only where k_i* exceeds this (below it the ratio measures nothing,
+#: ``docs/identifiability.md`` §4).
 E_K_FLOOR = 0.02
 #: Two-sided 95 % normal quantile.
 Z95 = 1.959963984540054

@@ -99,7 +99,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Jacobian of the expected HF signal (central differences, each side the "
         "mean of --realisations switching realisations), Fisher information F = JᵀΣ⁻¹J with "
         "the noise model (reference realisation + model realisation + sensor noise), and the "
-        "Cramér–Rao sd sqrt(diag F⁻¹)/√M of every fault (spec identifiability.md §3).")
+        "Cramér–Rao sd sqrt(diag F⁻¹)/√M of every fault (docs/identifiability.md §3).")
     ic.add_argument("--k", required=True, help="fault vector (7 comma-separated values)")
     src = ic.add_mutually_exclusive_group()
     src.add_argument("--map", default=None, help="encoding map JSON (default: shipped map)")

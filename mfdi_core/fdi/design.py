@@ -1,6 +1,6 @@
 """Designed HF runs around a point: a Jacobian regressed on them, and the noise they carry.
 
-The HF signal is its expected value plus a switching realisation (``spec/identifiability.md``
+The HF signal is its expected value plus a switching realisation (``docs/identifiability.md``
 §1), so derivatives come from averaged runs. Two-level designs spend those runs better than
 central differences (:func:`regression_jacobian`). Replicate runs at one point measure how
 much of the run noise falls along the fault signatures (:func:`projected_noise`): on the EMA

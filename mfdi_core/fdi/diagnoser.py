@@ -15,7 +15,7 @@ number of values. One exception [A]: if the **first** call of a level already re
 the wrong length, the map and model do not belong together and :meth:`Diagnoser.diagnose`
 raises ``ValueError`` (nothing useful could come out of the run).
 
-The estimate [spec identifiability.md §5]: the global stage ends with the plug-in rule (the
+The estimate [``docs/identifiability.md`` §5]: the global stage ends with the plug-in rule (the
 sampled point of least posterior mean, Picheny et al. 2013), not the luckiest observation; a
 :class:`~mfdi_core.fdi.local_stage.LocalStage`, when given, then fits the residual vector from
 that point and its short-circuit permutations with a χ² stop rule, and gives every fault a
@@ -349,7 +349,7 @@ def in_process_models(encoding_map: Any, params: Any = None, manoeuvre: str | No
     """``[lf, hf]`` compressed-signal models on :func:`mfdi_core.ema.simulate`.
 
     ``manoeuvre`` defaults to the map's; a different one raises ``ValueError`` (the map refuses
-    signals of another manoeuvre, DESIGN.md contract 3).
+    signals of another manoeuvre, ``docs/contracts.md``, contract 3).
     """
     from mfdi_core.ema import get_manoeuvre
 

@@ -1,7 +1,7 @@
 """Fit coordinates of the fault vector: the eccentricity as a Cartesian pair.
 
 The eccentricity enters the HF model through ε_j(θm) = 1 + ζ cos(θm − φ + ψ_j) with ζ = ζmax k6,
-φ = 2π k7 (``spec/ema_models.md`` §3.3, option E2). Expanding the cosine,
+φ = 2π k7 (``docs/models.md`` §3.3, option E2). Expanding the cosine,
 
     ε_j(θm) = 1 + ζ cos φ · cos(θm + ψ_j) + ζ sin φ · sin(θm + ψ_j),
 

@@ -1,9 +1,10 @@
 """How much a signal can tell about k: noise model, Jacobian, Fisher information, Cramér–Rao.
 
 The reference a diagnosis sees is y = μ(k*) + ε: μ(k) is the *expected* observed signal (the
-mean over switching realisations, ``spec/identifiability.md`` §1) and ε the sum of the
+mean over switching realisations, ``docs/identifiability.md`` §1) and ε the sum of the
 reference's own switching realisation, the sensor noise and, when the model prediction is an
-average of R HF runs, the model's residual switching noise. Per observed value [M, spec §1, §7]
+average of R HF runs, the model's residual switching noise. Per observed value [M,
+``docs/identifiability.md`` §1, §7; :class:`~mfdi_core.ema.noise_model.NoiseModel`]
 
     σ² = (σ_sw² + σ_sensor²) / M + σ_sw² / R   (R = 0: a noise-free model, the 1/R term
                                                  vanishes; M fused references, their mean)
@@ -18,7 +19,9 @@ and no unbiased estimator of k_i has a standard deviation below sqrt((F⁻¹)_ii
 Kay eq. 3.20); M independent manoeuvres of one health state add their information (sd ∝ 1/√M).
 J must be the derivative of the *expected* signal: central differences with a step large
 against the switching floor, each side the mean of R realisations (:func:`jacobian`); the
-noise such a J still carries is taken out of F (:func:`fisher_information`).
+noise such a J still carries is taken out of F (:func:`fisher_information`). The noise model
+and the observed model with its Jacobian live below the compression, which uses them too
+(:mod:`mfdi_core.ema.noise_model`, :mod:`mfdi_core.ema.observed`); they are re-exported here.
 
 What is observed of a run is set by an *observation*: the full monitored current, or the values
 an encoding map keeps (:func:`observe`; a multi-channel map, or the full signal of some
@@ -27,7 +30,7 @@ comes from through ``value_channels``).
 """
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,65 +38,22 @@ import numpy as np
 
 from mfdi_core.compression.channels import FullSignal
 from mfdi_core.ema.faults import FAULT_NAMES, validate_fault_vector
+from mfdi_core.ema.noise_model import SENSOR_SD, SWITCHING_SD, NoiseModel
+from mfdi_core.ema.observed import (
+    JACOBIAN_STEP,
+    ObservedModel,
+    RealisationModel,
+    Realisations,
+    central_jacobian,
+    expected,
+    observe,
+    observed_jacobian,
+)
 
-#: Switching noise per 2 kHz sample of one HF realisation [M, spec §1 and §7], by channel.
-SWITCHING_SD = {"current": 0.066, "phase": 0.073}
-#: Sensor noise of the bench's current sensors [A, spec §4: 0.02 A].
-SENSOR_SD = 0.02
-#: Central-difference step for J: large against the switching floor (spec §3 used 0.03). The
-#: J-noise correction of F needs many realisations where the information is small: for the
-#: 40-point map the friction bound at k0 measured 0.025 (4 per side, step 0.03), 0.027 (8,
-#: 0.05), 0.0098 (16, 0.05) — use 16+ there; the full signal is stable from 6.
-JACOBIAN_STEP = 0.05
-
-
-@dataclass(frozen=True)
-class NoiseModel:
-    """Per-value noise of reference minus model prediction (module doc, σ² formula).
-
-    ``model_realisations`` R: the prediction is the mean of R HF runs (1 = a single run, as the
-    paper's loop; 0 = a noise-free expected signal). ``reference_switching`` False describes a
-    reference without its own switching realisation (the paper's same-realisation protocol).
-    ``reference_manoeuvres`` M: the reference is the mean of M independent manoeuvres of one
-    health state (the joint Gaussian likelihood of M references is that of their mean).
-    ``baseline_share`` b: the reference was corrected by a unit's healthy baseline δ̂
-    (:mod:`mfdi_core.fdi.baseline`), whose own noise adds b = 1/M_b + 1/R_b of one
-    manoeuvre's switching and sensor variance (0: no correction).
-    """
-
-    switching_sd: float = SWITCHING_SD["current"]
-    phase_switching_sd: float = SWITCHING_SD["phase"]
-    sensor_sd: float = SENSOR_SD
-    model_realisations: int = 1
-    reference_switching: bool = True
-    reference_manoeuvres: int = 1
-    baseline_share: float = 0.0
-
-    def reference_shares(self) -> tuple[float, float]:
-        """(switching, sensor) share of one manoeuvre's variance in the reference:
-        (ρ/M + b, 1/M + b), ρ = 1 with a reference realisation, M fused manoeuvres, b the
-        healthy baseline's (``baseline_share``)."""
-        m = max(int(self.reference_manoeuvres), 1)
-        b = float(self.baseline_share)
-        return (1.0 if self.reference_switching else 0.0) / m + b, 1.0 / m + b
-
-    def value_sd(self, channels: Sequence[str] | int) -> np.ndarray:
-        """σ of each observed value; ``channels`` names each value's channel (or a count of I)."""
-        chans = ["current"] * channels if isinstance(channels, int) else list(channels)
-        sw = np.array([self.switching_sd if c == "current" else self.phase_switching_sd
-                       for c in chans], dtype=float)
-        r = int(self.model_realisations)
-        a_sw, a_sensor = self.reference_shares()
-        ref = sw ** 2 * a_sw + self.sensor_sd ** 2 * a_sensor
-        return np.sqrt(ref + (sw ** 2 / r if r > 0 else 0.0))
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain-JSON description."""
-        return {"switching_sd": self.switching_sd, "phase_switching_sd": self.phase_switching_sd,
-                "sensor_sd": self.sensor_sd, "model_realisations": self.model_realisations,
-                "reference_switching": self.reference_switching,
-                "reference_manoeuvres": self.reference_manoeuvres,
-                "baseline_share": self.baseline_share}
+__all__ = ["JACOBIAN_STEP", "SENSOR_SD", "SWITCHING_SD", "Identifiability", "NoiseModel",
+           "ObservedModel", "RealisationModel", "Realisations", "central_jacobian", "crlb_sd",
+           "difference_spans", "expected", "fisher_information", "identifiability", "jacobian",
+           "jacobian_noise_var", "measured_noise", "observe", "value_channels"]
 
 
 def measured_noise(Y: np.ndarray, channels: Sequence[str]) -> dict[str, float]:
@@ -120,118 +80,19 @@ def value_channels(encoding_map: Any | None, n_full: int | None = None) -> list[
     return ["current"] * int(encoding_map.n_points)
 
 
-def observe(result: Any, encoding_map: Any | None = None) -> np.ndarray:
-    """What the diagnosis observes of a simulation: the map's values, or the full current.
-
-    A map with an ``observe(result)`` method (multi-channel) decides itself; a DMD–SOM map of I
-    keeps ``transform(result.current)``.
-    """
-    if encoding_map is None:
-        return np.asarray(result.current, dtype=float)
-    custom = getattr(encoding_map, "observe", None)
-    if custom is not None:
-        return np.asarray(custom(result), dtype=float)
-    return np.asarray(encoding_map.transform(result.current, manoeuvre=result.manoeuvre),
-                      dtype=float)
-
-
-class ObservedModel:
-    """``model(K (m, 7), realisations (m,)) -> (m, n)``: simulate each row, then observe it.
-
-    The model the local stage and the campaigns call: every row its own switching
-    realisation (:func:`mfdi_core.ema.simulate`), observed through a map or a
-    :class:`~mfdi_core.compression.channels.FullSignal`. Picklable; ``workers`` as
-    :func:`mfdi_core.ema.simulate_batch`.
-    """
-
-    def __init__(self, observation: Any, fidelity: str = "hf", params: Any = None,
-                 manoeuvre: str | None = None, workers: int | None = None) -> None:
-        self.observation = observation
-        self.fidelity = fidelity
-        self.params = params
-        self.manoeuvre = manoeuvre if manoeuvre is not None else \
-            observation.manoeuvre.split("@")[0]
-        self.workers = workers
-        self.runs = 0
-        self.model_s = 0.0
-
-    def __call__(self, K: np.ndarray, realisations: Sequence[int] | np.ndarray) -> np.ndarray:
-        from mfdi_core.ema import simulate_batch
-
-        K = np.clip(np.atleast_2d(np.asarray(K, float)), 0.0, 1.0)
-        runs = simulate_batch(K, self.fidelity, self.manoeuvre, params=self.params,
-                              workers=self.workers, realisations=np.asarray(realisations))
-        self.runs += len(runs)
-        self.model_s += float(sum(r.wall_time_s for r in runs))
-        return np.array([observe(r, self.observation) for r in runs])
-
-
-#: ``model(K (m, 7), realisations (m,)) -> (m, n)`` observed HF signals (NaN rows: failed runs).
-RealisationModel = Callable[[np.ndarray, np.ndarray], np.ndarray]
-
-
-class Realisations:
-    """Hands out switching-realisation numbers no other run of this diagnosis used."""
-
-    def __init__(self, first: int) -> None:
-        self.next = int(first)
-
-    def take(self, n: int) -> np.ndarray:
-        """``n`` fresh realisation numbers."""
-        out = np.arange(self.next, self.next + int(n))
-        self.next += int(n)
-        return out
-
-
-def expected(model: RealisationModel, K: np.ndarray, R: int, reals: Realisations
-             ) -> np.ndarray:
-    """μ̂ of every row of K: the mean of R runs with fresh realisations, shape (m, n)."""
-    K = np.atleast_2d(np.asarray(K, float))
-    rows = np.repeat(K, R, axis=0)
-    S = np.asarray(model(rows, reals.take(len(rows))), float)
-    return S.reshape(len(K), R, -1).mean(axis=1)
-
-
-def central_jacobian(model: RealisationModel, c: np.ndarray, step: float, R: int,
-                     reals: Realisations, bounds: tuple[object, object] = (0.0, 1.0)
-                     ) -> np.ndarray:
-    """J = ∂μ/∂c at c (n × len(c)): central differences of R-run means (one-sided at a bound).
-
-    ``c`` is a fault vector (7, bounds [0, 1]) or any other input of ``model``, e.g. the
-    relative parameter deviations of :mod:`mfdi_core.fdi.calibration` with their own bounds.
-    """
-    c = np.asarray(c, float)
-    d = c.size
-    lo = np.clip(c - step, *bounds)
-    hi = np.clip(c + step, *bounds)
-    plus = np.tile(c, (d, 1))
-    minus = plus.copy()
-    idx = np.arange(d)
-    plus[idx, idx] = hi
-    minus[idx, idx] = lo
-    mu = expected(model, np.vstack([plus, minus]), R, reals)
-    return ((mu[:d] - mu[d:]) / (hi - lo)[:, None]).T
-
-
 def jacobian(k: object, step: float = JACOBIAN_STEP, realisations: int = 4,
              encoding_map: Any | None = None, params: Any = None,
              manoeuvre: str | None = None, workers: int | None = None) -> np.ndarray:
-    """J = ∂μ/∂k (n × 7) by central differences of the realisation-averaged signal.
-
-    Each side of a difference is the mean of ``realisations`` independent HF runs (the two
-    sides use different realisations, so their switching noise does not cancel by accident).
-    At a bound the difference is one-sided over the same total step.
+    """J = ∂μ/∂k (n × 7) of the map's values, or of the full current without a map
+    (:func:`mfdi_core.ema.observed.observed_jacobian`: central differences of the
+    realisation-averaged signal, each side the mean of ``realisations`` independent HF runs).
     """
     kk = validate_fault_vector(k)
-    h = float(step)
-    if not 0.0 < h <= 0.25:
+    if not 0.0 < float(step) <= 0.25:
         raise ValueError(f"step must be in (0, 0.25], got {step!r}")
-    if encoding_map is None:
-        obs: Any = FullSignal.of(manoeuvre or "default", ("current",))
-    else:
-        obs = encoding_map
-    model = ObservedModel(obs, "hf", params, manoeuvre=manoeuvre, workers=workers)
-    return central_jacobian(model, kk, h, int(realisations), Realisations(1))
+    obs: Any = FullSignal.of(manoeuvre or "default", ("current",)) if encoding_map is None \
+        else encoding_map
+    return observed_jacobian(kk, obs, step, realisations, params, manoeuvre, workers)
 
 
 def fisher_information(J: np.ndarray, sd: np.ndarray | float,

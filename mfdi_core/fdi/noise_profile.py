@@ -6,7 +6,7 @@ rest), the phase A and B deviations correlate at −0.6 (the three phase current
 and lags ≥ 1 sample are nearly uncorrelated (|ρ| < 0.07). A white, stationary noise model
 (one σ per channel) therefore mis-weights the residual, and its Laplace covariance and
 Cramér–Rao bound are wrong: χ² of one run against it scatters by 230 instead of √(2ν) = 85.
-[measured, this project; ``spec/identifiability.md`` §1 calls the noise "nearly white", which
+[measured, this project; ``docs/identifiability.md`` §1 calls the noise "nearly white", which
 holds across time, not across channels or along the manoeuvre]
 
 :class:`NoiseProfile` keeps, for a :class:`~mfdi_core.compression.channels.FullSignal` of c

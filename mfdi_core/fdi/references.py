@@ -1,6 +1,6 @@
 """What a campaign diagnoses and what it measures against: references, bounds, a peer estimator.
 
-``spec/identifiability.md`` §4 (honest campaign) [A]:
+``docs/identifiability.md`` §4 (honest campaign) [A]:
 
 * :func:`make_reference` — the reference of fault k*: the HF run at k* with a switching
   realisation no model call uses (``REFERENCE_REALISATION + fault``) plus seeded sensor noise

@@ -1,4 +1,4 @@
-"""Unit calibration (issue 14 item 2): mfdi_core.fdi.calibration and ``mfdi calibrate``."""
+"""Unit calibration: mfdi_core.fdi.calibration, mfdi_core.fdi.unit and ``mfdi calibrate``."""
 from __future__ import annotations
 
 import dataclasses
@@ -50,7 +50,7 @@ def test_deviation_bounds_respect_the_parameter_ranges():
 
 
 def test_calibrated_unit_is_recovered_and_diagnoses_as_well_as_the_nominal_one():
-    """Done-when of issue 14 item 2: 4 healthy manoeuvres of a perturbed unit; each calibrated
+    """4 healthy manoeuvres of a perturbed unit; each calibrated
     parameter within 3 of its reported sd; a friction fault on that unit diagnosed with the
     calibrated set at least as accurately as on the nominal unit with the nominal set; without
     calibration the adequacy check fires."""

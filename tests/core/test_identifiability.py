@@ -1,4 +1,4 @@
-"""Identifiability tools and the local stage (issue 12): noise model, CRLB, Gauss–Newton, χ².
+"""Identifiability tools and the local stage: noise model, CRLB, Gauss–Newton, χ².
 
 The synthetic tests use a linear-Gaussian model whose Cramér–Rao bound is known in closed form;
 the physics tests use the HF simulator with independent switching realisations.
