@@ -35,7 +35,8 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from mfdi_core.fdi.campaign import format_table, plot_campaign, run_campaign  # noqa: E402
+from mfdi_core.fdi.campaign import run_campaign  # noqa: E402
+from mfdi_core.fdi.campaign_report import format_table, plot_campaign  # noqa: E402
 
 #: The paper's HF model runs ≈ 100× slower than real time: 60 s per 0.6 s manoeuvre.
 PAPER_HF_S = 60.0

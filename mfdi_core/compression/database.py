@@ -243,18 +243,10 @@ def build_database(manoeuvre: str = "default", n_samples: int = 100, seed: int =
     the local pool, with identical results. ``params`` (``EMAParameters``, default nominal):
     the unit the database simulates; its hash is recorded (``parameter_hash``).
     """
-    from mfdi_core.ema.manoeuvre import get_manoeuvre
-
     if int(n_samples) < 1:
         raise ValueError(f"n_samples must be >= 1, got {n_samples}")
     n_samples = int(n_samples)
-    man = get_manoeuvre(manoeuvre)
-    phash, version = model_identity(params)
-    K = scaled_lhs(n_samples, seed=seed, gamma=gamma)
-    x = np.asarray(man.time_grid(), dtype=float)
-    meta = dict(manoeuvre=man.key, sample_rate_hz=float(man.output_rate_hz), parameter_hash=phash,
-                model_version=version, fidelity=fidelity, seed=seed,
-                extra={"sampler": "scaled_lhs", "gamma": float(gamma), "mfdi_version": __version__})
+    man, K, x, meta = _design(manoeuvre, n_samples, seed, gamma, fidelity, params)
     n_workers = default_workers() if workers is None else int(workers)
     if n_workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
@@ -268,15 +260,7 @@ def build_database(manoeuvre: str = "default", n_samples: int = 100, seed: int =
         _check_same(db, K, meta, final)
         return db
     if partial is not None and partial.exists():
-        arrays, pmeta = _read_npz(partial, DATABASE_FORMAT + "-partial", ("K", "Y", "done"))
-        if (arrays["K"].shape != K.shape or not np.array_equal(arrays["K"], K)
-                or arrays["Y"].shape != Y.shape
-                or any(pmeta.get(k) != v for k, v in meta.items() if k != "extra")):
-            raise ValueError(f"{partial}: partial database was built with other settings "
-                             "(manoeuvre, design, model or parameters differ); remove it or "
-                             "choose another path")
-        done = arrays["done"].astype(bool)
-        Y[:, done] = arrays["Y"][:, done]
+        done = _resume_partial(partial, K, Y, meta)
 
     todo = np.flatnonzero(~done)
     chunks = [todo[i:i + chunk_size] for i in range(0, len(todo), chunk_size)]
@@ -312,21 +296,60 @@ def build_database(manoeuvre: str = "default", n_samples: int = 100, seed: int =
                     scheduler=scheduler)
     finally:
         checkpoint()
-    where = f"; the {int(done.sum())} good simulations are kept" + (
-        f" in {partial}" if partial is not None else "")
-    if wrong:
-        raise ValueError(f"simulation returned signals of the wrong length (expected "
-                         f"({len(x)},) on the {man.key} grid; mismatched lengths): "
-                         + "; ".join(wrong[:3]) + where)
-    if bad:
-        raise ValueError(f"simulation returned NaN/inf signals for design rows {sorted(bad)[:10]} "
-                         f"(fault vectors {K[sorted(bad)[:3]].round(3).tolist()})" + where)
+    if wrong or bad:
+        _refuse_failed(wrong, bad, K, f"({len(x)},) on the {man.key} grid", int(done.sum()),
+                       partial)
     db = FaultDatabase(K=K, Y=Y, x=x, **meta)
     if final is not None:
         db.save(final)
         if partial is not None and partial.exists():
             partial.unlink()
     return db
+
+
+def _design(manoeuvre: str, n_samples: int, seed: int, gamma: float, fidelity: str,
+            params: Any) -> tuple[Any, np.ndarray, np.ndarray, dict[str, Any]]:
+    """The manoeuvre, the scaled-LHS fault design K, the time grid x and the metadata of a
+    database of ``n_samples`` faults."""
+    from mfdi_core.ema.manoeuvre import get_manoeuvre
+
+    man = get_manoeuvre(manoeuvre)
+    phash, version = model_identity(params)
+    K = scaled_lhs(n_samples, seed=seed, gamma=gamma)
+    x = np.asarray(man.time_grid(), dtype=float)
+    meta = dict(manoeuvre=man.key, sample_rate_hz=float(man.output_rate_hz), parameter_hash=phash,
+                model_version=version, fidelity=fidelity, seed=seed,
+                extra={"sampler": "scaled_lhs", "gamma": float(gamma), "mfdi_version": __version__})
+    return man, K, x, meta
+
+
+def _resume_partial(partial: Path, K: np.ndarray, Y: np.ndarray, meta: dict[str, Any]
+                    ) -> np.ndarray:
+    """Fill ``Y`` with the finished simulations of a checkpoint built with the same settings
+    (``ValueError`` for other settings); returns which design rows are done."""
+    arrays, pmeta = _read_npz(partial, DATABASE_FORMAT + "-partial", ("K", "Y", "done"))
+    if (arrays["K"].shape != K.shape or not np.array_equal(arrays["K"], K)
+            or arrays["Y"].shape != Y.shape
+            or any(pmeta.get(k) != v for k, v in meta.items() if k != "extra")):
+        raise ValueError(f"{partial}: partial database was built with other settings "
+                         "(manoeuvre, design, model or parameters differ); remove it or "
+                         "choose another path")
+    done = arrays["done"].astype(bool)
+    Y[:, done] = arrays["Y"][:, done]
+    return done
+
+
+def _refuse_failed(wrong: list[str], bad: list[int], K: np.ndarray, expected: str, good: int,
+                   partial: Path | None) -> None:
+    """``ValueError`` naming the simulations of the wrong length or with NaN/inf values; the
+    ``good`` ones are kept (in the checkpoint ``partial``)."""
+    where = f"; the {good} good simulations are kept" + (
+        f" in {partial}" if partial is not None else "")
+    if wrong:
+        raise ValueError(f"simulation returned signals of the wrong length (expected "
+                         f"{expected}; mismatched lengths): " + "; ".join(wrong[:3]) + where)
+    raise ValueError(f"simulation returned NaN/inf signals for design rows {sorted(bad)[:10]} "
+                     f"(fault vectors {K[sorted(bad)[:3]].round(3).tolist()})" + where)
 
 
 def _check_same(db: FaultDatabase, K: np.ndarray, meta: dict[str, Any], path: Path) -> None:

@@ -32,7 +32,17 @@ def _positive(text: str) -> float:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``identify``, ``campaign`` and ``plot-campaign`` sub-commands."""
+    """Add the ``identify``, ``campaign``, ``identifiability`` and ``plot-campaign``
+    sub-commands."""
+    _add_identify(subparsers)
+    _add_campaign(subparsers)
+    _add_identifiability(subparsers)
+    pc = subparsers.add_parser("plot-campaign", help="Fig. 5 analogue and table of medians")
+    pc.add_argument("dir")
+    pc.set_defaults(func=run_plot)
+
+
+def _add_identify(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("identify", help="identify the fault vector behind one HF signal",
                               description="Numerical case: the reference is the HF model at "
                               "--k; prints the DiagnosisResult as JSON.")
@@ -61,6 +71,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=None, help="processes of the local stage")
     p.set_defaults(func=run_diagnose)
 
+
+def _add_campaign(subparsers: argparse._SubParsersAction) -> None:
     c = subparsers.add_parser("campaign", help="every method on scaled-LHS faults (paper §V)",
                               description="Resumable: one JSON line per finished run in "
                               "OUT/runs.jsonl; rerun the same command to continue.")
@@ -94,6 +106,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     c.add_argument("--out", required=True)
     c.set_defaults(func=run_campaign_cmd)
 
+
+def _add_identifiability(subparsers: argparse._SubParsersAction) -> None:
     ic = subparsers.add_parser(
         "identifiability", help="Cramér–Rao bound per fault at k for a map or the full signal",
         description="Jacobian of the expected HF signal (central differences, each side the "
@@ -128,10 +142,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ic.add_argument("--workers", type=int, default=None)
     ic.add_argument("--json", action="store_true", help="print JSON (names, crlb_sd, sigma)")
     ic.set_defaults(func=run_identifiability)
-
-    pc = subparsers.add_parser("plot-campaign", help="Fig. 5 analogue and table of medians")
-    pc.add_argument("dir")
-    pc.set_defaults(func=run_plot)
 
 
 def parse_costs(text: str) -> list[float]:
@@ -236,7 +246,8 @@ def run_identifiability(args: argparse.Namespace) -> int:
 
 
 def run_campaign_cmd(args: argparse.Namespace) -> int:
-    from mfdi_core.fdi.campaign import format_table, run_campaign, summarize
+    from mfdi_core.fdi.campaign import run_campaign
+    from mfdi_core.fdi.campaign_report import format_table, summarize
 
     runs = run_campaign(args.out, n_faults=args.faults, methods=args.methods, seed=args.seed,
                         budget=args.budget, workers=args.workers, map_path=args.map,
@@ -250,7 +261,7 @@ def run_campaign_cmd(args: argparse.Namespace) -> int:
 
 
 def run_plot(args: argparse.Namespace) -> int:
-    from mfdi_core.fdi.campaign import format_table, plot_campaign
+    from mfdi_core.fdi.campaign_report import format_table, plot_campaign
 
     summary = plot_campaign(args.dir)
     print(format_table(summary))

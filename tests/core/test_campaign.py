@@ -7,7 +7,8 @@ import pytest
 
 from mfdi_core.cli import main
 from mfdi_core.ema.params import EMAParameters, default_parameters, parameter_hash
-from mfdi_core.fdi.campaign import load_runs, plot_campaign, run_campaign, summarize
+from mfdi_core.fdi.campaign import load_runs, run_campaign
+from mfdi_core.fdi.campaign_report import plot_campaign, summarize
 
 OPTIONS = {"n_init": [6, 3], "costs": [0.25, 1.0], "n_random": 200, "n_inner": 64}
 
