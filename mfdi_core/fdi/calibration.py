@@ -17,28 +17,28 @@ parameters are p_i = p_i⁰ (1 + θ_i), θ the relative deviations of a candidat
 when M ≥ 2 (:func:`measured_noise`; else the :class:`NoiseModel`), σ_sw the switching noise
 of the R-run model mean.
 
-1. **Which parameters** (:func:`select_identifiable`). J = ∂μ/∂θ of every candidate at θ = 0
-   (central differences, step :data:`STEP`, :func:`central_jacobian`); Fisher information
-   F = Jᵀ Σ⁻¹ J with the J-noise correction (:func:`fisher_information`); Cramér–Rao sd of θ_i
-   sqrt((F⁻¹)_ii) and correlations C_ij = (F⁻¹)_ij / (sd_i sd_j). Backward elimination: while
-   some kept θ_i has sd > ``max_rel_sd`` or |C_ij| > ``max_corr``, drop the one of largest sd
-   (of the most correlated pair, if that is the reason) and recompute on the rest. The dropped
-   parameters stay nominal: the healthy current cannot tell them apart.
-2. **Fit** (:func:`calibrate`). Gauss–Newton / Levenberg–Marquardt on the whitened residual
-   r(θ) = Σ^{-1/2} (ȳ − μ̂(θ)), from θ = 0, within the bounds:
+1. **Which parameters** (:func:`~mfdi_core.fdi.parameter_selection.select_identifiable`).
+   J = ∂μ/∂θ of every candidate at θ = 0 (central differences, step :data:`STEP`,
+   :func:`central_jacobian`); backward elimination on the Cramér–Rao sd and correlations of θ
+   (:mod:`mfdi_core.fdi.parameter_selection`). The dropped parameters stay nominal: the
+   healthy current cannot tell them apart.
+2. **Fit** (:class:`~mfdi_core.fdi.parameter_fit.ParameterFit`; not the local stage's bounded
+   Gauss–Newton, :mod:`mfdi_core.fdi.gauss_newton` says why). Gauss–Newton /
+   Levenberg–Marquardt on the whitened residual r(θ) = Σ^{-1/2} (ȳ − μ̂(θ)), from θ = 0,
+   within the bounds:
    Δ = (F_c + λ diag F_c)⁻¹ Jᵀ Σ⁻¹ (ȳ − μ̂(c)), λ = 0, 0.1, 1, 10 until the measured
-   χ² = ||r||² falls, with F_c the Fisher information without the J-noise term (a noisy J
-   otherwise shortens the steps along the weak directions) and J pooled, runs-weighted, over
-   every centre within one step (per parameter :data:`STEP_PER_SD` Cramér–Rao sd, within
-   [:data:`MIN_STEP`, :data:`STEP`]); stopped when every |Δ_i| is below its sd, after
+   χ² = ||r||² falls, with F_c the Fisher information without the J-noise term (a noisy J otherwise
+   shortens the steps along the weak directions) and J pooled, runs-weighted, over every centre
+   within one step (per parameter ``STEP_PER_SD`` Cramér–Rao sd, within [``MIN_STEP``, :data:`STEP`]
+   of :mod:`~mfdi_core.fdi.parameter_fit`); stopped when every |Δ_i| is below its sd, after
    ``max_iter`` iterations, or when no step helps even with a J of twice the final runs. A last
    linearised step with the best J is kept if a fresh χ² confirms it. (``least_squares`` would
    difference the noisy μ̂ itself, or judge its trust region on noisy χ² ratios; the explicit
-   iteration keeps the HF runs few and fixed.) Then a **score test** at θ̂ for every
-   parameter left nominal: the χ² its column (J at nominal, orthogonalised against the kept
-   ones) could remove, ((gᵀr)² / gᵀg, 1 expected when it is not needed); above
-   :data:`SCORE_LIMIT`, the largest is added back (if its correlations stay below
-   ``max_corr``) and the fit repeated, at most :data:`MAX_ADDED` times.
+   iteration keeps the HF runs few and fixed.) Then a **score test** at θ̂ for every parameter left
+   nominal: the χ² its column (J at nominal, orthogonalised against the kept ones) could remove,
+   ((gᵀr)² / gᵀg, 1 expected when it is not needed); above :data:`SCORE_LIMIT`, the largest is added
+   back (if its correlations stay below ``max_corr``) and the fit repeated, at most
+   :data:`MAX_ADDED` times.
 3. **Uncertainty** (Laplace, Kay 1993 eq. 3.30): Cov(θ̂) = (Jᵀ Σ⁻¹ J)⁻¹ · max(1, χ²/ν),
    ν = n − p, J re-measured at θ̂ with more runs; the Birge factor χ²/ν inflates the sd when
    the residual is not at the noise level (model-form error the kept parameters cannot absorb).
@@ -59,7 +59,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -67,194 +67,34 @@ import numpy as np
 from scipy import stats
 
 from mfdi_core.ema.params import EMAParameters, default_parameters, parameter_hash
+from mfdi_core.fdi.fit_covariance import inverse_information
 from mfdi_core.fdi.identifiability import (
     NoiseModel,
     Realisations,
-    central_jacobian,
-    expected,
     fisher_information,
     jacobian_noise_var,
     measured_noise,
-    observe,
     value_channels,
+)
+from mfdi_core.fdi.parameter_fit import CalibrationData, ParameterFit
+from mfdi_core.fdi.parameter_model import CANDIDATES
+from mfdi_core.fdi.parameter_selection import (
+    MAX_CORR,
+    MAX_REL_SD,
+    Selection,
+    crlb_correlation,
 )
 from mfdi_core.fdi.unit import unit_files
 
-#: Candidate parameters [A]: every electrical, mechanical and load parameter of §2 that a
-#: manufacturing or temperature tolerance moves (not the controller gains, which are software,
-#: nor the F-16 coefficients, nor numerics and fault-mapping constants).
-CANDIDATES: tuple[str, ...] = ("r0", "l0", "ke0", "hyst_band", "jm", "cm", "fs0", "fd0", "kt",
-                               "ct", "backlash0", "efficiency", "ju", "cu", "hinge_hq",
-                               "c_h_alpha")
-#: (The hinge moment is Hq (C_hα α + C_hδ δ): of Hq, C_hα, C_hδ only the two products act, so
-#: hinge_hq and c_h_alpha span the load; c_h_delta would make the set exactly degenerate.)
 #: Relative central-difference step of J (5 %: large against the switching floor, small
 #: against the curvature of μ in a parameter).
 STEP = 0.05
-#: Bounds of a relative deviation θ_i (a unit more than 50 % off nominal is another design).
-MAX_DEVIATION = 0.5
-#: Selection thresholds [A]: relative Cramér–Rao sd (with the M manoeuvres of the data) and
-#: correlation above which a parameter is not told apart from the others. Measured on a
-#: synthetic unit (4 manoeuvres, I only, 15 candidates): at 2 % / 0.95, 10 were kept and the
-#: fit wandered along the ill-conditioned directions (cu +50 %, χ²/ν 2.0 after 6 iterations);
-#: at 0.5 % / 0.9, 4 were kept and χ²/ν reached 0.85. A tolerance of several percent is only
-#: worth calibrating if the data pin it to a fraction of a percent.
-MAX_REL_SD = 0.005
-MAX_CORR = 0.9
 #: Score test of a parameter left nominal, at the estimate: the χ² it would remove (1 expected
 #: under "not needed"); above SCORE_LIMIT it is added back and the fit repeated, at most
 #: MAX_ADDED times [A: 5 sd of a χ²_1 score, a few candidates tested].
 SCORE_LIMIT = 25.0
 MAX_ADDED = 3
-#: The fit's central-difference step per parameter, in its Cramér–Rao sd, within
-#: [MIN_STEP, STEP] (relative).
-STEP_PER_SD = 300.0
-MIN_STEP = 0.002
 
-
-def deviation_bounds(base: EMAParameters, names: Sequence[str],
-                     limit: float = MAX_DEVIATION) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of θ_i = p_i/p_i⁰ − 1: ±``limit``, cut where a parameter's allowed range ends."""
-    meta = {f.name: f.metadata for f in fields(EMAParameters)}
-    lo = np.full(len(names), -float(limit))
-    hi = np.full(len(names), float(limit))
-    for i, n in enumerate(names):
-        if n not in meta:
-            raise ValueError(f"unknown parameter {n!r}; candidates are EMAParameters fields "
-                             f"such as {', '.join(CANDIDATES)}")
-        v = float(getattr(base, n))
-        if v == 0 or not np.isfinite(v):
-            raise ValueError(f"parameter {n} = {v} of the base set: a relative deviation needs "
-                             "a finite value other than 0")
-        top = meta[n].get("hi")
-        if top is not None and v > 0:  # stay inside the allowed range (e.g. efficiency <= 1)
-            hi[i] = min(hi[i], float(top) / v - 1.0 - 1e-9)
-    return lo, hi
-
-
-def _simulate_observed(item: tuple) -> np.ndarray:
-    """Worker: one HF run at (k, params, realisation), observed (top level, so it pickles)."""
-    from mfdi_core.ema import simulate
-
-    k, manoeuvre, params, realisation, observation = item
-    r = simulate(k, "hf", manoeuvre, params=params, realisation=int(realisation))
-    return observe(r, observation)
-
-
-class ParameterModel:
-    """``model(Θ (m, p), realisations (m,)) -> (m, n)``: the observed HF signal at k with the
-    parameters ``base`` deviated by θ (relative) in ``names``: a
-    :data:`~mfdi_core.fdi.identifiability.RealisationModel` in θ instead of k."""
-
-    def __init__(self, observation: Any, names: Sequence[str],
-                 base: EMAParameters | None = None, k: Sequence[float] | None = None,
-                 workers: int | None = None) -> None:
-        self.observation = observation
-        self.names = tuple(names)
-        self.base = default_parameters() if base is None else base
-        self.k = np.zeros(7) if k is None else np.asarray(k, float)
-        self.manoeuvre = observation.manoeuvre.split("@")[0]
-        self.workers = workers
-        self.runs = 0
-
-    def params_at(self, theta: Sequence[float]) -> EMAParameters:
-        """The parameter set at relative deviations θ."""
-        th = np.asarray(theta, float).ravel()
-        if th.size != len(self.names):
-            raise ValueError(f"theta has {th.size} values for {len(self.names)} parameters")
-        return replace(self.base, **{n: float(getattr(self.base, n)) * (1.0 + float(t))
-                                     for n, t in zip(self.names, th, strict=True)})
-
-    def __call__(self, Theta: np.ndarray, realisations: Sequence[int] | np.ndarray
-                 ) -> np.ndarray:
-        from mfdi_core.parallel import map_ordered
-
-        Th = np.atleast_2d(np.asarray(Theta, float))
-        items = [(self.k, self.manoeuvre, self.params_at(th), int(r), self.observation)
-                 for th, r in zip(Th, np.asarray(realisations).ravel(), strict=True)]
-        self.runs += len(items)
-        return np.array(map_ordered(_simulate_observed, items, workers=self.workers))
-
-
-def _per_value(sd_by_class: dict[str, float], channels: Sequence[str]) -> np.ndarray:
-    return np.array([sd_by_class[c] for c in channels], float)
-
-
-@dataclass
-class Selection:
-    """Outcome of :func:`select_identifiable`: kept and dropped parameters with the reasons."""
-
-    candidates: tuple[str, ...]
-    kept: tuple[str, ...]
-    dropped: dict[str, str]
-    rel_sd_all: dict[str, float]
-    rel_sd_kept: dict[str, float]
-    corr_kept: np.ndarray
-    max_rel_sd: float
-    max_corr: float
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON."""
-        return {"candidates": list(self.candidates), "kept": list(self.kept),
-                "dropped": dict(self.dropped), "rel_crlb_sd_all": self.rel_sd_all,
-                "rel_crlb_sd_kept": self.rel_sd_kept,
-                "corr_kept": np.round(self.corr_kept, 4).tolist(),
-                "max_rel_sd": self.max_rel_sd, "max_corr": self.max_corr}
-
-
-def _crlb(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    try:
-        cov = np.linalg.inv(F)
-    except np.linalg.LinAlgError:
-        cov = np.linalg.pinv(F)
-    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = cov / np.outer(sd, sd)
-    corr = np.where(np.isfinite(corr), corr, 1.0)
-    return sd, corr
-
-
-def select_identifiable(J: np.ndarray, sd: np.ndarray, names: Sequence[str], *,
-                        jacobian_noise: np.ndarray | None = None,
-                        max_rel_sd: float = MAX_REL_SD, max_corr: float = MAX_CORR
-                        ) -> Selection:
-    """Backward elimination on the Cramér–Rao sd and correlations of θ (module doc, step 1).
-
-    ``J`` (n × p) is ∂μ/∂θ, ``sd`` the per-value noise of the data the fit will see (so the
-    bound includes the M manoeuvres), ``jacobian_noise`` the per-value variance of J's columns.
-    """
-    names = tuple(names)
-    JJ = np.asarray(J, float)
-    jv = None if jacobian_noise is None else np.asarray(jacobian_noise, float)
-    keep = list(range(len(names)))
-    dropped: dict[str, str] = {}
-
-    def bound(idx: list[int]) -> tuple[np.ndarray, np.ndarray]:
-        F = fisher_information(JJ[:, idx], sd, None if jv is None else jv[:, idx])
-        return _crlb(F)
-
-    sd_all, _ = bound(keep)
-    while keep:
-        s, corr = bound(keep)
-        off = np.abs(corr - np.eye(len(keep)))
-        worst = int(np.argmax(s))
-        if s[worst] > max_rel_sd:
-            dropped[names[keep[worst]]] = (f"relative Cramér–Rao sd {s[worst]:.3g} > "
-                                           f"{max_rel_sd:g} with the others kept")
-        elif len(keep) > 1 and off.max() > max_corr:
-            i, j = np.unravel_index(int(np.argmax(off)), off.shape)
-            worst = int(i if s[i] >= s[j] else j)
-            other = int(j if worst == i else i)
-            dropped[names[keep[worst]]] = (f"correlation {corr[i, j]:+.3f} with "
-                                           f"{names[keep[other]]} (|C| > {max_corr:g})")
-        else:
-            break
-        keep.pop(worst)
-    s, corr = bound(keep) if keep else (np.zeros(0), np.zeros((0, 0)))
-    return Selection(candidates=names, kept=tuple(names[i] for i in keep), dropped=dropped,
-                     rel_sd_all={n: float(v) for n, v in zip(names, sd_all, strict=True)},
-                     rel_sd_kept={names[i]: float(v) for i, v in zip(keep, s, strict=True)},
-                     corr_kept=corr, max_rel_sd=float(max_rel_sd), max_corr=float(max_corr))
 
 
 @dataclass
@@ -390,7 +230,6 @@ def calibrate(Y: np.ndarray, observation: Any, *, base: EMAParameters | None = N
     if len(chans) != n:
         raise ValueError(f"each manoeuvre has {n} values, the observation {len(chans)}")
     base = default_parameters() if base is None else base
-    y = Y.mean(axis=0)
     nm = NoiseModel(sensor_sd=float(sensor_sd))
     if M >= 2:
         ref_sd = measured_noise(Y, chans)
@@ -398,183 +237,103 @@ def calibrate(Y: np.ndarray, observation: Any, *, base: EMAParameters | None = N
         ref_sd = {c: float(np.sqrt((nm.switching_sd if c == "current" else
                                     nm.phase_switching_sd) ** 2 + sensor_sd ** 2))
                   for c in set(chans)}
-    sw_model = {c: (nm.switching_sd if c == "current" else nm.phase_switching_sd)
-                for c in set(chans)}
-
-    def noise_sd(R: int, sw: dict[str, float]) -> np.ndarray:
-        return np.sqrt(_per_value({c: ref_sd[c] ** 2 / M + sw[c] ** 2 / R for c in ref_sd},
-                                  chans))
-
-    reals = Realisations(10_000 + 1_000_000 * int(seed))
+    data = CalibrationData(y=Y.mean(axis=0), chans=chans, manoeuvres=M, base=base,
+                 observation=observation, workers=workers, noise=nm, sensor_sd=float(sensor_sd),
+                 ref_sd=ref_sd, reals=Realisations(10_000 + 1_000_000 * int(seed)),
+                 model_runs=model_runs, jacobian_runs=jacobian_runs,
+                 final_jacobian_runs=final_jacobian_runs, adequacy_runs=adequacy_runs,
+                 max_iter=max_iter, step=step, max_corr=max_corr)
     # 1. which parameters: J of every candidate at θ = 0
-    cands = tuple(candidates)
-    full = ParameterModel(observation, cands, base, workers=workers)
-    lo_c, hi_c = deviation_bounds(base, cands)
-    Jc = central_jacobian(full, np.zeros(len(cands)), step, jacobian_runs, reals,
-                          bounds=(lo_c, hi_c))
-    span_c = np.clip(step, lo_c, hi_c) - np.clip(-step, lo_c, hi_c)
-    sd_fit = noise_sd(model_runs, sw_model)
-    jv_c = jacobian_noise_var(chans, jacobian_runs, span_c, nm)
-    sel = select_identifiable(Jc, sd_fit, cands, jacobian_noise=jv_c, max_rel_sd=max_rel_sd,
-                              max_corr=max_corr)
-    def _fit(names: tuple[str, ...], c_init: np.ndarray) -> dict[str, Any]:
-        idx = [cands.index(nm_) for nm_ in names]
-        model = ParameterModel(observation, names, base, workers=workers)
-        lo, hi = lo_c[idx], hi_c[idx]
-        # the fit's J: a step per parameter of STEP_PER_SD Cramér–Rao sd, at most STEP (a 5 %
-        # secant of a parameter known to 0.005 % spans a curved stretch of μ; the J noise of a
-        # column relative to its signal is ≈ √(2n/R) σ_sw sd_i / (σ · span_i), ≈ 10 % at 300 sd)
-        rel = sel.rel_sd_kept
-        h = np.clip(STEP_PER_SD * np.array([rel.get(nm_, step / STEP_PER_SD) for nm_ in names]),
-                    MIN_STEP, step)
-        # 2. bounded Gauss–Newton from θ = 0 (the selection's J, restricted, is the first J)
-        c = np.asarray(c_init, float)
-        mu = expected(model, c[None], model_runs, reals)[0]
-        chi2 = float(np.sum(((y - mu) / sd_fit) ** 2))
-        path = [chi2]
-        # J pooled over every centre within one step of the current one (runs-weighted): the
-        # weak parameters' columns are noise-dominated at a few runs per side, and μ is close to
-        # linear in them over a step
-        pool: list[tuple[np.ndarray, np.ndarray, int]] = []
-
-        def measure_j(runs: int) -> None:
-            pool.append((c.copy(), central_jacobian(model, c, h, runs, reals, bounds=(lo, hi)),
-                         int(runs)))
-
-        def pooled() -> tuple[np.ndarray, int]:
-            near = [(Jp, r) for cp, Jp, r in pool if np.max(np.abs(cp - c) / h) <= 1.0]
-            near = near or [(pool[-1][1], pool[-1][2])]
-            R = sum(r for _, r in near)
-            return sum(Jp * r for Jp, r in near) / R, R
-
-        def damped_step(lam: float) -> np.ndarray:
-            # Gauss–Newton / Levenberg–Marquardt normal equations with the J-noise term taken
-            # out of JᵀΣ⁻¹J (as in the Fisher information): a noisy J otherwise shortens every
-            # step along the weak directions (errors-in-variables attenuation)
-            J, runs = pooled()
-            span = np.clip(c + h, lo, hi) - np.clip(c - h, lo, hi)
-            Fc = fisher_information(J, sd_fit, jacobian_noise_var(chans, runs, span, nm))
-            g = J.T @ ((y - mu) / sd_fit ** 2)
-            A = Fc + lam * np.diag(np.diag(Fc))
-            try:
-                d = np.linalg.solve(A, g)
-            except np.linalg.LinAlgError:
-                d = np.linalg.lstsq(A, g, rcond=None)[0]
-            return np.clip(c + d, lo, hi) - c
-
-        stop, it = "max_iter", 0
-        measure_j(jacobian_runs)
-        while it < max_iter:
-            it += 1
-            s_theta, _ = _crlb(fisher_information(pooled()[0], sd_fit))
-            delta = damped_step(0.0)
-            if np.all(np.abs(delta) <= s_theta):
-                stop = "converged"
-                break
-            accepted = False
-            for lam in (0.0, 0.1, 1.0, 10.0):
-                trial = np.clip(c + (delta if lam == 0.0 else damped_step(lam)), lo, hi)
-                mu_t = expected(model, trial[None], model_runs, reals)[0]
-                chi2_t = float(np.sum(((y - mu_t) / sd_fit) ** 2))
-                if chi2_t < chi2:
-                    c, mu, chi2 = trial, mu_t, chi2_t
-                    path.append(chi2)
-                    accepted = True
-                    break
-            if not accepted and pooled()[1] >= 2 * final_jacobian_runs:
-                stop = "stalled"
-                break
-            if it < max_iter:  # a fresh J here (more runs if the last step failed)
-                measure_j(jacobian_runs if accepted else final_jacobian_runs)
-        # the linearised estimate from the last centre with a well-measured J, kept if a fresh
-        # χ² (``adequacy_runs`` runs, both points) confirms it; then 3.–4.: adequacy against the
-        # noise measured at θ̂, sensor noise, covariance
-        measure_j(final_jacobian_runs)
-        S = np.asarray(model(np.repeat(c[None], adequacy_runs, axis=0),
-                             reals.take(adequacy_runs)), float)
-        last = np.clip(c + damped_step(0.0), lo, hi)
-        if np.any(last != c):
-            S_l = np.asarray(model(np.repeat(last[None], adequacy_runs, axis=0),
-                                   reals.take(adequacy_runs)), float)
-            sd_l = noise_sd(adequacy_runs, sw_model)
-            if np.sum(((y - S_l.mean(0)) / sd_l) ** 2) < np.sum(((y - S.mean(0)) / sd_l) ** 2):
-                c, S = last, S_l
-                path.append(float(np.sum(((y - S.mean(0)) / sd_fit) ** 2)))
-        J, runs = pooled()
-        return {"model": model, "c": c, "S": S, "path": path, "it": it,
-                "stop": stop, "h": h, "lo": lo, "hi": hi, "J": J, "runs": runs}
-
+    sel, full_runs = data.select(tuple(candidates), max_rel_sd)
     if not sel.kept:
         raise ValueError("no candidate parameter is identifiable from these manoeuvres "
                          f"(relative Cramér–Rao sd: {sel.rel_sd_all})")
+    fit, chi2_start, fit_runs = _fit_with_score_test(data, sel)
+    return _calibration(data, sel, fit, chi2_start=chi2_start, runs=full_runs + fit_runs,
+                        wall_s=time.perf_counter() - t0, sources=sources)
+
+
+def _fit_with_score_test(data: CalibrationData, sel: Selection) -> tuple[ParameterFit, float, int]:
+    """Step 2 with the score test: fit the kept parameters, add back the parameter left
+    nominal whose score is largest above :data:`SCORE_LIMIT` (if its correlations stay below
+    ``max_corr``) and refit, at most :data:`MAX_ADDED` times. Returns the last fit, χ² at
+    nominal and the HF runs of every fit."""
     chi2_start = None
     added: dict[str, float] = {}
     names = sel.kept
     c_init = np.zeros(len(names))
-    runs_before = 0
+    runs = 0
     while True:
-        st = _fit(names, c_init)
+        fit = ParameterFit(data, sel, names, c_init)
+        fit.iterate()
+        fit.confirm()
         if chi2_start is None:
-            chi2_start = st["path"][0]
-        runs_before += st["model"].runs
-        # score test of every parameter left nominal at θ̂: the χ² it could remove, with J at
-        # nominal (Jc) orthogonalised against the kept columns [A: added back if > SCORE_LIMIT
-        # and |C| stays below max_corr; then refit]
-        r = (y - st["S"].mean(axis=0)) / sd_fit
-        W = st["J"] / sd_fit[:, None]
-        Q, _ = np.linalg.qr(W)
-        best, best_score = None, SCORE_LIMIT
-        for j, nm_ in enumerate(cands):
-            if nm_ in names:
-                continue
-            g = Jc[:, j] / sd_fit
-            g = g - Q @ (Q.T @ g)
-            gg = float(g @ g) - float(np.sum(jv_c[:, j] / sd_fit ** 2))
-            if gg <= 0:
-                continue
-            score = float(g @ r) ** 2 / gg
-            if score > best_score:
-                ii = [cands.index(x) for x in names] + [j]
-                _, corr_t = _crlb(fisher_information(Jc[:, ii], sd_fit, jv_c[:, ii]))
-                if np.max(np.abs(corr_t - np.eye(len(ii)))) <= max_corr:
-                    best, best_score = nm_, score
+            chi2_start = fit.path[0]
+        runs += fit.model.runs
+        best, best_score = _best_score(data, fit, names)
         if best is None or len(added) >= MAX_ADDED:
-            break
+            return fit, chi2_start, runs
         added[best] = best_score
         sel.dropped[best] += f"; added back: score Δχ² {best_score:.0f} > {SCORE_LIMIT:g} at θ̂"
         names = tuple(list(names) + [best])
-        c_init = np.concatenate([st["c"], [0.0]])
-    model, c, S, path, it, stop = (st["model"], st["c"], st["S"], st["path"], st["it"],
-                                   st["stop"])
-    h, lo, hi = st["h"], st["lo"], st["hi"]
-    Jf, runs_f = st["J"], st["runs"]
+        c_init = np.concatenate([fit.c, [0.0]])
+
+
+def _best_score(data: CalibrationData, fit: ParameterFit, names: tuple[str, ...]
+                ) -> tuple[str | None, float]:
+    """Score test of every parameter left nominal at θ̂: the χ² it could remove, with J at
+    nominal orthogonalised against the kept columns [A: a candidate above SCORE_LIMIT whose
+    |C| stays below max_corr]; the best such parameter (None) and its score."""
+    sd_fit, Jc, jv_c, cands = data.sd_fit, data.Jc, data.jv_c, data.cands
+    r = (data.y - fit.S.mean(axis=0)) / sd_fit
+    Q, _ = np.linalg.qr(fit.pooled()[0] / sd_fit[:, None])
+    best, best_score = None, SCORE_LIMIT
+    for j, nm_ in enumerate(cands):
+        if nm_ in names:
+            continue
+        g = Jc[:, j] / sd_fit
+        g = g - Q @ (Q.T @ g)
+        gg = float(g @ g) - float(np.sum(jv_c[:, j] / sd_fit ** 2))
+        if gg <= 0:
+            continue
+        score = float(g @ r) ** 2 / gg
+        if score > best_score:
+            ii = [cands.index(x) for x in names] + [j]
+            _, corr_t = crlb_correlation(fisher_information(Jc[:, ii], sd_fit, jv_c[:, ii]))
+            if np.max(np.abs(corr_t - np.eye(len(ii)))) <= data.max_corr:
+                best, best_score = nm_, score
+    return best, best_score
+
+
+def _calibration(data: CalibrationData, sel: Selection, fit: ParameterFit, *, chi2_start: float,
+                 runs: int, wall_s: float, sources: Sequence[str]) -> Calibration:
+    """Steps 3–4 at θ̂: the switching noise measured by the replicate runs there, χ²/ν
+    against it, the unit's sensor noise, and the Laplace covariance with the Birge factor."""
+    y, chans, M, S, c = data.y, data.chans, data.manoeuvres, fit.S, fit.c
     var = S.var(axis=0, ddof=1)
     ch = np.asarray(chans)
     sw_hat = {cl: float(np.sqrt(var[ch == cl].mean())) for cl in np.unique(ch)}
-    sd_a = noise_sd(adequacy_runs, sw_hat)
+    sd_a = data.noise_sd(data.adequacy_runs, sw_hat)
     chi2_hat = float(np.sum(((y - S.mean(axis=0)) / sd_a) ** 2))
-    dof = n - len(names)
+    dof = y.size - len(fit.names)
+    ref_sd = data.ref_sd
     sensor = {cl: float(np.sqrt(max(0.0, ref_sd[cl] ** 2 - sw_hat[cl] ** 2)))
-              for cl in ref_sd} if M >= 2 else {cl: float(sensor_sd) for cl in ref_sd}
-    span = np.clip(c + h, lo, hi) - np.clip(c - h, lo, hi)
+              for cl in ref_sd} if M >= 2 else {cl: float(data.sensor_sd) for cl in ref_sd}
+    span = np.clip(c + fit.h, fit.lo, fit.hi) - np.clip(c - fit.h, fit.lo, fit.hi)
+    nm = data.noise
     nm_hat = replace(nm, switching_sd=sw_hat.get("current", nm.switching_sd),
                      phase_switching_sd=sw_hat.get("phase", nm.phase_switching_sd))
+    Jf, runs_f = fit.pooled()
     jv = jacobian_noise_var(chans, runs_f, span, nm_hat)
-    sd_cov = noise_sd(model_runs, sw_hat)
-    F = fisher_information(Jf, sd_cov, jv)
-    try:
-        cov = np.linalg.inv(F)
-    except np.linalg.LinAlgError:
-        cov = np.linalg.pinv(F)
-    cov = cov * max(1.0, chi2_hat / max(dof, 1))
+    F = fisher_information(Jf, data.noise_sd(data.model_runs, sw_hat), jv)
+    cov = inverse_information(F) * max(1.0, chi2_hat / max(dof, 1))
     s_theta = np.sqrt(np.maximum(np.diag(cov), 0.0))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(s_theta, s_theta)
     counts = {cl: int(np.sum(ch == cl)) for cl in np.unique(ch)}
-    return Calibration(params=model.params_at(c), nominal=base, names=names, theta=c,
-                       theta_sd=s_theta, corr=corr, selection=sel, chi2=chi2_hat, dof=dof,
-                       chi2_start=chi2_start, reference_sd=ref_sd, switching_sd=sw_hat,
-                       sensor_sd=sensor, manoeuvres=M, runs=full.runs + runs_before,
-                       wall_s=time.perf_counter() - t0, iterations=it, stop_reason=stop,
-                       sources=list(sources), counts=counts,
-                       path=path)
+    return Calibration(params=fit.model.params_at(c), nominal=data.base, names=fit.names,
+                       theta=c, theta_sd=s_theta, corr=corr, selection=sel, chi2=chi2_hat,
+                       dof=dof, chi2_start=chi2_start, reference_sd=ref_sd, switching_sd=sw_hat,
+                       sensor_sd=sensor, manoeuvres=M, runs=runs, wall_s=wall_s,
+                       iterations=fit.it, stop_reason=fit.stop, sources=list(sources),
+                       counts=counts, path=fit.path)

@@ -13,8 +13,10 @@ from mfdi_core.compression.channels import FullSignal
 from mfdi_core.ema import simulate
 from mfdi_core.ema.params import EMAParameters, default_parameters, parameter_hash
 from mfdi_core.fdi import in_process_local_stage
-from mfdi_core.fdi.calibration import calibrate, deviation_bounds, select_identifiable
+from mfdi_core.fdi.calibration import calibrate
 from mfdi_core.fdi.identifiability import observe
+from mfdi_core.fdi.parameter_model import deviation_bounds
+from mfdi_core.fdi.parameter_selection import select_identifiable
 from mfdi_core.fdi.unit import check_map_parameters, load_unit, unit_files
 
 NOM = default_parameters()
