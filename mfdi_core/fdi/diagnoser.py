@@ -30,9 +30,10 @@ jumps by ~0.5 A for any change of k however small; the GP therefore estimates a 
 """
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -62,28 +63,23 @@ def fault_names() -> tuple[str, ...]:
 
 @dataclass
 class DiagnosisResult:
-    """Outcome of one diagnosis (JSON-able through :meth:`to_dict`)."""
+    """Outcome of one diagnosis (JSON-able through :meth:`to_dict`): the global search's
+    :class:`~mfdi_core.bayes.loop.OptimizationResult` (``search``, in fault coordinates: its
+    x is k, its value δ) and what the diagnosis adds — the fault names, the estimate ``k`` (the
+    local stage's when it ran, else the search's), the whole diagnosis's wall time, and the
+    local stage's sd, interval and adequacy.
 
-    k: np.ndarray | None
-    discrepancy: float | None
-    method: str
-    history: list[dict[str, Any]]
-    evaluations: list[int]
-    failed_evaluations: list[int]
-    model_cost_s: float
-    elapsed_s: float
-    converged: bool
-    stop_reason: str
+    The search's fields read through under the diagnosis's names (``discrepancy`` = δ of the
+    search's point, ``refined_k`` / ``refined_discrepancy`` its Nelder–Mead refinement,
+    ``history`` with k, δ and best δ for x, value and best value); ``spent`` and
+    ``model_cost_s`` add the local stage's HF runs and model time to the search's.
+    """
+
+    search: OptimizationResult
     names: tuple[str, ...]
-    budget: float
-    spent: float
-    costs: list[float]
-    iterations: int
+    k: np.ndarray | None
+    elapsed_s: float
     map_id: str | None = None
-    refined_k: np.ndarray | None = None
-    refined_discrepancy: float | None = None
-    refine_evaluations: int = 0
-    overhead: list[dict[str, float]] = field(default_factory=list)
     global_k: np.ndarray | None = None
     k_std: np.ndarray | None = None
     #: 95 % interval per fault, in [0, 1]; for the eccentricity phase k7 an arc
@@ -92,12 +88,96 @@ class DiagnosisResult:
     k_high: np.ndarray | None = None
     adequacy: dict[str, Any] | None = None
     local_evaluations: int = 0
+    #: model time of the local stage's HF runs [s]
+    local_model_s: float = 0.0
     local_stop: str | None = None
     manoeuvres: int = 1
 
+    @property
+    def discrepancy(self) -> float | None:
+        """δ at the search's point."""
+        return self.search.value
+
+    @property
+    def method(self) -> str:
+        return self.search.method
+
+    @property
+    def history(self) -> list[dict[str, Any]]:
+        """The search's evaluations, with k, δ and best δ for x, value and best value."""
+        out = []
+        for h in self.search.history:
+            h = dict(h)
+            h["k"] = h.pop("x")
+            h["delta"] = h.pop("value")
+            h["best_delta"] = h.pop("best_value")
+            out.append(h)
+        return out
+
+    @property
+    def evaluations(self) -> list[int]:
+        return self.search.evaluations
+
+    @property
+    def failed_evaluations(self) -> list[int]:
+        return self.search.failed_evaluations
+
+    @property
+    def model_cost_s(self) -> float:
+        """Model time of the search and of the local stage [s]."""
+        return self.search.model_cost_s + self.local_model_s
+
+    @property
+    def converged(self) -> bool:
+        return self.search.converged
+
+    @property
+    def stop_reason(self) -> str:
+        return self.search.stop_reason
+
+    @property
+    def budget(self) -> float:
+        return self.search.budget
+
+    @property
+    def spent(self) -> float:
+        """HF-equivalent cost of the search plus the local stage's HF runs."""
+        return float(self.search.spent) + float(self.local_evaluations)
+
+    @property
+    def costs(self) -> list[float]:
+        return self.search.costs
+
+    @property
+    def iterations(self) -> int:
+        return self.search.iterations
+
+    @property
+    def refined_k(self) -> np.ndarray | None:
+        return self.search.refined_x
+
+    @property
+    def refined_discrepancy(self) -> float | None:
+        return self.search.refined_value
+
+    @property
+    def refine_evaluations(self) -> int:
+        return self.search.refine_evaluations
+
+    @property
+    def overhead(self) -> list[dict[str, Any]]:
+        return self.search.overhead
+
+    #: the keys of :meth:`to_dict`, in order
+    FIELDS = ("k", "discrepancy", "method", "history", "evaluations", "failed_evaluations",
+              "model_cost_s", "elapsed_s", "converged", "stop_reason", "names", "budget",
+              "spent", "costs", "iterations", "map_id", "refined_k", "refined_discrepancy",
+              "refine_evaluations", "overhead", "global_k", "k_std", "k_low", "k_high",
+              "adequacy", "local_evaluations", "local_stop", "manoeuvres")
+
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON dictionary (arrays → lists, non-finite floats → None)."""
-        d = asdict(self)
+        d = {key: copy.deepcopy(getattr(self, key)) for key in self.FIELDS}
         for key in ("k", "refined_k", "global_k", "k_std", "k_low", "k_high"):
             v = getattr(self, key)
             d[key] = None if v is None else [float(x) if np.isfinite(x) else None for x in v]
@@ -250,7 +330,7 @@ class Diagnoser:
             out.local_stop = f"not run: {exc}"
             return
         _apply_fit(out, fit, fits, spent)
-        out.model_cost_s += float(getattr(stage.model, "model_s", 0.0)) - model_s0
+        out.local_model_s = float(getattr(stage.model, "model_s", 0.0)) - model_s0
 
 
 def _references(values: np.ndarray, n: int, what: str) -> tuple[np.ndarray, int]:
@@ -287,7 +367,6 @@ def _apply_fit(out: DiagnosisResult, fit: LocalFit, fits: list[LocalFit], spent:
                                         for f in fits]}
     out.local_evaluations = int(spent)
     out.local_stop = fit.stop_reason
-    out.spent = float(out.spent) + float(spent)
 
 
 def _map_length(encoding_map: Any) -> int:
@@ -305,21 +384,7 @@ def _map_length(encoding_map: Any) -> int:
 
 def _to_diagnosis(res: OptimizationResult, names: tuple[str, ...], map_id: str | None,
                   elapsed: float) -> DiagnosisResult:
-    hist = []
-    for h in res.history:
-        h = dict(h)
-        h["k"] = h.pop("x")
-        h["delta"] = h.pop("value")
-        h["best_delta"] = h.pop("best_value")
-        hist.append(h)
-    return DiagnosisResult(
-        k=res.x, discrepancy=res.value, method=res.method, history=hist,
-        evaluations=res.evaluations, failed_evaluations=res.failed_evaluations,
-        model_cost_s=res.model_cost_s, elapsed_s=elapsed, converged=res.converged,
-        stop_reason=res.stop_reason, names=names, budget=res.budget, spent=res.spent,
-        costs=res.costs, iterations=res.iterations, map_id=map_id, refined_k=res.refined_x,
-        refined_discrepancy=res.refined_value, refine_evaluations=res.refine_evaluations,
-        overhead=res.overhead)
+    return DiagnosisResult(search=res, names=names, k=res.x, elapsed_s=elapsed, map_id=map_id)
 
 
 class InProcessModel:

@@ -338,14 +338,16 @@ class _StubDiagnoser:
 
 
 def _result(k, k_std=None, p_value=None, chi2_ratio=None):
+    from mfdi_core.bayes.loop import OptimizationResult
     from mfdi_core.fdi.diagnoser import DiagnosisResult, fault_names
 
     k = np.asarray(k, float)
-    out = DiagnosisResult(k=k, discrepancy=0.5, method="nm-mfei", history=[],
-                          evaluations=[20, 5], failed_evaluations=[0, 0], model_cost_s=1.0,
-                          elapsed_s=2.0, converged=True, stop_reason="target",
-                          names=fault_names(), budget=4.0, spent=4.0, costs=[0.1, 1.0],
-                          iterations=3)
+    search = OptimizationResult(x=k, value=0.5, method="nm-mfei", history=[],
+                                evaluations=[20, 5], failed_evaluations=[0, 0],
+                                model_cost_s=1.0, elapsed_s=2.0, converged=True,
+                                stop_reason="target", budget=4.0, spent=4.0, costs=[0.1, 1.0],
+                                iterations=3)
+    out = DiagnosisResult(search=search, names=fault_names(), k=k, elapsed_s=2.0)
     if k_std is not None:
         sd = np.asarray(k_std, float)
         out.k_std = sd
