@@ -145,13 +145,7 @@ def _run_one(item: dict[str, Any]) -> dict[str, Any]:
         diag = Diagnoser(emap, models, method=base, budget=item["budget"],
                          seed=item["run_seed"], local_stage=stage, **item["options"])
         res = diag.diagnose(ref.values["map"], ref.values[local_obs] if local else None)
-        trace = []
-        best = np.inf
-        for h in res.history:
-            if h["ok"] and h["fidelity"] == len(models) - 1 and h["delta"] < best:
-                best = h["delta"]
-                trace.append([h["elapsed_s"], h["spent"], best]
-                             + relative_error(k_true, h["k"]).tolist())
+        trace = _trace(res.history, len(models) - 1, k_true)
         k_est, k_std = res.k, res.k_std
         interval = (res.k_low, res.k_high)
         if local:
@@ -183,6 +177,18 @@ def _run_one(item: dict[str, Any]) -> dict[str, Any]:
         rec["error_over_crlb_white"] = (np.asarray(rec["abs_error"]) / white).tolist()
     rec["signal"] = signal
     return rec
+
+
+def _trace(history: list[dict[str, Any]], top: int, k_true: np.ndarray) -> list[list[float]]:
+    """One row per improvement of δ at the top fidelity: (elapsed_s, spent, δ*, e(k_i)...)."""
+    trace = []
+    best = np.inf
+    for h in history:
+        if h["ok"] and h["fidelity"] == top and h["delta"] < best:
+            best = h["delta"]
+            trace.append([h["elapsed_s"], h["spent"], best]
+                         + relative_error(k_true, h["k"]).tolist())
+    return trace
 
 
 def error_metrics(k_true: np.ndarray, k_est: np.ndarray | None, k_std: np.ndarray | None,
