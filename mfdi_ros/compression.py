@@ -37,7 +37,7 @@ def load_unit_map(map_path: str, unit_path: str) -> tuple[Any, Any, float | None
     """(encoding map, the unit's healthy baseline or None, its calibrated sensor noise or None)
     of a node's ``map_path`` and ``unit_path``: without a unit, :func:`load_map`; with one
     (``mfdi calibrate``'s YAML), its map unless ``map_path``, the parameter check of
-    :func:`mfdi_core.fdi.unit.load_unit` and its baseline when the calibration found it
+    :func:`mfdi_core.fdi.calibration.load_unit` and its baseline when the calibration found it
     significant."""
     if not unit_path:
         return load_map(map_path), None, None
