@@ -25,10 +25,6 @@ from mfdi_ros.topics import COMPRESSED, COMPRESSED_QOS, STATOR_CURRENTS, STATOR_
 
 NODE_NAME = "mfdi_compression"
 
-#: Transitional name of :func:`mfdi_ros.node_maps.load_node_unit` for the diagnosis node, until
-#: it imports it from :mod:`mfdi_ros.node_maps`.
-load_unit_map = load_node_unit
-
 
 class CompressionNode(Node):
     """``StatorCurrents`` chunks in, one ``CompressedSignal`` per manoeuvre out."""

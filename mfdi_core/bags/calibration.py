@@ -41,7 +41,7 @@ def _build_unit_map(profile: str, params: Any, yaml_path: Path, map_samples: int
     """Build and save the unit's encoding map (``<stem>.map.json``); its report line."""
     from mfdi_core.compression import DEFAULT_N_POINTS, DEFAULT_SELECTOR, EncodingMap
     from mfdi_core.compression.database import build_database
-    from mfdi_core.fdi.calibration import unit_files
+    from mfdi_core.fdi.unit import unit_files
 
     t0 = time.perf_counter()
     db = build_database(profile, int(map_samples), 0, workers=workers, params=params)
@@ -63,7 +63,8 @@ def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
     False or there is one manoeuvre) and, unless ``map_samples`` is None, its encoding map.
     Returns the :class:`~mfdi_core.fdi.calibration.Calibration` and the report lines."""
     from mfdi_core.compression.channels import FullSignal
-    from mfdi_core.fdi.calibration import CANDIDATES, calibrate
+    from mfdi_core.fdi.calibration import calibrate
+    from mfdi_core.fdi.parameter_model import CANDIDATES
 
     mans = list(manoeuvres)
     if not mans:

@@ -115,7 +115,7 @@ def run_from_csv(args: argparse.Namespace) -> int:
 
 def run_diagnose(args: argparse.Namespace) -> int:
     """``mfdi diagnose --bag DIR``."""
-    from mfdi_core.fdi.calibration import load_unit
+    from mfdi_core.fdi.unit import load_unit
 
     progress = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
     unit = load_unit(args.params, args.map)

@@ -123,7 +123,7 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
     ``diagnoser_factory(encoding_map, method=, budget=, seed=, costs=, local_stage=)`` defaults
     to :func:`make_diagnoser`; it is built only if the bag has a complete manoeuvre.
     ``params`` (``EMAParameters``, default nominal): the unit's parameters for the models; the
-    map must have been built with the same (:func:`mfdi_core.fdi.calibration.check_map_parameters`).
+    map must have been built with the same (:func:`mfdi_core.fdi.unit.check_map_parameters`).
     ``baseline`` (:class:`~mfdi_core.fdi.baseline.HealthyBaseline`): the unit's healthy
     baseline, subtracted from every manoeuvre before both stages (one that does not fit it is
     rejected with the reason), its own noise added to the local stage's. ``manoeuvre_ids``:
@@ -141,7 +141,7 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
     out = BagDiagnosis(bag=str(path), rejected=list(found.bad), problems=list(found.problems))
     if not found.completed_ids():
         return out
-    from mfdi_core.fdi.calibration import check_map_parameters
+    from mfdi_core.fdi.unit import check_map_parameters
 
     check_map_parameters(encoding_map, params)
     factory = make_diagnoser if diagnoser_factory is None else diagnoser_factory

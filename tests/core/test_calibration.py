@@ -1,4 +1,4 @@
-"""Unit calibration (issue 14 item 2): mfdi_core.fdi.calibration and ``mfdi calibrate``."""
+"""Unit calibration: mfdi_core.fdi.calibration, mfdi_core.fdi.unit and ``mfdi calibrate``."""
 from __future__ import annotations
 
 import dataclasses
@@ -13,15 +13,11 @@ from mfdi_core.compression.channels import FullSignal
 from mfdi_core.ema import simulate
 from mfdi_core.ema.params import EMAParameters, default_parameters, parameter_hash
 from mfdi_core.fdi import in_process_local_stage
-from mfdi_core.fdi.calibration import (
-    calibrate,
-    check_map_parameters,
-    deviation_bounds,
-    load_unit,
-    select_identifiable,
-    unit_files,
-)
+from mfdi_core.fdi.calibration import calibrate
 from mfdi_core.fdi.identifiability import observe
+from mfdi_core.fdi.parameter_model import deviation_bounds
+from mfdi_core.fdi.parameter_selection import select_identifiable
+from mfdi_core.fdi.unit import check_map_parameters, load_unit, unit_files
 
 NOM = default_parameters()
 #: The unit of the test: back-EMF −3 %, hinge load +4 % (what the healthy current pins at
@@ -56,7 +52,7 @@ def test_deviation_bounds_respect_the_parameter_ranges():
 
 
 def test_calibrated_unit_is_recovered_and_diagnoses_as_well_as_the_nominal_one():
-    """Done-when of issue 14 item 2: 4 healthy manoeuvres of a perturbed unit; each calibrated
+    """4 healthy manoeuvres of a perturbed unit; each calibrated
     parameter within 3 of its reported sd; a friction fault on that unit diagnosed with the
     calibrated set at least as accurately as on the nominal unit with the nominal set; without
     calibration the adequacy check fires."""
