@@ -1,8 +1,8 @@
-"""High-fidelity EMA model driver (spec ``ema_models.md`` §3; kernel in ``kernels.hf_kernel``).
+"""High-fidelity EMA model driver (``docs/models.md`` §3; kernel in ``kernels.hf_kernel``).
 
-Time step [A, spec §6]: ``dt_hf = 1 µs`` by default. The accuracy rule is that each excursion
-across the hysteresis band is resolved in ≥ 10 steps, dt ≤ h L_eq / (10 Vdc) ≈ 1.9 µs with
-the nominal set (L_eq = 2 L0 = 5 mH); 1 µs satisfies it with margin. A step is *rejected*
+Time step [A, docs/models.md §6]: ``dt_hf = 1 µs`` by default. The accuracy rule is that each
+excursion across the hysteresis band is resolved in ≥ 10 steps, dt ≤ h L_eq / (10 Vdc) ≈ 1.9 µs
+with the nominal set (L_eq = 2 L0 = 5 mH); 1 µs satisfies it with margin. A step is *rejected*
 (``ValueError``) when it exceeds the stability limit :func:`max_dt`: one step would move a
 phase current by more than the whole band h, so the comparators can no longer regulate.
 """
@@ -32,15 +32,18 @@ def param_vector(params: EMAParameters) -> np.ndarray:
 
 
 def run(phys: FaultedPhysics, params: EMAParameters, cmd: np.ndarray, dt: float, sps: int,
-        n_out: int, include_hinge: bool = True, init: np.ndarray | None = None
-        ) -> dict[str, np.ndarray]:
+        n_out: int, include_hinge: bool = True, init: np.ndarray | None = None,
+        diagnostics: bool = True) -> dict[str, np.ndarray]:
     """Integrate the HF model; outputs box-averaged over ``sps`` steps per output sample.
 
     ``init`` = (θm0, iA0, iB0, iC0), the initial rotor angle and phase currents (zeros: rest).
+    ``diagnostics`` = False skips the run-wide diagnostics (``diag`` is then zero but for
+    ``n_steps``); the signals are the same either way.
     """
     state = np.zeros(4) if init is None else np.asarray(init, dtype=np.float64)
     i_mon, ph, c, pos, tm, diag = kernels.hf_kernel(
         param_vector(params), phys.as_vector(), cmd, float(dt), int(sps), int(n_out),
-        bool(include_hinge), state)
+        bool(include_hinge), state, bool(diagnostics))
     return {"current": i_mon, "phase_currents": ph, "position_command": c, "position": pos,
             "motor_torque": tm, "diag": diag}
+

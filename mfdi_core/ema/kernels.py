@@ -1,14 +1,16 @@
 """Compiled fixed-step kernels of the HF and LF EMA models (numba ``@njit(cache=True)``).
 
-Everything compiled lives in this one file on purpose: numba's on-disk cache is invalidated
-by the timestamp of the file that defines a function, not of the helpers it calls in other
-files, so keeping helpers and kernels together means an edit can never leave a stale cache.
+Everything compiled for one run lives in this one file on purpose: numba's on-disk cache is
+invalidated by the timestamp of the file that defines a function, not of the helpers it calls
+in other files, so keeping helpers and kernels together means an edit can never leave a stale
+cache (the batched HF kernel, :mod:`mfdi_core.ema.kernels_batch`, is self-contained for the
+same reason).
 
 Both kernels integrate with explicit (forward / semi-implicit) Euler at a fixed step ``dt``,
-evaluate the controllers and the hysteresis comparators once per step (spec ``ema_models.md``
-§6: stiff or variable-step solvers handle the switching badly) and box-average their outputs
-over each output sample of ``sps`` steps (spec §3.4). The equations and their provenance tags
-are documented on each function. The parameter vector ``p`` follows :data:`P_FIELDS`; the
+evaluate the controllers and the hysteresis comparators once per step (``docs/models.md`` §6:
+stiff or variable-step solvers handle the switching badly) and box-average their outputs over
+each output sample of ``sps`` steps (docs/models.md §3.4). The equations and their provenance
+tags are documented on each function. The parameter vector ``p`` follows :data:`P_FIELDS`; the
 faulted physics vector ``f`` follows ``FaultedPhysics.as_vector`` (R[3], L[3], ke[3], ζ, φ,
 FS, FD, BL).
 """
@@ -40,29 +42,31 @@ PSI_C = 2.0 * math.pi / 3.0
 COS_PSI = (1.0, math.cos(PSI_B), math.cos(PSI_C))
 SIN_PSI = (0.0, math.sin(PSI_B), math.sin(PSI_C))
 HALL_SECTOR = math.pi / 3.0
+INV_SIXTH = 6.0 / math.pi
+RAD2DEG = 180.0 / math.pi
 
 
 @njit(cache=True)
 def trapezoid(x: float) -> float:
-    """Ideal 120° flat-top back-EMF shape T(x) on x ∈ [0, 2π) (spec §3.3, standard [R]).
+    """Ideal 120° flat-top back-EMF shape T(x) on x ∈ [0, 2π) (docs/models.md §3.3, standard [R]).
 
     Rises 0→1 on [0, π/6], +1 on [π/6, 5π/6], falls to −1 on [5π/6, 7π/6], −1 on
     [7π/6, 11π/6], rises back to 0 on [11π/6, 2π).
     """
     if x < SIXTH:
-        return x / SIXTH
+        return x * INV_SIXTH
     if x < 5.0 * SIXTH:
         return 1.0
     if x < 7.0 * SIXTH:
-        return 1.0 - (x - 5.0 * SIXTH) / SIXTH
+        return 1.0 - (x - 5.0 * SIXTH) * INV_SIXTH
     if x < 11.0 * SIXTH:
         return -1.0
-    return -1.0 + (x - 11.0 * SIXTH) / SIXTH
+    return -1.0 + (x - 11.0 * SIXTH) * INV_SIXTH
 
 
 @njit(cache=True)
 def commutation(x: float) -> float:
-    """120° (six-step) reference pattern F(x) ∈ {+1, 0, −1} on x ∈ [0, 2π) (spec §3.1).
+    """120° (six-step) reference pattern F(x) ∈ {+1, 0, −1} on x ∈ [0, 2π) (docs/models.md §3.1).
 
     F = +1 on [π/6, 5π/6), −1 on [7π/6, 11π/6), 0 otherwise.
     """
@@ -88,7 +92,7 @@ def phase_angles(theta_e: float) -> tuple[float, float, float]:
 
 @njit(cache=True)
 def borello(w: float, ta: float, fs: float, fd: float, j: float, dt: float) -> float:
-    """One step of the Borello discontinuous dry-friction model (spec §3.5) → new speed.
+    """One step of the Borello discontinuous dry-friction model (docs/models.md §3.5) → new speed.
 
     [C] four-case logic of Borello & Dalla Vedova (IJEIT 3(8), 2014): moving → keeps moving
     (Coulomb torque FD opposing ω); moving → stops when the speed would change sign and the
@@ -109,7 +113,7 @@ def borello(w: float, ta: float, fs: float, fd: float, j: float, dt: float) -> f
 
 @njit(cache=True)
 def dead_zone(d: float, half: float) -> float:
-    """Backlash dead zone δ(Δ) of total width 2·half (spec §3.5, standard model)."""
+    """Backlash dead zone δ(Δ) of total width 2·half (docs/models.md §3.5, standard model)."""
     if d > half:
         return d - half
     if d < -half:
@@ -132,27 +136,28 @@ def ku_jinv(ju: float, nr: float, eta: float) -> float:
     return ju / (nr * nr * eta)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int,
-              n_out: int, include_hinge: bool, init: np.ndarray):  # noqa: ANN201 - numba tuple
-    """High-fidelity EMA (spec §3, Appendix A), one fixed step of ``dt`` per iteration.
+              n_out: int, include_hinge: bool, init: np.ndarray,
+              want_diag: bool = True):  # noqa: ANN201 - numba tuple
+    """High-fidelity EMA (docs/models.md §3, Appendix A), one fixed step of ``dt`` per iteration.
 
-    Electrical [standard, Pillay & Krishnan 1989; spec §3.1–3.3]: per-phase hysteresis
+    Electrical [standard, Pillay & Krishnan 1989; docs/models.md §3.1–3.3]: per-phase hysteresis
     comparators on i*_j = I_ref F_j(θe + ψ_j) with band h and memory; legs v_j0 = s_j Vdc/2;
     floating neutral v_n0 = Σ_j (v_j0 − R_j i_j − e_j)/L_j / Σ_j 1/L_j (valid for unequal
     phases); L_j di_j/dt = v_j0 − v_n0 − R_j i_j − e_j. Coupling k_j(θm) = k_e,j T(θe + ψ_j)
     ε_j(θm) with ε_j = 1 + ζ cos(θm − φ + ψ_j) (E2, [R/A]); e_j = k_j ωm, Tm = Σ k_j i_j
     (energy-consistent). Monitored I = ½ Σ|i_j| sign(Tm) (contract 2).
 
-    Mechanics [spec §3.5]: Δ = θm/N − θu, δ = deadzone(Δ, BL/2), Tt = Kt δ + Ct (ωm/N − ωu)
-    [δ ≠ 0]; Jm ω̇m = Tm − Cm ωm − Tt/(N η) − Tf (Borello friction, motor side); Ju ω̇u = Tt −
-    Cu ωu + Th; inelastic end stops at ±θmax [R/A]. Hinge moment Th = Hq (C_hα α + C_hδ θu)
-    [A] from the linearised F-16 short period (α̇, q̇ with δe in degrees) [C].
+    Mechanics [docs/models.md §3.5]: Δ = θm/N − θu, δ = deadzone(Δ, BL/2), Tt = Kt δ + Ct (ωm/N
+    − ωu) [δ ≠ 0]; Jm ω̇m = Tm − Cm ωm − Tt/(N η) − Tf (Borello friction, motor side); Ju ω̇u =
+    Tt − Cu ωu + Th; inelastic end stops at ±θmax [R/A]. Hinge moment Th = Hq (C_hα α + C_hδ
+    θu) [A] from the linearised F-16 short period (α̇, q̇ with δe in degrees) [C].
 
-    Sensors and control [A, spec §3.6]: LVDT θ = LPF(θu) (τ_lvdt, optional quantisation).
-    Speed feedback: ideal ωm by default (``hall_speed = 0``, as the spec §7 checks), or
-    (``hall_speed = 1``) a Hall-edge observer: Hall edges every π/3 electrical with angular
-    hysteresis give the exact rotor angle at each edge; between edges the estimate is
+    Sensors and control [A, docs/models.md §3.6]: LVDT θ = LPF(θu) (τ_lvdt, optional
+    quantisation). Speed feedback: ideal ωm by default (``hall_speed = 0``, as the §7 checks
+    do), or (``hall_speed = 1``) a Hall-edge observer: Hall edges every π/3 electrical with
+    angular hysteresis give the exact rotor angle at each edge; between edges the estimate is
     predicted from the commanded torque 2 k_e0 I_ref (− a load estimate) over the reflected
     inertia Jm + Ju/(N² η), corrected at each edge by ω̂ += g_w e/Δt, d̂ −= g_d J e/Δt², kept
     inside the current Hall sector (speed bounded by the sector-crossing speed) and low-passed
@@ -161,7 +166,15 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
 
     Initial state ``init`` = (θm0 [rad], iA0, iB0, iC0 [A]): zeros for the deterministic run;
     a switching realisation (``simulation.realisation_state``) sets them to values far below
-    what any sensor resolves.
+    what any sensor resolves. ``want_diag`` = False skips the run-wide diagnostics (the
+    returned vector is then zero but for ``n_steps``).
+
+    Implementation (same equations, written for a short step-to-step dependency chain): the
+    electrical angle is reduced by a revolution counter instead of ``%``; every constant
+    division is a multiplication by a reciprocal computed once; cos/sin of the eccentricity
+    angle θm − φ are advanced each step by the rotation through dθm = ωm dt (Taylor series,
+    exact to rounding for |dθm| ≤ 1e-2 rad) and recomputed exactly at every output sample; the
+    Hall observer runs only when it is the speed feedback; the three phases are scalars.
     """
     vdc = p[0]
     pp = p[1]
@@ -188,33 +201,43 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     quant = p[22]
     g_w = p[23]
     hall_h = 0.5 * p[24]
-    hq = p[25]
-    cha = p[26]
-    chd = p[27]
-    a11 = p[28]
-    a12 = p[29]
-    b1 = p[30]
-    a21 = p[31]
-    a22 = p[32]
-    b2 = p[33]
+    hq = p[25] if include_hinge else 0.0
+    hq_a = hq * p[26]
+    hq_d = hq * p[27]
+    dt_a11 = dt * p[28]
+    dt_a12 = dt * p[29]
+    dt_b1 = dt * p[30] * RAD2DEG
+    dt_a21 = dt * p[31]
+    dt_a22 = dt * p[32]
+    dt_b2 = dt * p[33] * RAD2DEG
     g_d = p[35]
     a_hall = 1.0 if p[37] <= 0.0 else 1.0 - math.exp(-dt / p[37])
     use_hall = p[38] > 0.5
     kt_obs = 2.0 * p[36]                      # controller's nominal kt_eq = 2 k_e0
     j_obs = jm + ku_jinv(p[10], nr, eta)
+    dt_jobs = dt / j_obs
+    inv_pp = 1.0 / pp
 
-    r = f[0:3].copy()
-    ind = f[3:6].copy()
-    ke = f[6:9].copy()
+    r0, r1, r2 = f[0], f[1], f[2]
+    ke0, ke1, ke2 = f[6], f[7], f[8]
     zeta = f[9]
     phi = f[10]
     fs = f[11]
     fd = f[12]
     half_bl = 0.5 * f[13]
-    inv_l = 1.0 / ind
-    sum_inv_l = inv_l[0] + inv_l[1] + inv_l[2]
+    il0, il1, il2 = 1.0 / f[3], 1.0 / f[4], 1.0 / f[5]
+    inv_sum_il = 1.0 / (il0 + il1 + il2)
+    dtl0, dtl1, dtl2 = dt * il0, dt * il1, dt * il2
     half_v = 0.5 * vdc
-    rad2deg = 180.0 / math.pi
+    dt_jm = dt / jm
+    dt_ju = dt / ju
+    inv_nr = 1.0 / nr
+    inv_nr_eta = 1.0 / (nr * eta)
+    inv_tau_d = 1.0 / tau_d
+    inv_sps = 1.0 / sps
+    zc1, zs1 = zeta * COS_PSI[1], zeta * SIN_PSI[1]
+    zc2, zs2 = zeta * COS_PSI[2], zeta * SIN_PSI[2]
+    has_ecc = zeta != 0.0
 
     out_i = np.zeros(n_out)
     out_ph = np.zeros((n_out, 3))
@@ -223,14 +246,12 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     out_tm = np.zeros(n_out)
     diag = np.zeros(8)
 
-    cur = np.zeros(3)
-    cur[0] = init[1]
-    cur[1] = init[2]
-    cur[2] = init[3]
-    sw = np.ones(3)
-    sw[1] = -1.0
-    kc = np.zeros(3)
-    fj = np.zeros(3)
+    ia = init[1]
+    ib = init[2]
+    ic = init[3]
+    sa_ = 1.0
+    sb_ = -1.0
+    sc_ = 1.0
     th_m = init[0]
     w_m = 0.0
     th_u = 0.0
@@ -255,206 +276,235 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     peak_i = 0.0
     max_di = 0.0
     peak_w = 0.0
+    rev = math.floor(pp * th_m / TWO_PI)
+    rev_off = rev * TWO_PI
+    e0 = 1.0
+    e1 = 1.0
+    e2 = 1.0
+    ca = 1.0
+    sn = 0.0
 
-    n_steps = n_out * sps
-    k_out = 0
-    cnt = 0
-    acc_i = 0.0
-    acc_a = 0.0
-    acc_b = 0.0
-    acc_c = 0.0
-    acc_cmd = 0.0
-    acc_pos = 0.0
-    acc_tm = 0.0
-    for n in range(n_steps):
-        t = n * dt
-        th_e = pp * th_m
-        x0, x1, x2 = phase_angles(th_e)
-        if zeta != 0.0:
+    for k_out in range(n_out):
+        if has_ecc:                       # exact cos/sin at every output sample
             ca = math.cos(th_m - phi)
-            sa = math.sin(th_m - phi)
-            e0 = 1.0 + zeta * ca
-            e1 = 1.0 + zeta * (ca * COS_PSI[1] - sa * SIN_PSI[1])
-            e2 = 1.0 + zeta * (ca * COS_PSI[2] - sa * SIN_PSI[2])
-        else:
-            e0 = 1.0
-            e1 = 1.0
-            e2 = 1.0
-        kc[0] = ke[0] * trapezoid(x0) * e0
-        kc[1] = ke[1] * trapezoid(x1) * e1
-        kc[2] = ke[2] * trapezoid(x2) * e2
-        fj[0] = commutation(x0)
-        fj[1] = commutation(x1)
-        fj[2] = commutation(x2)
+            sn = math.sin(th_m - phi)
+        acc_i = 0.0
+        acc_a = 0.0
+        acc_b = 0.0
+        acc_c = 0.0
+        acc_cmd = 0.0
+        acc_pos = 0.0
+        acc_tm = 0.0
+        for s in range(sps):
+            n = k_out * sps + s
+            th_e = pp * th_m
+            x0 = th_e - rev_off
+            if x0 >= TWO_PI:
+                rev += 1.0
+                rev_off = rev * TWO_PI
+                x0 = th_e - rev_off
+            elif x0 < 0.0:
+                rev -= 1.0
+                rev_off = rev * TWO_PI
+                x0 = th_e - rev_off
+            x1 = x0 + PSI_B
+            if x1 < 0.0:
+                x1 += TWO_PI
+            x2 = x0 + PSI_C
+            if x2 >= TWO_PI:
+                x2 -= TWO_PI
+            if has_ecc:
+                e0 = 1.0 + zeta * ca
+                e1 = 1.0 + (ca * zc1 - sn * zs1)
+                e2 = 1.0 + (ca * zc2 - sn * zs2)
+            kc0 = ke0 * trapezoid(x0) * e0
+            kc1 = ke1 * trapezoid(x1) * e1
+            kc2 = ke2 * trapezoid(x2) * e2
 
-        # --- sensors: LVDT and Hall speed ------------------------------------------------
-        lvdt += (th_u - lvdt) * a_lvdt
-        pos_meas = lvdt
-        if quant > 0.0:
-            pos_meas = quant * math.floor(lvdt / quant + 0.5)
-        # Hall observer: predict with the commanded torque, correct at each exact edge angle
-        w_hat += dt * (kt_obs * i_ref_prev - d_hat) / j_obs
-        th_hat += dt * w_hat
-        edge = 0.0
-        if th_e >= (hall_k + 1.0) * HALL_SECTOR + hall_h:
-            hall_k += 1.0
-            edge = 1.0
-        elif th_e < hall_k * HALL_SECTOR - hall_h:
-            hall_k -= 1.0
-            edge = -1.0
-        if edge != 0.0:
-            if edge > 0.0:
-                th_edge = (hall_k * HALL_SECTOR + hall_h) / pp
+            # --- sensors: LVDT and Hall speed --------------------------------------------
+            lvdt += (th_u - lvdt) * a_lvdt
+            pos_meas = lvdt
+            if quant > 0.0:
+                pos_meas = quant * math.floor(lvdt / quant + 0.5)
+            if use_hall:
+                # Hall observer: predict with the commanded torque, correct at each edge
+                t = n * dt
+                w_hat += dt_jobs * (kt_obs * i_ref_prev - d_hat)
+                th_hat += dt * w_hat
+                edge = 0.0
+                if th_e >= (hall_k + 1.0) * HALL_SECTOR + hall_h:
+                    hall_k += 1.0
+                    edge = 1.0
+                elif th_e < hall_k * HALL_SECTOR - hall_h:
+                    hall_k -= 1.0
+                    edge = -1.0
+                if edge != 0.0:
+                    if edge > 0.0:
+                        th_edge = (hall_k * HALL_SECTOR + hall_h) * inv_pp
+                    else:
+                        th_edge = ((hall_k + 1.0) * HALL_SECTOR - hall_h) * inv_pp
+                    t_int = max(t - t_edge, dt)
+                    err = th_edge - th_hat
+                    th_hat = th_edge
+                    th_last = th_edge
+                    w_hat += g_w * err / t_int
+                    d_hat -= g_d * j_obs * err / (t_int * t_int)
+                    t_edge = t
+                else:
+                    upper = ((hall_k + 1.0) * HALL_SECTOR + hall_h) * inv_pp
+                    lower = (hall_k * HALL_SECTOR - hall_h) * inv_pp
+                    if th_hat > upper:    # no edge yet: the rotor is still inside this sector
+                        th_hat = upper
+                        w_bound = (upper - th_last) / max(t - t_edge, dt)
+                        if w_hat > w_bound:
+                            w_hat = w_bound
+                    elif th_hat < lower:
+                        th_hat = lower
+                        w_bound = (lower - th_last) / max(t - t_edge, dt)
+                        if w_hat < w_bound:
+                            w_hat = w_bound
+                w_hall += (w_hat - w_hall) * a_hall
             else:
-                th_edge = ((hall_k + 1.0) * HALL_SECTOR - hall_h) / pp
-            t_int = t - t_edge
-            if t_int < dt:
-                t_int = dt
-            err = th_edge - th_hat
-            th_hat = th_edge
-            th_last = th_edge
-            w_hat += g_w * err / t_int
-            d_hat -= g_d * j_obs * err / (t_int * t_int)
-            t_edge = t
-        else:
-            upper = ((hall_k + 1.0) * HALL_SECTOR + hall_h) / pp
-            lower = (hall_k * HALL_SECTOR - hall_h) / pp
-            if th_hat > upper:      # no edge yet: the rotor is still inside this sector
-                th_hat = upper
-                w_bound = (upper - th_last) / max(t - t_edge, dt)
-                if w_hat > w_bound:
-                    w_hat = w_bound
-            elif th_hat < lower:
-                th_hat = lower
-                w_bound = (lower - th_last) / max(t - t_edge, dt)
-                if w_hat < w_bound:
-                    w_hat = w_bound
-        if use_hall:
-            w_hall += (w_hat - w_hall) * a_hall
-        else:
-            w_hall = w_m
+                w_hall = w_m
 
-        # --- position PID (dead band, filtered derivative, clamping anti-windup) ----------
-        e = cmd[n] - pos_meas
-        if abs(e) < db:
-            e_db = 0.0
-        elif e > 0.0:
-            e_db = e - db
-        else:
-            e_db = e + db
-        deriv = (e_db - xf) / tau_d            # Kd s/(1 + τD s) realised as (e − LPF e)/τD
-        xf += dt * deriv
-        w_u_ref = kp * e_db + ki * ith + kd * deriv
-        w_ref = _sat(w_u_ref, wmax)
-        if w_ref == w_u_ref or e_db * w_u_ref < 0.0:
-            ith += dt * e_db
-        # --- speed PI (clamping anti-windup) -------------------------------------------
-        ew = w_ref - w_hall
-        i_u = kpw * ew + kiw * iw
-        i_ref = _sat(i_u, imax)
-        if i_ref == i_u or ew * i_u < 0.0:
-            iw += dt * ew
-        i_ref_prev = i_ref
+            # --- position PID (dead band, filtered derivative, clamping anti-windup) ------
+            c_n = cmd[n]
+            e = c_n - pos_meas
+            if abs(e) < db:
+                e_db = 0.0
+            elif e > 0.0:
+                e_db = e - db
+            else:
+                e_db = e + db
+            deriv = (e_db - xf) * inv_tau_d    # Kd s/(1 + τD s) realised as (e − LPF e)/τD
+            xf += dt * deriv
+            w_u_ref = kp * e_db + ki * ith + kd * deriv
+            w_ref = _sat(w_u_ref, wmax)
+            if w_ref == w_u_ref or e_db * w_u_ref < 0.0:
+                ith += dt * e_db
+            # --- speed PI (clamping anti-windup) ---------------------------------------
+            ew = w_ref - w_hall
+            i_u = kpw * ew + kiw * iw
+            i_ref = _sat(i_u, imax)
+            if i_ref == i_u or ew * i_u < 0.0:
+                iw += dt * ew
+            i_ref_prev = i_ref
 
-        # --- hysteresis comparators, inverter, floating-neutral RL phases --------------
-        tm = kc[0] * cur[0] + kc[1] * cur[1] + kc[2] * cur[2]
-        imon = 0.5 * (abs(cur[0]) + abs(cur[1]) + abs(cur[2]))
-        if tm < 0.0:
-            imon = -imon
-        elif tm == 0.0:
-            imon = 0.0
-        acc_i += imon
-        acc_a += cur[0]
-        acc_b += cur[1]
-        acc_c += cur[2]
-        acc_tm += tm
-        acc_cmd += cmd[n]
-        acc_pos += th_u
+            # --- hysteresis comparators, inverter, floating-neutral RL phases ----------
+            tm = kc0 * ia + kc1 * ib + kc2 * ic
+            imon = 0.5 * (abs(ia) + abs(ib) + abs(ic))
+            if tm < 0.0:
+                imon = -imon
+            elif tm == 0.0:
+                imon = 0.0
+            acc_i += imon
+            acc_a += ia
+            acc_b += ib
+            acc_c += ic
+            acc_tm += tm
+            acc_cmd += c_n
+            acc_pos += th_u
 
-        num = 0.0
-        for j in range(3):
-            iref = i_ref * fj[j]
-            if cur[j] < iref - hh:
-                sw[j] = 1.0
-            elif cur[j] > iref + hh:
-                sw[j] = -1.0
-            num += (sw[j] * half_v - r[j] * cur[j] - kc[j] * w_m) * inv_l[j]
-        vn = num / sum_inv_l
-        for j in range(3):
-            v = sw[j] * half_v
-            di = dt * (v - vn - r[j] * cur[j] - kc[j] * w_m) * inv_l[j]
-            inew = cur[j] + di
-            e_in += dt * v * 0.5 * (cur[j] + inew)
-            e_cu += dt * r[j] * 0.5 * (cur[j] * cur[j] + inew * inew)
-            cur[j] = inew
-            if abs(di) > max_di:
-                max_di = abs(di)
-            if abs(inew) > peak_i:
-                peak_i = abs(inew)
-        e_mech += dt * tm * w_m
+            ref = i_ref * commutation(x0)
+            if ia < ref - hh:
+                sa_ = 1.0
+            elif ia > ref + hh:
+                sa_ = -1.0
+            ref = i_ref * commutation(x1)
+            if ib < ref - hh:
+                sb_ = 1.0
+            elif ib > ref + hh:
+                sb_ = -1.0
+            ref = i_ref * commutation(x2)
+            if ic < ref - hh:
+                sc_ = 1.0
+            elif ic > ref + hh:
+                sc_ = -1.0
+            va = sa_ * half_v
+            vb = sb_ * half_v
+            vc = sc_ * half_v
+            a0 = va - r0 * ia - kc0 * w_m
+            a1 = vb - r1 * ib - kc1 * w_m
+            a2 = vc - r2 * ic - kc2 * w_m
+            vn = (a0 * il0 + a1 * il1 + a2 * il2) * inv_sum_il
+            da = (a0 - vn) * dtl0
+            dbb = (a1 - vn) * dtl1
+            dc = (a2 - vn) * dtl2
+            na = ia + da
+            nb = ib + dbb
+            nc = ic + dc
+            if want_diag:
+                e_in += 0.5 * dt * (va * (ia + na) + vb * (ib + nb) + vc * (ic + nc))
+                e_cu += 0.5 * dt * (r0 * (ia * ia + na * na) + r1 * (ib * ib + nb * nb)
+                                    + r2 * (ic * ic + nc * nc))
+                e_mech += dt * tm * w_m
+                max_di = max(max_di, abs(da), abs(dbb), abs(dc))
+                peak_i = max(peak_i, abs(na), abs(nb), abs(nc))
+            ia = na
+            ib = nb
+            ic = nc
 
-        # --- transmission, friction, surface, end stops, F-16 short period -------------
-        dz = dead_zone(th_m / nr - th_u, half_bl)
-        tt = kt * dz
-        if dz != 0.0:
-            tt += ct * (w_m / nr - w_u)
-        ta = tm - cm * w_m - tt / (nr * eta)
-        w_m_new = borello(w_m, ta, fs, fd, jm, dt)
-        th_h = 0.0
-        if include_hinge:
-            th_h = hq * (cha * alpha + chd * th_u)
-        w_u += dt * (tt - cu * w_u + th_h) / ju
-        th_u += dt * w_u
-        if th_u >= thmax and w_u > 0.0:
-            th_u = thmax
-            w_u = 0.0
-        elif th_u <= -thmax and w_u < 0.0:
-            th_u = -thmax
-            w_u = 0.0
-        w_m = w_m_new
-        th_m += dt * w_m
-        if abs(w_m) > peak_w:
-            peak_w = abs(w_m)
-        de = th_u * rad2deg
-        alpha_new = alpha + dt * (a11 * alpha + a12 * q + b1 * de)
-        q += dt * (a21 * alpha + a22 * q + b2 * de)
-        alpha = alpha_new
+            # --- transmission, friction, surface, end stops, F-16 short period ---------
+            dz = dead_zone(th_m * inv_nr - th_u, half_bl)
+            tt = kt * dz
+            if dz != 0.0:
+                tt += ct * (w_m * inv_nr - w_u)
+            ta = tm - cm * w_m - tt * inv_nr_eta
+            if w_m != 0.0:                     # Borello friction, docs/models.md §3.5 [C]
+                sgn = 1.0 if w_m > 0.0 else -1.0
+                w_m_new = w_m + dt_jm * (ta - fd * sgn)
+                if w_m_new * sgn <= 0.0 and abs(ta) <= fs:
+                    w_m_new = 0.0
+            elif abs(ta) <= fs:
+                w_m_new = 0.0
+            else:
+                w_m_new = dt_jm * (ta - (fd if ta > 0.0 else -fd))
+            w_u += dt_ju * (tt - cu * w_u + hq_a * alpha + hq_d * th_u)
+            th_u += dt * w_u
+            if th_u >= thmax and w_u > 0.0:
+                th_u = thmax
+                w_u = 0.0
+            elif th_u <= -thmax and w_u < 0.0:
+                th_u = -thmax
+                w_u = 0.0
+            w_m = w_m_new
+            d_th = dt * w_m
+            th_m += d_th
+            if has_ecc:                        # rotate (cos, sin) of θm − φ by dθm
+                d2 = d_th * d_th
+                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)))
+                sd = d_th * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0)))
+                ca, sn = ca * cd - sn * sd, sn * cd + ca * sd
+            if want_diag:
+                peak_w = max(peak_w, abs(w_m))
+            alpha_new = alpha + (dt_a11 * alpha + dt_a12 * q + dt_b1 * th_u)
+            q += dt_a21 * alpha + dt_a22 * q + dt_b2 * th_u
+            alpha = alpha_new
 
-        cnt += 1
-        if cnt == sps:
-            inv = 1.0 / sps
-            out_i[k_out] = acc_i * inv
-            out_ph[k_out, 0] = acc_a * inv
-            out_ph[k_out, 1] = acc_b * inv
-            out_ph[k_out, 2] = acc_c * inv
-            out_cmd[k_out] = acc_cmd * inv
-            out_pos[k_out] = acc_pos * inv
-            out_tm[k_out] = acc_tm * inv
-            k_out += 1
-            cnt = 0
-            acc_i = 0.0
-            acc_a = 0.0
-            acc_b = 0.0
-            acc_c = 0.0
-            acc_cmd = 0.0
-            acc_pos = 0.0
-            acc_tm = 0.0
+        out_i[k_out] = acc_i * inv_sps
+        out_ph[k_out, 0] = acc_a * inv_sps
+        out_ph[k_out, 1] = acc_b * inv_sps
+        out_ph[k_out, 2] = acc_c * inv_sps
+        out_cmd[k_out] = acc_cmd * inv_sps
+        out_pos[k_out] = acc_pos * inv_sps
+        out_tm[k_out] = acc_tm * inv_sps
 
-    diag[0] = peak_i
-    diag[1] = max_di
-    diag[2] = e_in
-    diag[3] = e_cu
-    diag[4] = e_mech
-    diag[5] = 0.5 * (ind[0] * cur[0] ** 2 + ind[1] * cur[1] ** 2 + ind[2] * cur[2] ** 2)
-    diag[6] = peak_w
-    diag[7] = n_steps
+    if want_diag:
+        diag[0] = peak_i
+        diag[1] = max_di
+        diag[2] = e_in
+        diag[3] = e_cu
+        diag[4] = e_mech
+        diag[5] = 0.5 * (f[3] * ia * ia + f[4] * ib * ib + f[5] * ic * ic)
+        diag[6] = peak_w
+    diag[7] = n_out * sps
     return out_i, out_ph, out_cmd, out_pos, out_tm, diag
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int,
-              n_out: int, th_m0: float):  # noqa: ANN201 - numba tuple
-    """Low-fidelity "monitor" EMA (spec §4): single-phase equivalent BLDC.
+              n_out: int, th_m0: float, want_diag: bool = True):  # noqa: ANN201 - numba tuple
+    """Low-fidelity "monitor" EMA (docs/models.md §4): single-phase equivalent BLDC.
 
     Electrical [R/A]: L_eq(θ) dI/dt = V − R_eq(θ) I − k_eq(θ) ωm, Tm = k_eq(θ) I, with the
     project's physically derived modulating functions [A] R_eq = Σ_j R_j |F_j(θe)|, L_eq =
@@ -469,6 +519,9 @@ def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     up during every current-limited slew and the LF overshoots by several degrees, which is
     not the paper's intent of a cheaper model of the same actuator. Load proportional to
     deflection T_L = −K_L θu [A]; no F-16 dynamics; the same inelastic end stops as HF.
+
+    Implementation as :func:`hf_kernel` (revolution counter, reciprocals, rotated
+    eccentricity, diagnostics only when ``want_diag``).
     """
     vdc = p[0]
     pp = p[1]
@@ -491,20 +544,23 @@ def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     kiw = p[20]
     k_load = p[34]
 
-    r0 = f[0]
-    r1 = f[1]
-    r2 = f[2]
-    l0 = f[3]
-    l1 = f[4]
-    l2 = f[5]
-    k0 = f[6]
-    k1 = f[7]
-    k2 = f[8]
+    r0, r1, r2 = f[0], f[1], f[2]
+    l0, l1, l2 = f[3], f[4], f[5]
+    k0, k1, k2 = f[6], f[7], f[8]
     zeta = f[9]
     phi = f[10]
     fs = f[11]
     fd = f[12]
     half_bl = 0.5 * f[13]
+    zc1, zs1 = zeta * COS_PSI[1], zeta * SIN_PSI[1]
+    zc2, zs2 = zeta * COS_PSI[2], zeta * SIN_PSI[2]
+    has_ecc = zeta != 0.0
+    dt_jm = dt / jm
+    dt_ju = dt / ju
+    inv_nr = 1.0 / nr
+    inv_nr_eta = 1.0 / (nr * eta)
+    inv_tau_d = 1.0 / tau_d
+    inv_sps = 1.0 / sps
 
     out_i = np.zeros(n_out)
     out_cmd = np.zeros(n_out)
@@ -527,106 +583,131 @@ def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     max_di = 0.0
     peak_w = 0.0
     l_eq = l0 + l1
+    rev = math.floor(pp * th_m / TWO_PI)
+    rev_off = rev * TWO_PI
+    e0 = 1.0
+    e1 = 1.0
+    e2 = 1.0
+    ca = 1.0
+    sn = 0.0
 
-    n_steps = n_out * sps
-    k_out = 0
-    cnt = 0
-    acc_i = 0.0
-    acc_cmd = 0.0
-    acc_pos = 0.0
-    acc_tm = 0.0
-    for n in range(n_steps):
-        x0, x1, x2 = phase_angles(pp * th_m)
-        f0 = commutation(x0)
-        f1 = commutation(x1)
-        f2 = commutation(x2)
-        if zeta != 0.0:
+    for k_out in range(n_out):
+        if has_ecc:
             ca = math.cos(th_m - phi)
-            sa = math.sin(th_m - phi)
-            e0 = 1.0 + zeta * ca
-            e1 = 1.0 + zeta * (ca * COS_PSI[1] - sa * SIN_PSI[1])
-            e2 = 1.0 + zeta * (ca * COS_PSI[2] - sa * SIN_PSI[2])
-        else:
-            e0 = 1.0
-            e1 = 1.0
-            e2 = 1.0
-        a0 = abs(f0)
-        a1 = abs(f1)
-        a2 = abs(f2)
-        r_eq = r0 * a0 + r1 * a1 + r2 * a2
-        l_eq = l0 * a0 + l1 * a1 + l2 * a2
-        k_eq = (f0 * k0 * trapezoid(x0) * e0 + f1 * k1 * trapezoid(x1) * e1
-                + f2 * k2 * trapezoid(x2) * e2)
+            sn = math.sin(th_m - phi)
+        acc_i = 0.0
+        acc_cmd = 0.0
+        acc_pos = 0.0
+        acc_tm = 0.0
+        for s in range(sps):
+            n = k_out * sps + s
+            th_e = pp * th_m
+            x0 = th_e - rev_off
+            if x0 >= TWO_PI:
+                rev += 1.0
+                rev_off = rev * TWO_PI
+                x0 = th_e - rev_off
+            elif x0 < 0.0:
+                rev -= 1.0
+                rev_off = rev * TWO_PI
+                x0 = th_e - rev_off
+            x1 = x0 + PSI_B
+            if x1 < 0.0:
+                x1 += TWO_PI
+            x2 = x0 + PSI_C
+            if x2 >= TWO_PI:
+                x2 -= TWO_PI
+            f0 = commutation(x0)
+            f1 = commutation(x1)
+            f2 = commutation(x2)
+            if has_ecc:
+                e0 = 1.0 + zeta * ca
+                e1 = 1.0 + (ca * zc1 - sn * zs1)
+                e2 = 1.0 + (ca * zc2 - sn * zs2)
+            a0 = abs(f0)
+            a1 = abs(f1)
+            a2 = abs(f2)
+            r_eq = r0 * a0 + r1 * a1 + r2 * a2
+            l_eq = l0 * a0 + l1 * a1 + l2 * a2
+            k_eq = (f0 * k0 * trapezoid(x0) * e0 + f1 * k1 * trapezoid(x1) * e1
+                    + f2 * k2 * trapezoid(x2) * e2)
 
-        e = cmd[n] - th_u
-        deriv = (e - xf) / tau_d
-        xf += dt * deriv
-        w_u_ref = kp * e + ki * ith + kd * deriv
-        w_ref = _sat(w_u_ref, wmax)
-        if w_ref == w_u_ref or e * w_u_ref < 0.0:
-            ith += dt * e
-        ew = w_ref - w_m
-        i_u = kpw * ew + kiw * iw
-        i_ref = _sat(i_u, imax)
-        if i_ref == i_u or ew * i_u < 0.0:
-            iw += dt * ew
+            c_n = cmd[n]
+            e = c_n - th_u
+            deriv = (e - xf) * inv_tau_d
+            xf += dt * deriv
+            w_u_ref = kp * e + ki * ith + kd * deriv
+            w_ref = _sat(w_u_ref, wmax)
+            if w_ref == w_u_ref or e * w_u_ref < 0.0:
+                ith += dt * e
+            ew = w_ref - w_m
+            i_u = kpw * ew + kiw * iw
+            i_ref = _sat(i_u, imax)
+            if i_ref == i_u or ew * i_u < 0.0:
+                iw += dt * ew
 
-        tm = k_eq * cur
-        acc_i += cur
-        acc_tm += tm
-        acc_cmd += cmd[n]
-        acc_pos += th_u
-        err = i_ref - cur
-        v = vdc if err > 0.0 else (-vdc if err < 0.0 else 0.0)
-        di = dt * (v - r_eq * cur - k_eq * w_m) / l_eq
-        inew = cur + di
-        e_in += dt * v * 0.5 * (cur + inew)
-        e_cu += dt * r_eq * 0.5 * (cur * cur + inew * inew)
-        e_mech += dt * tm * w_m
-        cur = inew
-        if abs(di) > max_di:
-            max_di = abs(di)
-        if abs(cur) > peak_i:
-            peak_i = abs(cur)
+            tm = k_eq * cur
+            acc_i += cur
+            acc_tm += tm
+            acc_cmd += c_n
+            acc_pos += th_u
+            err = i_ref - cur
+            v = vdc if err > 0.0 else (-vdc if err < 0.0 else 0.0)
+            di = dt * (v - r_eq * cur - k_eq * w_m) / l_eq
+            inew = cur + di
+            if want_diag:
+                e_in += dt * v * 0.5 * (cur + inew)
+                e_cu += dt * r_eq * 0.5 * (cur * cur + inew * inew)
+                e_mech += dt * tm * w_m
+                max_di = max(max_di, abs(di))
+                peak_i = max(peak_i, abs(inew))
+            cur = inew
 
-        dz = dead_zone(th_m / nr - th_u, half_bl)
-        tt = kt * dz
-        if dz != 0.0:
-            tt += ct * (w_m / nr - w_u)
-        ta = tm - cm * w_m - tt / (nr * eta)
-        w_m = borello(w_m, ta, fs, fd, jm, dt)
-        w_u += dt * (tt - cu * w_u - k_load * th_u) / ju
-        th_u += dt * w_u
-        if th_u >= thmax and w_u > 0.0:
-            th_u = thmax
-            w_u = 0.0
-        elif th_u <= -thmax and w_u < 0.0:
-            th_u = -thmax
-            w_u = 0.0
-        th_m += dt * w_m
-        if abs(w_m) > peak_w:
-            peak_w = abs(w_m)
+            dz = dead_zone(th_m * inv_nr - th_u, half_bl)
+            tt = kt * dz
+            if dz != 0.0:
+                tt += ct * (w_m * inv_nr - w_u)
+            ta = tm - cm * w_m - tt * inv_nr_eta
+            if w_m != 0.0:                     # Borello friction, docs/models.md §3.5 [C]
+                sgn = 1.0 if w_m > 0.0 else -1.0
+                w_new = w_m + dt_jm * (ta - fd * sgn)
+                if w_new * sgn <= 0.0 and abs(ta) <= fs:
+                    w_new = 0.0
+            elif abs(ta) <= fs:
+                w_new = 0.0
+            else:
+                w_new = dt_jm * (ta - (fd if ta > 0.0 else -fd))
+            w_m = w_new
+            w_u += dt_ju * (tt - cu * w_u - k_load * th_u)
+            th_u += dt * w_u
+            if th_u >= thmax and w_u > 0.0:
+                th_u = thmax
+                w_u = 0.0
+            elif th_u <= -thmax and w_u < 0.0:
+                th_u = -thmax
+                w_u = 0.0
+            d_th = dt * w_m
+            th_m += d_th
+            if has_ecc:
+                d2 = d_th * d_th
+                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)))
+                sd = d_th * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0)))
+                ca, sn = ca * cd - sn * sd, sn * cd + ca * sd
+            if want_diag:
+                peak_w = max(peak_w, abs(w_m))
 
-        cnt += 1
-        if cnt == sps:
-            inv = 1.0 / sps
-            out_i[k_out] = acc_i * inv
-            out_cmd[k_out] = acc_cmd * inv
-            out_pos[k_out] = acc_pos * inv
-            out_tm[k_out] = acc_tm * inv
-            k_out += 1
-            cnt = 0
-            acc_i = 0.0
-            acc_cmd = 0.0
-            acc_pos = 0.0
-            acc_tm = 0.0
+        out_i[k_out] = acc_i * inv_sps
+        out_cmd[k_out] = acc_cmd * inv_sps
+        out_pos[k_out] = acc_pos * inv_sps
+        out_tm[k_out] = acc_tm * inv_sps
 
-    diag[0] = peak_i
-    diag[1] = max_di
-    diag[2] = e_in
-    diag[3] = e_cu
-    diag[4] = e_mech
-    diag[5] = 0.5 * l_eq * cur * cur
-    diag[6] = peak_w
-    diag[7] = n_steps
+    if want_diag:
+        diag[0] = peak_i
+        diag[1] = max_di
+        diag[2] = e_in
+        diag[3] = e_cu
+        diag[4] = e_mech
+        diag[5] = 0.5 * l_eq * cur * cur
+        diag[6] = peak_w
+    diag[7] = n_out * sps
     return out_i, out_cmd, out_pos, out_tm, diag

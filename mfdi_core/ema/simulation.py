@@ -114,7 +114,7 @@ def realisation_state(realisation: int, params: EMAParameters) -> np.ndarray:
     ``0`` is the deterministic run (all zeros: rest, no current). ``r ≥ 1`` draws a physically
     negligible state from ``numpy.random.default_rng((REALISATION_STREAM, r))``: the
     hysteresis comparators then switch in a pattern independent of every other realisation
-    (``spec/identifiability.md`` §1: σ_sw ≈ 0.066 A per 2 kHz sample of I), while the
+    (``docs/identifiability.md`` §1: σ_sw ≈ 0.066 A per 2 kHz sample of I), while the
     expected signal is unchanged.
     """
     try:
@@ -140,14 +140,16 @@ def _check_fidelity(fidelity: str) -> str:
 def simulate(k: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "default",
              params: EMAParameters | None = None, dt: float | None = None,
              noise_std: float = 0.0, seed: int | None = None,
-             realisation: int = 0) -> SimulationResult:
+             realisation: int = 0, diagnostics: bool = True) -> SimulationResult:
     """Simulate the EMA with fault vector ``k`` on a diagnostic manoeuvre.
 
-    ``fidelity`` is ``"hf"`` (spec §3) or ``"lf"`` (spec §4); ``dt`` defaults to
+    ``fidelity`` is ``"hf"`` (docs/models.md §3) or ``"lf"`` (§4); ``dt`` defaults to
     ``params.dt_hf`` / ``params.dt_lf``. ``noise_std`` [A] adds seeded Gaussian noise to the
     measured current(s) after box averaging (``seed`` makes it reproducible). ``realisation``
     selects the switching realisation (:func:`realisation_state`): 0 is the deterministic run,
-    each r ≥ 1 an independent one with the same physics.
+    each r ≥ 1 an independent one with the same physics. ``diagnostics`` = False skips the
+    run-wide diagnostics (``SimulationResult.diagnostics`` is then empty; the signals are the
+    same).
     """
     kk = validate_fault_vector(k)
     fidelity = _check_fidelity(fidelity)
@@ -168,9 +170,9 @@ def simulate(k: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "defa
     cmd = command_samples(man, step, n_out * sps)
     t0 = time.perf_counter()
     if fidelity == "hf":
-        raw = hf.run(phys, params, cmd, step, sps, n_out, init=init)
+        raw = hf.run(phys, params, cmd, step, sps, n_out, init=init, diagnostics=diagnostics)
     else:
-        raw = lf.run(phys, params, cmd, step, sps, n_out, init=init)
+        raw = lf.run(phys, params, cmd, step, sps, n_out, init=init, diagnostics=diagnostics)
     wall = time.perf_counter() - t0
     current, phase = raw["current"], raw["phase_currents"]
     if noise > 0.0:
@@ -178,7 +180,8 @@ def simulate(k: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "defa
         current = add_sensor_noise(current, noise, rng)
         if phase is not None:
             phase = add_sensor_noise(phase, noise, rng)
-    diag = {name: float(v) for name, v in zip(kernels.DIAG_FIELDS, raw["diag"], strict=True)}
+    diag = ({name: float(v) for name, v in zip(kernels.DIAG_FIELDS, raw["diag"], strict=True)}
+            if diagnostics else {})
     return SimulationResult(
         t=man.time_grid(), current=current, phase_currents=phase,
         position_command=raw["position_command"], position=raw["position"],
