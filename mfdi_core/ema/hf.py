@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mfdi_core.ema import kernels
+from mfdi_core.ema import kernels, kernels_batch
 from mfdi_core.ema.faults import FaultedPhysics
 from mfdi_core.ema.params import EMAParameters
 
@@ -47,3 +47,40 @@ def run(phys: FaultedPhysics, params: EMAParameters, cmd: np.ndarray, dt: float,
     return {"current": i_mon, "phase_currents": ph, "position_command": c, "position": pos,
             "motor_torque": tm, "diag": diag}
 
+
+#: Fewest runs worth a batched kernel call: a call costs about as much as two scalar runs
+#: whatever its number of runs (the empty lanes repeat a run), so smaller groups run one by one.
+MIN_BATCH_RUNS = 3
+
+
+def run_batch(phys: list[FaultedPhysics], params: EMAParameters, cmd: np.ndarray, dt: float,
+              sps: int, n_out: int, inits: np.ndarray, include_hinge: bool = True,
+              diagnostics: bool = True) -> list[dict[str, np.ndarray]]:
+    """Integrate several HF runs that share ``params``, ``cmd`` and the step, in lock step.
+
+    Run j has faulted physics ``phys[j]`` and initial state ``inits[j]`` (as :func:`run`); the
+    runs go through ``kernels_batch.hf_kernel_batch`` ``LANES`` at a time (the last group
+    padded with copies of its last run; a group of fewer than :data:`MIN_BATCH_RUNS` runs
+    through :func:`run`), and each result equals :func:`run` of that run.
+    """
+    n = len(phys)
+    states = np.asarray(inits, dtype=np.float64).reshape(n, 4)
+    pv = param_vector(params)
+    lanes = kernels_batch.LANES
+    out: list[dict[str, np.ndarray]] = []
+    for start in range(0, n, lanes):
+        rows = min(lanes, n - start)
+        if rows < MIN_BATCH_RUNS:
+            out.extend(run(phys[j], params, cmd, dt, sps, n_out, include_hinge, states[j],
+                           diagnostics) for j in range(start, start + rows))
+            continue
+        idx = [start + min(b, rows - 1) for b in range(lanes)]
+        fb = np.array([phys[j].as_vector() for j in idx])
+        i_mon, ph, c, pos, tm, diag = kernels_batch.hf_kernel_batch(
+            pv, fb, cmd, float(dt), int(sps), int(n_out), bool(include_hinge),
+            np.ascontiguousarray(states[idx]), bool(diagnostics))
+        for b in range(rows):
+            out.append({"current": i_mon[:, b].copy(), "phase_currents": ph[:, :, b].copy(),
+                        "position_command": c.copy(), "position": pos[:, b].copy(),
+                        "motor_torque": tm[:, b].copy(), "diag": diag[:, b].copy()})
+    return out

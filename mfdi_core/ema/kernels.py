@@ -199,6 +199,7 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     kiw = p[20]
     a_lvdt = 1.0 - math.exp(-dt / p[21])
     quant = p[22]
+    inv_quant = 1.0 / quant if quant > 0.0 else 0.0
     g_w = p[23]
     hall_h = 0.5 * p[24]
     hq = p[25] if include_hinge else 0.0
@@ -325,7 +326,7 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
             lvdt += (th_u - lvdt) * a_lvdt
             pos_meas = lvdt
             if quant > 0.0:
-                pos_meas = quant * math.floor(lvdt / quant + 0.5)
+                pos_meas = quant * math.floor(lvdt * inv_quant + 0.5)
             if use_hall:
                 # Hall observer: predict with the commanded torque, correct at each edge
                 t = n * dt

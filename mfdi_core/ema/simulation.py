@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from mfdi_core.ema import hf, kernels, lf
+from mfdi_core.ema import hf, kernels, kernels_batch, lf
 from mfdi_core.ema.faults import (
     FaultedPhysics,
     physical_parameters,
@@ -137,6 +137,33 @@ def _check_fidelity(fidelity: str) -> str:
     return fidelity
 
 
+def _check_params(params: EMAParameters | None) -> EMAParameters:
+    params = default_parameters() if params is None else params
+    if not isinstance(params, EMAParameters):
+        raise ValueError(f"params must be an EMAParameters, got {type(params).__name__}")
+    return params
+
+
+def _result(raw: dict, man: Manoeuvre, fidelity: str, kk: np.ndarray, step: float,
+            params: EMAParameters, wall: float, realisation: int, diagnostics: bool,
+            noise: float = 0.0, seed: int | None = None) -> SimulationResult:
+    """Wrap one run's kernel outputs (``hf.run`` / ``lf.run`` form) into a SimulationResult."""
+    current, phase = raw["current"], raw["phase_currents"]
+    if noise > 0.0:
+        rng = np.random.default_rng(seed)
+        current = add_sensor_noise(current, noise, rng)
+        if phase is not None:
+            phase = add_sensor_noise(phase, noise, rng)
+    diag = ({name: float(v) for name, v in zip(kernels.DIAG_FIELDS, raw["diag"], strict=True)}
+            if diagnostics else {})
+    return SimulationResult(
+        t=man.time_grid(), current=current, phase_currents=phase,
+        position_command=raw["position_command"], position=raw["position"],
+        motor_torque=raw["motor_torque"], wall_time_s=wall, fidelity=fidelity,
+        manoeuvre=man.key, k=kk, dt=step, params_hash=parameter_hash(params),
+        noise_std=noise, seed=seed, diagnostics=diag, realisation=int(realisation))
+
+
 def simulate(k: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "default",
              params: EMAParameters | None = None, dt: float | None = None,
              noise_std: float = 0.0, seed: int | None = None,
@@ -154,9 +181,7 @@ def simulate(k: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "defa
     kk = validate_fault_vector(k)
     fidelity = _check_fidelity(fidelity)
     man = get_manoeuvre(manoeuvre)
-    params = default_parameters() if params is None else params
-    if not isinstance(params, EMAParameters):
-        raise ValueError(f"params must be an EMAParameters, got {type(params).__name__}")
+    params = _check_params(params)
     try:
         noise = float(noise_std)
     except (TypeError, ValueError) as exc:
@@ -174,46 +199,59 @@ def simulate(k: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "defa
     else:
         raw = lf.run(phys, params, cmd, step, sps, n_out, init=init, diagnostics=diagnostics)
     wall = time.perf_counter() - t0
-    current, phase = raw["current"], raw["phase_currents"]
-    if noise > 0.0:
-        rng = np.random.default_rng(seed)
-        current = add_sensor_noise(current, noise, rng)
-        if phase is not None:
-            phase = add_sensor_noise(phase, noise, rng)
-    diag = ({name: float(v) for name, v in zip(kernels.DIAG_FIELDS, raw["diag"], strict=True)}
-            if diagnostics else {})
-    return SimulationResult(
-        t=man.time_grid(), current=current, phase_currents=phase,
-        position_command=raw["position_command"], position=raw["position"],
-        motor_torque=raw["motor_torque"], wall_time_s=wall, fidelity=fidelity,
-        manoeuvre=man.key, k=kk, dt=step, params_hash=parameter_hash(params),
-        noise_std=noise, seed=seed, diagnostics=diag, realisation=int(realisation))
+    return _result(raw, man, fidelity, kk, step, params, wall, realisation, diagnostics,
+                   noise=noise, seed=seed)
 
 
 def _simulate_item(item: tuple) -> SimulationResult:
-    k, fidelity, manoeuvre, params, dt, realisation = item
+    k, fidelity, manoeuvre, params, dt, realisation, diagnostics = item
     return simulate(k, fidelity=fidelity, manoeuvre=manoeuvre, params=params, dt=dt,
-                    realisation=realisation)
+                    realisation=realisation, diagnostics=diagnostics)
+
+
+def _simulate_hf_block(item: tuple) -> list[SimulationResult]:
+    """Rows of one HF block in lock step (``hf.run_batch``); same results as :func:`simulate`."""
+    KK, man, params, dt, reals, diagnostics = item
+    phys = [physical_parameters(row, params) for row in KK]
+    step, sps = _resolve_dt(dt, "hf", params, phys[0], man)
+    n_out = man.n_samples
+    cmd = command_samples(man, step, n_out * sps)
+    inits = np.array([realisation_state(r, params) for r in reals])
+    t0 = time.perf_counter()
+    raws = hf.run_batch(phys, params, cmd, step, sps, n_out, inits, diagnostics=diagnostics)
+    wall = (time.perf_counter() - t0) / len(raws)
+    return [_result(raw, man, "hf", row, step, params, wall, r, diagnostics)
+            for raw, row, r in zip(raws, KK, reals, strict=True)]
 
 
 def simulate_batch(K: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "default",
                    params: EMAParameters | None = None, dt: float | None = None,
-                   workers: int | None = None, realisations: object = 0
-                   ) -> list[SimulationResult]:
+                   workers: int | None = None, realisations: object = 0,
+                   diagnostics: bool = False) -> list[SimulationResult]:
     """Simulate every row of ``K`` (n, 7) on a process pool (``mfdi_core.parallel``).
 
     Deterministic: result j equals ``simulate(K[j], ..., realisation=r_j)`` whatever
     ``workers`` is (every input is validated here, before any process starts). ``realisations``
-    is one integer for every row or a sequence of n.
+    is one integer for every row or a sequence of n. HF rows run ``kernels_batch.LANES`` at a
+    time in lock step (one pool item per group of lanes); LF rows one by one. The run-wide
+    diagnostics are computed only when ``diagnostics`` is True (``wall_time_s`` of an HF row
+    is its group's time over its rows).
     """
     KK = validate_fault_batch(K)
     fidelity = _check_fidelity(fidelity)
     man = get_manoeuvre(manoeuvre)
-    params = default_parameters() if params is None else params
+    params = _check_params(params)
     for row in KK:  # reject a bad step before starting workers
         _resolve_dt(dt, fidelity, params, physical_parameters(row, params), man)
     reals = np.broadcast_to(np.asarray(realisations), (KK.shape[0],)).tolist()
     for r in reals:
         realisation_state(r, params)
-    items = [(row, fidelity, man, params, dt, r) for row, r in zip(KK, reals, strict=True)]
-    return map_ordered(_simulate_item, items, workers=workers)
+    if fidelity == "lf":
+        items = [(row, fidelity, man, params, dt, r, diagnostics)
+                 for row, r in zip(KK, reals, strict=True)]
+        return map_ordered(_simulate_item, items, workers=workers)
+    lanes = kernels_batch.LANES
+    blocks = [(KK[s:s + lanes], man, params, dt, reals[s:s + lanes], diagnostics)
+              for s in range(0, KK.shape[0], lanes)]
+    return [res for block in map_ordered(_simulate_hf_block, blocks, workers=workers)
+            for res in block]

@@ -56,3 +56,46 @@ def test_diagnostics_off_keeps_the_signals(fidelity: str) -> None:
     assert np.array_equal(lean.motor_torque, full.motor_torque)
     if fidelity == "hf":
         assert np.array_equal(lean.phase_currents, full.phase_currents)
+
+
+def _lane_rows() -> tuple[np.ndarray, list[int]]:
+    """11 runs (one full group of lanes and one padded group of 3) of different k and r."""
+    from mfdi_core.sampling import scaled_lhs
+    K = scaled_lhs(11, seed=5)
+    K[0] = 0.0
+    return K, list(range(11))
+
+
+@pytest.mark.parametrize("variant", ["ideal_speed", "hall_observer"])
+def test_each_lane_equals_the_scalar_run(variant: str) -> None:
+    import dataclasses
+
+    from mfdi_core.ema import default_parameters, simulate_batch
+    from mfdi_core.ema.kernels_batch import LANES
+    params = default_parameters()
+    if variant == "hall_observer":
+        params = dataclasses.replace(params, hall_speed=1.0, hall_gain_d=0.2)
+    K, reals = _lane_rows()
+    assert K.shape[0] > LANES
+    batch = simulate_batch(K, params=params, workers=1, realisations=reals, diagnostics=True)
+    worst = 0.0
+    for row, r, lane in zip(K, reals, batch, strict=True):
+        one = simulate(row, params=params, realisation=r)
+        assert lane.realisation == r and np.array_equal(lane.k, one.k)
+        for sig in ("current", "phase_currents", "position", "motor_torque"):
+            err = float(np.max(np.abs(getattr(lane, sig) - getattr(one, sig))))
+            worst = max(worst, err)
+            assert err <= PREVIOUS_KERNEL_TOL, (r, sig, err)
+        np.testing.assert_allclose(list(lane.diagnostics.values()),
+                                   list(one.diagnostics.values()), rtol=1e-9)
+    print(f"{variant}: worst |lane - scalar| = {worst:.2e}")
+
+
+def test_batch_diagnostics_only_when_asked() -> None:
+    from mfdi_core.ema import simulate_batch
+    K, reals = _lane_rows()
+    lean = simulate_batch(K[:4], workers=1, realisations=reals[:4])
+    full = simulate_batch(K[:4], workers=1, realisations=reals[:4], diagnostics=True)
+    for a, b in zip(lean, full, strict=True):
+        assert a.diagnostics == {} and b.diagnostics["energy_in_j"] > 10.0
+        assert np.array_equal(a.current, b.current)
