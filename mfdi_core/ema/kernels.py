@@ -27,13 +27,16 @@ P_FIELDS: tuple[str, ...] = (
     "ct", "ju", "cu", "theta_max", "kp", "ki", "kd", "tau_d", "pos_deadband", "omega_max",
     "kpw", "kiw", "tau_lvdt", "lvdt_quant", "hall_gain_w", "hall_hyst", "hinge_hq", "c_h_alpha",
     "c_h_delta", "f16_a11", "f16_a12", "f16_b1", "f16_a21", "f16_a22", "f16_b2", "k_load_lf",
-    "hall_gain_d", "ke0", "tau_hall", "hall_speed",
+    "hall_gain_d", "ke0", "tau_hall", "hall_speed", "comparator_period", "device_drop",
 )
 #: Names of the entries of the diagnostics vector returned by both kernels.
 DIAG_FIELDS: tuple[str, ...] = (
     "peak_phase_current_a", "max_step_current_change_a", "energy_in_j", "energy_copper_j",
     "energy_mech_j", "energy_magnetic_end_j", "peak_motor_speed_rad_s", "n_steps",
+    "energy_device_j",
 )
+#: Size of the diagnostics vector.
+N_DIAG = 9
 
 TWO_PI = 2.0 * math.pi
 SIXTH = math.pi / 6.0
@@ -131,6 +134,27 @@ def _sat(x: float, lim: float) -> float:
 
 
 @njit(cache=True)
+def _sign(x: float) -> float:
+    """sign(x) ∈ {−1, 0, +1}."""
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return 0.0
+
+
+@njit(cache=True)
+def comparator_steps(period: float, dt: float) -> int:
+    """Steps between two evaluations of the current comparators: max(1, round(T_c/dt)).
+
+    T_c = 0 (continuous) gives 1: every step. The caller checks that T_c is a multiple of dt.
+    """
+    if period <= 0.0:
+        return 1
+    return max(1, int(math.floor(period / dt + 0.5)))
+
+
+@njit(cache=True)
 def ku_jinv(ju: float, nr: float, eta: float) -> float:
     """Surface inertia reflected to the motor shaft, Ju / (N² η) [kg·m²]."""
     return ju / (nr * nr * eta)
@@ -163,6 +187,14 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     inside the current Hall sector (speed bounded by the sector-crossing speed) and low-passed
     (τ_hall). Position PID with dead band, filtered derivative Kd s/(1 + τD s) and clamping
     anti-windup → ω_ref ∈ ±ωmax; speed PI with clamping anti-windup → I_ref ∈ ±Imax.
+
+    Drive as built [A] (defaults: the ideal drive above): digital current control evaluates
+    the comparators only every ``comparator_period`` T_c (every n_c = T_c/dt steps, from step
+    0) and holds the gate states s_j in between; a conducting device (IGBT or diode) drops
+    V_f = ``device_drop`` against the phase current, v_j0 = s_j Vdc/2 − V_f sign(i_j).
+    Diagnostics: ``energy_in_j`` is the DC-link energy ∫Σ s_j (Vdc/2) i_j dt,
+    ``energy_device_j`` = ∫Σ V_f sign(i_j) i_j dt the devices' conduction loss (trapezoidal
+    in time, as every energy term), so E_in = E_cu + E_mech + ΔE_mag + E_device.
 
     Initial state ``init`` = (θm0 [rad], iA0, iB0, iC0 [A]): zeros for the deterministic run;
     a switching realisation (``simulation.realisation_state``) sets them to values far below
@@ -218,6 +250,9 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     j_obs = jm + ku_jinv(p[10], nr, eta)
     dt_jobs = dt / j_obs
     inv_pp = 1.0 / pp
+    n_cmp = comparator_steps(p[39], dt)
+    v_f = p[40]
+    has_drop = v_f != 0.0
 
     r0, r1, r2 = f[0], f[1], f[2]
     ke0, ke1, ke2 = f[6], f[7], f[8]
@@ -245,7 +280,7 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     out_cmd = np.zeros(n_out)
     out_pos = np.zeros(n_out)
     out_tm = np.zeros(n_out)
-    diag = np.zeros(8)
+    diag = np.zeros(N_DIAG)
 
     ia = init[1]
     ib = init[2]
@@ -274,6 +309,7 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     e_in = 0.0
     e_cu = 0.0
     e_mech = 0.0
+    e_dev = 0.0
     peak_i = 0.0
     max_di = 0.0
     peak_w = 0.0
@@ -284,6 +320,10 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     e2 = 1.0
     ca = 1.0
     sn = 0.0
+    c_cnt = 0
+    ga = 0.0
+    gb = 0.0
+    gc = 0.0
 
     for k_out in range(n_out):
         if has_ecc:                       # exact cos/sin at every output sample
@@ -406,27 +446,39 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
             acc_cmd += c_n
             acc_pos += th_u
 
-            ref = i_ref * commutation(x0)
-            if ia < ref - hh:
-                sa_ = 1.0
-            elif ia > ref + hh:
-                sa_ = -1.0
-            ref = i_ref * commutation(x1)
-            if ib < ref - hh:
-                sb_ = 1.0
-            elif ib > ref + hh:
-                sb_ = -1.0
-            ref = i_ref * commutation(x2)
-            if ic < ref - hh:
-                sc_ = 1.0
-            elif ic > ref + hh:
-                sc_ = -1.0
+            if c_cnt == 0:                     # comparators evaluated (every n_cmp steps)
+                ref = i_ref * commutation(x0)
+                if ia < ref - hh:
+                    sa_ = 1.0
+                elif ia > ref + hh:
+                    sa_ = -1.0
+                ref = i_ref * commutation(x1)
+                if ib < ref - hh:
+                    sb_ = 1.0
+                elif ib > ref + hh:
+                    sb_ = -1.0
+                ref = i_ref * commutation(x2)
+                if ic < ref - hh:
+                    sc_ = 1.0
+                elif ic > ref + hh:
+                    sc_ = -1.0
+            c_cnt += 1
+            if c_cnt == n_cmp:
+                c_cnt = 0
             va = sa_ * half_v
             vb = sb_ * half_v
             vc = sc_ * half_v
-            a0 = va - r0 * ia - kc0 * w_m
-            a1 = vb - r1 * ib - kc1 * w_m
-            a2 = vc - r2 * ic - kc2 * w_m
+            if has_drop:                       # device forward drops against the current
+                ga = v_f * _sign(ia)
+                gb = v_f * _sign(ib)
+                gc = v_f * _sign(ic)
+                a0 = (va - ga) - r0 * ia - kc0 * w_m
+                a1 = (vb - gb) - r1 * ib - kc1 * w_m
+                a2 = (vc - gc) - r2 * ic - kc2 * w_m
+            else:
+                a0 = va - r0 * ia - kc0 * w_m
+                a1 = vb - r1 * ib - kc1 * w_m
+                a2 = vc - r2 * ic - kc2 * w_m
             vn = (a0 * il0 + a1 * il1 + a2 * il2) * inv_sum_il
             da = (a0 - vn) * dtl0
             dbb = (a1 - vn) * dtl1
@@ -439,6 +491,7 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
                 e_cu += 0.5 * dt * (r0 * (ia * ia + na * na) + r1 * (ib * ib + nb * nb)
                                     + r2 * (ic * ic + nc * nc))
                 e_mech += dt * tm * w_m
+                e_dev += 0.5 * dt * (ga * (ia + na) + gb * (ib + nb) + gc * (ic + nc))
                 max_di = max(max_di, abs(da), abs(dbb), abs(dc))
                 peak_i = max(peak_i, abs(na), abs(nb), abs(nc))
             ia = na
@@ -498,6 +551,7 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
         diag[4] = e_mech
         diag[5] = 0.5 * (f[3] * ia * ia + f[4] * ib * ib + f[5] * ic * ic)
         diag[6] = peak_w
+        diag[8] = e_dev
     diag[7] = n_out * sps
     return out_i, out_ph, out_cmd, out_pos, out_tm, diag
 
@@ -567,7 +621,7 @@ def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     out_cmd = np.zeros(n_out)
     out_pos = np.zeros(n_out)
     out_tm = np.zeros(n_out)
-    diag = np.zeros(8)
+    diag = np.zeros(N_DIAG)
 
     cur = 0.0
     th_m = th_m0

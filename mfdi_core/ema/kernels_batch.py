@@ -43,12 +43,14 @@ HALL_SECTOR = math.pi / 3.0
  _REVOFF, _CA, _SN, _IREFP, _WHALL, _HK, _TEDGE, _THHAT, _THLAST, _WHAT, _DHAT,
  _ACCI, _ACCA, _ACCB, _ACCC, _ACCTM, _ACCPOS,
  _OIA, _OIB, _OIC, _DA, _DB, _DC, _TM, _WOLD,
- _EIN, _ECU, _EMECH, _PKI, _MDI, _PKW,
+ _EIN, _ECU, _EMECH, _PKI, _MDI, _PKW, _EDEV,
  # per-lane constants of the faulted physics (in the same array: one base pointer, so the
  # compiler sees that no two rows overlap)
  _R0, _R1, _R2, _IL0, _IL1, _IL2, _DTL0, _DTL1, _DTL2, _ISUM, _KE0, _KE1, _KE2, _ZETA, _ZC1,
- _ZS1, _ZC2, _ZS2, _PHI, _FS, _FD, _HBL) = [LANES * i for i in range(70)]
-N_ROWS = 70
+ _ZS1, _ZC2, _ZS2, _PHI, _FS, _FD, _HBL) = [LANES * i for i in range(71)]
+N_ROWS = 71
+#: Size of the diagnostics vector (as kernels.N_DIAG).
+N_DIAG = 9
 
 
 @njit(cache=True, error_model="numpy")
@@ -65,6 +67,12 @@ def _commutation(x: float) -> float:
     """F(x) of docs/models.md §3.1 as selects (same values as kernels.commutation)."""
     return 1.0 if (x >= SIXTH) & (x < 5.0 * SIXTH) else (
         -1.0 if (x >= 7.0 * SIXTH) & (x < 11.0 * SIXTH) else 0.0)
+
+
+@njit(cache=True, error_model="numpy")
+def _sign(x: float) -> float:
+    """sign(x) ∈ {−1, 0, +1} as selects."""
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
 @njit(cache=True, error_model="numpy")
@@ -95,7 +103,8 @@ def hf_kernel_batch(p: np.ndarray, fb: np.ndarray, cmd: np.ndarray, dt: float, s
     ``fb`` (LANES, 14): faulted physics of each lane (``FaultedPhysics.as_vector``); ``init``
     (LANES, 4): (θm0, iA0, iB0, iC0) of each lane. Returns, lane last: I (n_out, LANES), phase
     currents (n_out, 3, LANES), the box-averaged command (n_out,), θu (n_out, LANES), Tm
-    (n_out, LANES) and the diagnostics (8, LANES) of ``kernels.DIAG_FIELDS``.
+    (n_out, LANES) and the diagnostics (N_DIAG, LANES) of ``kernels.DIAG_FIELDS``. The drive
+    as built (comparator period, device drops) as in ``kernels.hf_kernel``.
     """
     imax = p[2]
     hh = 0.5 * p[3]
@@ -142,6 +151,9 @@ def hf_kernel_batch(p: np.ndarray, fb: np.ndarray, cmd: np.ndarray, dt: float, s
     inv_nr_eta = 1.0 / (nr * p[7])
     inv_tau_d = 1.0 / p[16]
     inv_sps = 1.0 / sps
+    period = p[39]
+    n_cmp = 1 if period <= 0.0 else max(1, int(math.floor(period / dt + 0.5)))
+    v_f = p[40]
 
     st = np.zeros(N_ROWS * LANES)
     _lane_physics(st, fb, dt)
@@ -158,6 +170,7 @@ def hf_kernel_batch(p: np.ndarray, fb: np.ndarray, cmd: np.ndarray, dt: float, s
     out_pos = np.zeros(n_out * LANES)
     out_tm = np.zeros(n_out * LANES)
     out_cmd = np.zeros(n_out)
+    c_cnt = 0
 
     for k_out in range(n_out):
         for b in range(LANES):             # exact cos/sin of θm − φ at every output sample
@@ -174,6 +187,10 @@ def hf_kernel_batch(p: np.ndarray, fb: np.ndarray, cmd: np.ndarray, dt: float, s
             n = k_out * sps + s
             c_n = cmd[n]
             acc_cmd += c_n
+            compare = c_cnt == 0               # comparators evaluated every n_cmp steps
+            c_cnt += 1
+            if c_cnt == n_cmp:
+                c_cnt = 0
             if use_hall:
                 _hall_lanes(st, n * dt, dt, pp, inv_pp, hall_h, g_w, g_d, j_obs, dt_jobs,
                             kt_obs, a_hall)
@@ -232,15 +249,18 @@ def hf_kernel_batch(p: np.ndarray, fb: np.ndarray, cmd: np.ndarray, dt: float, s
                 st[_ACCC + b] += ic
                 st[_ACCTM + b] += tm
                 st[_ACCPOS + b] += th_u
+                sa = st[_SA + b]
+                sb = st[_SB + b]
+                sc = st[_SC + b]
                 ref = i_ref * _commutation(x0)
-                sa = 1.0 if ia < ref - hh else (-1.0 if ia > ref + hh else st[_SA + b])
+                sa = (1.0 if ia < ref - hh else (-1.0 if ia > ref + hh else sa)) if compare else sa
                 ref = i_ref * _commutation(x1)
-                sb = 1.0 if ib < ref - hh else (-1.0 if ib > ref + hh else st[_SB + b])
+                sb = (1.0 if ib < ref - hh else (-1.0 if ib > ref + hh else sb)) if compare else sb
                 ref = i_ref * _commutation(x2)
-                sc = 1.0 if ic < ref - hh else (-1.0 if ic > ref + hh else st[_SC + b])
-                a0 = sa * half_v - lp[_R0 + b] * ia - kc0 * w_m
-                a1 = sb * half_v - lp[_R1 + b] * ib - kc1 * w_m
-                a2 = sc * half_v - lp[_R2 + b] * ic - kc2 * w_m
+                sc = (1.0 if ic < ref - hh else (-1.0 if ic > ref + hh else sc)) if compare else sc
+                a0 = (sa * half_v - v_f * _sign(ia)) - lp[_R0 + b] * ia - kc0 * w_m
+                a1 = (sb * half_v - v_f * _sign(ib)) - lp[_R1 + b] * ib - kc1 * w_m
+                a2 = (sc * half_v - v_f * _sign(ic)) - lp[_R2 + b] * ic - kc2 * w_m
                 vn = (a0 * lp[_IL0 + b] + a1 * lp[_IL1 + b] + a2 * lp[_IL2 + b]) * lp[_ISUM + b]
                 da = (a0 - vn) * lp[_DTL0 + b]
                 dbb = (a1 - vn) * lp[_DTL1 + b]
@@ -302,7 +322,7 @@ def hf_kernel_batch(p: np.ndarray, fb: np.ndarray, cmd: np.ndarray, dt: float, s
                 st[_SN + b] = sn * cd + ca * sd
                 st[_IREFP + b] = i_ref
             if want_diag:
-                _diag_lanes(st, dt, half_v)
+                _diag_lanes(st, dt, half_v, v_f)
 
         out_cmd[k_out] = acc_cmd * inv_sps
         for b in range(LANES):
@@ -315,7 +335,7 @@ def hf_kernel_batch(p: np.ndarray, fb: np.ndarray, cmd: np.ndarray, dt: float, s
             out_ph[o + LANES] = st[_ACCB + b] * inv_sps
             out_ph[o + 2 * LANES] = st[_ACCC + b] * inv_sps
 
-    diag = np.zeros((8, LANES))
+    diag = np.zeros((N_DIAG, LANES))
     for b in range(LANES):
         if want_diag:
             diag[0, b] = st[_PKI + b]
@@ -326,6 +346,7 @@ def hf_kernel_batch(p: np.ndarray, fb: np.ndarray, cmd: np.ndarray, dt: float, s
             ia, ib, ic = st[_IA + b], st[_IB + b], st[_IC + b]
             diag[5, b] = 0.5 * (fb[b, 3] * ia * ia + fb[b, 4] * ib * ib + fb[b, 5] * ic * ic)
             diag[6, b] = st[_PKW + b]
+            diag[8, b] = st[_EDEV + b]
         diag[7, b] = n_out * sps
     return (out_i.reshape((n_out, LANES)), out_ph.reshape((n_out, 3, LANES)), out_cmd,
             out_pos.reshape((n_out, LANES)), out_tm.reshape((n_out, LANES)), diag)
@@ -371,7 +392,7 @@ def _hall_lanes(st: np.ndarray, t: float, dt: float, pp: float, inv_pp: float, h
 
 
 @njit(cache=True, error_model="numpy")
-def _diag_lanes(st: np.ndarray, dt: float, half_v: float) -> None:
+def _diag_lanes(st: np.ndarray, dt: float, half_v: float, v_f: float) -> None:
     """Energy terms and peaks of the step just taken, every lane (as kernels.hf_kernel)."""
     for b in range(LANES):
         ia, ib, ic = st[_OIA + b], st[_OIB + b], st[_OIC + b]
@@ -384,6 +405,10 @@ def _diag_lanes(st: np.ndarray, dt: float, half_v: float) -> None:
                                     + st[_R1 + b] * (ib * ib + nb * nb)
                                     + st[_R2 + b] * (ic * ic + nc * nc))
         st[_EMECH + b] += dt * st[_TM + b] * st[_WOLD + b]
+        ga = v_f * _sign(ia)
+        gb = v_f * _sign(ib)
+        gc = v_f * _sign(ic)
+        st[_EDEV + b] += 0.5 * dt * (ga * (ia + na) + gb * (ib + nb) + gc * (ic + nc))
         st[_MDI + b] = max(st[_MDI + b], abs(st[_DA + b]), abs(st[_DB + b]), abs(st[_DC + b]))
         st[_PKI + b] = max(st[_PKI + b], abs(na), abs(nb), abs(nc))
         st[_PKW + b] = max(st[_PKW + b], abs(st[_WM + b]))

@@ -1,4 +1,4 @@
-"""Nominal EMA parameters (spec ``ema_models.md`` §2, a contract) as an immutable configuration.
+"""Nominal EMA parameters (``docs/models.md`` §2, a contract) as an immutable configuration.
 
 Every field carries its unit, provenance tag and meaning in its ``metadata`` (also listed in
 the table below and written as comments by :meth:`EMAParameters.to_yaml`). Tags: [C]
@@ -7,7 +7,11 @@ assumed by this project. The set is this project's self-consistent 270 VDC BLDC 
 elevator-like surface [A]; only the F-16 short-period coefficients are [C] (Stevens & Lewis).
 
 A user describes their own actuator with a YAML file holding every key exactly once
-(:meth:`EMAParameters.from_yaml`); start from ``default_parameters().to_yaml(path)``.
+(:meth:`EMAParameters.from_yaml`); start from ``default_parameters().to_yaml(path)``. The keys
+of the drive as built (:data:`DRIVE_FIELDS`: comparator update period, device forward drop,
+current ADC) may be left out: their defaults are the ideal drive of the nominal model, and
+while they stay at those defaults they do not enter :func:`parameter_hash` either, so a
+parameter set written before they existed loads, simulates and hashes as it did.
 """
 from __future__ import annotations
 
@@ -27,6 +31,12 @@ def _p(default: float, unit: str, tag: str, doc: str, lo: float | None = None,
                                             "lo_open": lo_open, "hi": hi, "hi_open": hi_open})
 
 
+#: The drive as built (HF): optional in a parameter file, left out of the hash at their ideal
+#: defaults.
+DRIVE_FIELDS: tuple[str, ...] = ("comparator_period", "device_drop", "adc_bits",
+                                 "adc_full_scale")
+#: Fields that hold integers.
+INTEGER_FIELDS: tuple[str, ...] = ("pole_pairs", "adc_bits")
 POS = {"lo": 0.0}                      # strictly positive
 NONNEG = {"lo": 0.0, "lo_open": False}  # >= 0
 
@@ -36,12 +46,13 @@ class EMAParameters:
     """Physical, control and numerical parameters of the EMA (HF and LF).
 
     Each field's ``metadata`` holds ``unit``, ``tag`` ([C]/[R]/[A]) and ``doc``; the values are
-    spec §2 unless stated. Construction checks every value's allowed range and raises
+    docs/models.md §2 unless stated. Construction checks every value's allowed range and raises
     ``ValueError`` naming the field.
     """
 
     # --- supply and motor (BLDC, 120° trapezoidal) ---------------------------------------
-    vdc: float = _p(270.0, "V", "[A]", "HVDC bus voltage; each leg switches ±Vdc/2", **POS)
+    vdc: float = _p(270.0, "V", "[A]", "DC-link voltage (calibratable): each HF leg switches "
+                    "±Vdc/2, the LF applies ±Vdc; also sets the HF and LF step limits", **POS)
     pole_pairs: int = _p(4, "-", "[A]", "pole pairs p; θe = p θm", lo=1, lo_open=False)
     r0: float = _p(1.2, "Ω", "[A]", "nominal phase resistance R0", **POS)
     l0: float = _p(2.5e-3, "H", "[A]", "nominal effective phase inductance L0 = L − M", **POS)
@@ -83,9 +94,10 @@ class EMAParameters:
     kpw: float = _p(0.312, "A/(rad/s)", "[A]", "speed PI proportional gain", **NONNEG)
     kiw: float = _p(23.4, "A/rad", "[A]", "speed PI integral gain", **NONNEG)
     # --- sensors (HF) ----------------------------------------------------------------------
-    tau_lvdt: float = _p(3e-4, "s", "[A]", "LVDT position low-pass time constant (spec 0.2–0.5 ms)",
+    tau_lvdt: float = _p(3e-4, "s", "[A]",
+                         "LVDT position low-pass time constant (0.2–0.5 ms, docs/models.md §3.6)",
                          **POS)
-    lvdt_quant: float = _p(0.0, "rad", "[A]", "LVDT quantisation step (0 = off; spec option 1e-5)",
+    lvdt_quant: float = _p(0.0, "rad", "[A]", "LVDT quantisation step (0 = off; §3.6 option 1e-5)",
                            **NONNEG)
     hall_gain_w: float = _p(0.5, "-", "[A]",
                             "Hall speed observer: speed correction gain per edge", **NONNEG)
@@ -116,6 +128,19 @@ class EMAParameters:
                             lo_open=False, hi=1.0)
     ecc_max: float = _p(0.5, "-", "[A]", "ζmax: eccentricity at k6 = 1", lo=0.0, lo_open=False,
                         hi=1.0)
+    # --- the drive as built (HF; defaults = the ideal drive of the nominal model) -----------
+    comparator_period: float = _p(
+        0.0, "s", "[A]", "digital current control: the hysteresis comparators are evaluated "
+        "every T_c and the gate state is held in between (e.g. 1e-5 for 100 kHz; 0 = every "
+        "step, continuous); a multiple of the HF step", **NONNEG)
+    device_drop: float = _p(
+        0.0, "V", "[A]", "forward drop V_f of a conducting inverter device (IGBT or diode): "
+        "v_j0 = s_j Vdc/2 − V_f sign(i_j) (e.g. about 2 V; 0 = ideal switches)", **NONNEG)
+    adc_bits: int = _p(0, "bit", "[A]", "resolution of the current ADC that digitises the "
+                       "measured phase currents and I (e.g. 12; 0 = no quantisation)", lo=0,
+                       lo_open=False, hi=24, hi_open=False)
+    adc_full_scale: float = _p(25.0, "A", "[A]", "current ADC input range ±full scale; "
+                               "LSB = 2 full scale / 2^bits", **POS)
     # --- numerics (§6) ---------------------------------------------------------------------
     dt_hf: float = _p(1e-6, "s", "[A]",
                       "HF step: ≤ h L_eq/(10 Vdc) ≈ 1.9 µs resolves each band excursion", **POS)
@@ -125,9 +150,12 @@ class EMAParameters:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name == "pole_pairs":
-                if isinstance(value, bool) or not float(value).is_integer():
-                    raise ValueError(f"parameter pole_pairs must be an integer >= 1, got {value!r}")
+            if f.name in INTEGER_FIELDS:
+                if (isinstance(value, bool) or not isinstance(value, (int, float))
+                        or not float(value).is_integer()):
+                    lo = f.metadata["lo"]
+                    raise ValueError(f"parameter {f.name} must be an integer >= {lo}, "
+                                     f"got {value!r}")
                 object.__setattr__(self, f.name, int(value))
                 value = int(value)
             elif isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -152,12 +180,15 @@ class EMAParameters:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "parameters") -> EMAParameters:
-        """Build from a mapping holding every key exactly once (missing/unknown → ValueError)."""
+        """Build from a mapping holding every key exactly once (missing/unknown → ValueError).
+
+        The :data:`DRIVE_FIELDS` may be missing: they then take their (ideal) defaults.
+        """
         if not isinstance(data, dict):
             raise ValueError(f"{source}: expected a mapping of parameter names to numbers, "
                              f"got {type(data).__name__}")
         names = cls.field_names()
-        missing = [n for n in names if n not in data]
+        missing = [n for n in names if n not in data and n not in DRIVE_FIELDS]
         unknown = sorted(str(k) for k in data if k not in names)
         if missing or unknown:
             parts = []
@@ -168,6 +199,8 @@ class EMAParameters:
             raise ValueError(f"{source}: {'; '.join(parts)} (expected exactly: {list(names)})")
         values: dict[str, Any] = {}
         for n in names:
+            if n not in data:
+                continue
             v = data[n]
             if isinstance(v, str):  # PyYAML reads '2.5e-3' (no dot) as a string
                 try:
@@ -191,7 +224,9 @@ class EMAParameters:
 
     def to_yaml(self, path: str | Path | None = None) -> str:
         """Return (and optionally write) the YAML form, each key commented with unit and tag."""
-        lines = ["# mfdi EMA parameters (spec ema_models.md §2); every key is required."]
+        lines = ["# mfdi EMA parameters (docs/models.md §2); every key is required but the "
+                 "drive-as-built keys (comparator_period, device_drop, adc_bits, "
+                 "adc_full_scale; default: the ideal drive)."]
         for f in fields(self):
             value = getattr(self, f.name)
             text = repr(value) if isinstance(value, float) else str(value)
@@ -219,12 +254,18 @@ def _check_field(name: str, value: float, meta: Any) -> None:
 
 
 def default_parameters() -> EMAParameters:
-    """The project's nominal parameter set (spec §2)."""
+    """The project's nominal parameter set (docs/models.md §2)."""
     return EMAParameters()
 
 
 def parameter_hash(params: EMAParameters) -> str:
-    """Stable hex digest (SHA-256) of the parameter values, independent of process and order."""
+    """Stable hex digest (SHA-256) of the parameter values, independent of process and order.
+
+    A :data:`DRIVE_FIELDS` entry at its ideal default is left out, so the hash of a parameter
+    set is what it was before those fields existed (maps and databases keep matching).
+    """
+    ideal = {f.name: f.default for f in fields(EMAParameters) if f.name in DRIVE_FIELDS}
     canon = {k: (float(v).hex() if isinstance(v, float) else int(v))
-             for k, v in sorted(params.to_dict().items())}
+             for k, v in sorted(params.to_dict().items())
+             if not (k in ideal and v == ideal[k])}
     return hashlib.sha256(json.dumps(canon, sort_keys=True).encode("utf-8")).hexdigest()

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from mfdi_core.ema import hf, kernels, kernels_batch, lf
+from mfdi_core.ema.adc import quantise
 from mfdi_core.ema.faults import (
     FaultedPhysics,
     physical_parameters,
@@ -91,6 +92,12 @@ def _resolve_dt(dt: float | None, fidelity: str, params: EMAParameters, phys: Fa
     if dt > limit:
         raise ValueError(f"dt = {dt!r} s is unstable for fidelity {fidelity!r}: allowed range "
                          f"(0, {limit:.3g}] s (stability limit for these parameters and k)")
+    period = params.comparator_period
+    if fidelity == "hf" and period > 0.0:
+        n_cmp = round(period / dt)
+        if n_cmp < 1 or abs(period / dt - n_cmp) > 1e-6 * (period / dt):
+            raise ValueError(f"comparator_period = {period!r} s must be a whole multiple of the "
+                             f"HF step dt = {dt!r} s")
     ratio = man.sample_interval_s / dt
     sps = int(round(ratio))
     if abs(ratio - sps) > 1e-6 * ratio:
@@ -147,13 +154,17 @@ def _check_params(params: EMAParameters | None) -> EMAParameters:
 def _result(raw: dict, man: Manoeuvre, fidelity: str, kk: np.ndarray, step: float,
             params: EMAParameters, wall: float, realisation: int, diagnostics: bool,
             noise: float = 0.0, seed: int | None = None) -> SimulationResult:
-    """Wrap one run's kernel outputs (``hf.run`` / ``lf.run`` form) into a SimulationResult."""
+    """Wrap one run's kernel outputs (``hf.run`` / ``lf.run`` form) into a SimulationResult.
+
+    With ``noise`` > 0 the currents are measured: sensor noise, then the current ADC
+    (:func:`mfdi_core.ema.adc.quantise`; none at ``adc_bits`` = 0).
+    """
     current, phase = raw["current"], raw["phase_currents"]
     if noise > 0.0:
         rng = np.random.default_rng(seed)
-        current = add_sensor_noise(current, noise, rng)
+        current = quantise(add_sensor_noise(current, noise, rng), params)
         if phase is not None:
-            phase = add_sensor_noise(phase, noise, rng)
+            phase = quantise(add_sensor_noise(phase, noise, rng), params)
     diag = ({name: float(v) for name, v in zip(kernels.DIAG_FIELDS, raw["diag"], strict=True)}
             if diagnostics else {})
     return SimulationResult(
@@ -172,7 +183,8 @@ def simulate(k: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "defa
 
     ``fidelity`` is ``"hf"`` (docs/models.md §3) or ``"lf"`` (§4); ``dt`` defaults to
     ``params.dt_hf`` / ``params.dt_lf``. ``noise_std`` [A] adds seeded Gaussian noise to the
-    measured current(s) after box averaging (``seed`` makes it reproducible). ``realisation``
+    measured current(s) after box averaging (``seed`` makes it reproducible), then digitises
+    them with the current ADC of ``params`` (``adc_bits``, ``adc_full_scale``). ``realisation``
     selects the switching realisation (:func:`realisation_state`): 0 is the deterministic run,
     each r ≥ 1 an independent one with the same physics. ``diagnostics`` = False skips the
     run-wide diagnostics (``SimulationResult.diagnostics`` is then empty; the signals are the

@@ -41,8 +41,10 @@ def test_scalar_kernel_equals_previous_kernel(case: tuple, reference: dict) -> N
         err = float(np.max(np.abs(value - reference[key])))
         print(f"{case[0]} {sig}: max |new - previous| = {err:.2e}")
         assert err <= PREVIOUS_KERNEL_TOL, (case[0], sig, err)
-    diag = np.array(list(res.diagnostics.values()))
-    np.testing.assert_allclose(diag, reference[f"{case[0]}/diagnostics"], rtol=1e-9, atol=0.0)
+    previous = reference[f"{case[0]}/diagnostics"]      # the fields of the previous kernel
+    diag = np.array(list(res.diagnostics.values()))[:len(previous)]
+    np.testing.assert_allclose(diag, previous, rtol=1e-9, atol=0.0)
+    assert res.diagnostics["energy_device_j"] == 0.0       # ideal switches by default
 
 
 @pytest.mark.parametrize("fidelity", ["hf", "lf"])
@@ -66,7 +68,7 @@ def _lane_rows() -> tuple[np.ndarray, list[int]]:
     return K, list(range(11))
 
 
-@pytest.mark.parametrize("variant", ["ideal_speed", "hall_observer"])
+@pytest.mark.parametrize("variant", ["ideal_speed", "hall_observer", "drive_as_built"])
 def test_each_lane_equals_the_scalar_run(variant: str) -> None:
     import dataclasses
 
@@ -75,6 +77,8 @@ def test_each_lane_equals_the_scalar_run(variant: str) -> None:
     params = default_parameters()
     if variant == "hall_observer":
         params = dataclasses.replace(params, hall_speed=1.0, hall_gain_d=0.2)
+    if variant == "drive_as_built":
+        params = dataclasses.replace(params, comparator_period=1e-5, device_drop=2.0)
     K, reals = _lane_rows()
     assert K.shape[0] > LANES
     batch = simulate_batch(K, params=params, workers=1, realisations=reals, diagnostics=True)
