@@ -9,7 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from mfdi_core.ema import hf, kernels, lf
+from mfdi_core.ema import hf, kernels, kernels_batch, lf
+from mfdi_core.ema.adc import quantise
 from mfdi_core.ema.faults import (
     FaultedPhysics,
     physical_parameters,
@@ -91,6 +92,12 @@ def _resolve_dt(dt: float | None, fidelity: str, params: EMAParameters, phys: Fa
     if dt > limit:
         raise ValueError(f"dt = {dt!r} s is unstable for fidelity {fidelity!r}: allowed range "
                          f"(0, {limit:.3g}] s (stability limit for these parameters and k)")
+    period = params.comparator_period
+    if fidelity == "hf" and period > 0.0:
+        n_cmp = round(period / dt)
+        if n_cmp < 1 or abs(period / dt - n_cmp) > 1e-6 * (period / dt):
+            raise ValueError(f"comparator_period = {period!r} s must be a whole multiple of the "
+                             f"HF step dt = {dt!r} s")
     ratio = man.sample_interval_s / dt
     sps = int(round(ratio))
     if abs(ratio - sps) > 1e-6 * ratio:
@@ -114,7 +121,7 @@ def realisation_state(realisation: int, params: EMAParameters) -> np.ndarray:
     ``0`` is the deterministic run (all zeros: rest, no current). ``r ≥ 1`` draws a physically
     negligible state from ``numpy.random.default_rng((REALISATION_STREAM, r))``: the
     hysteresis comparators then switch in a pattern independent of every other realisation
-    (``spec/identifiability.md`` §1: σ_sw ≈ 0.066 A per 2 kHz sample of I), while the
+    (``docs/identifiability.md`` §1: σ_sw ≈ 0.066 A per 2 kHz sample of I), while the
     expected signal is unchanged.
     """
     try:
@@ -137,24 +144,56 @@ def _check_fidelity(fidelity: str) -> str:
     return fidelity
 
 
+def _check_params(params: EMAParameters | None) -> EMAParameters:
+    params = default_parameters() if params is None else params
+    if not isinstance(params, EMAParameters):
+        raise ValueError(f"params must be an EMAParameters, got {type(params).__name__}")
+    return params
+
+
+def _result(raw: dict, man: Manoeuvre, fidelity: str, kk: np.ndarray, step: float,
+            params: EMAParameters, wall: float, realisation: int, diagnostics: bool,
+            noise: float = 0.0, seed: int | None = None) -> SimulationResult:
+    """Wrap one run's kernel outputs (``hf.run`` / ``lf.run`` form) into a SimulationResult.
+
+    With ``noise`` > 0 the currents are measured: sensor noise, then the current ADC
+    (:func:`mfdi_core.ema.adc.quantise`; none at ``adc_bits`` = 0).
+    """
+    current, phase = raw["current"], raw["phase_currents"]
+    if noise > 0.0:
+        rng = np.random.default_rng(seed)
+        current = quantise(add_sensor_noise(current, noise, rng), params)
+        if phase is not None:
+            phase = quantise(add_sensor_noise(phase, noise, rng), params)
+    diag = ({name: float(v) for name, v in zip(kernels.DIAG_FIELDS, raw["diag"], strict=True)}
+            if diagnostics else {})
+    return SimulationResult(
+        t=man.time_grid(), current=current, phase_currents=phase,
+        position_command=raw["position_command"], position=raw["position"],
+        motor_torque=raw["motor_torque"], wall_time_s=wall, fidelity=fidelity,
+        manoeuvre=man.key, k=kk, dt=step, params_hash=parameter_hash(params),
+        noise_std=noise, seed=seed, diagnostics=diag, realisation=int(realisation))
+
+
 def simulate(k: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "default",
              params: EMAParameters | None = None, dt: float | None = None,
              noise_std: float = 0.0, seed: int | None = None,
-             realisation: int = 0) -> SimulationResult:
+             realisation: int = 0, diagnostics: bool = True) -> SimulationResult:
     """Simulate the EMA with fault vector ``k`` on a diagnostic manoeuvre.
 
-    ``fidelity`` is ``"hf"`` (spec §3) or ``"lf"`` (spec §4); ``dt`` defaults to
+    ``fidelity`` is ``"hf"`` (docs/models.md §3) or ``"lf"`` (§4); ``dt`` defaults to
     ``params.dt_hf`` / ``params.dt_lf``. ``noise_std`` [A] adds seeded Gaussian noise to the
-    measured current(s) after box averaging (``seed`` makes it reproducible). ``realisation``
+    measured current(s) after box averaging (``seed`` makes it reproducible), then digitises
+    them with the current ADC of ``params`` (``adc_bits``, ``adc_full_scale``). ``realisation``
     selects the switching realisation (:func:`realisation_state`): 0 is the deterministic run,
-    each r ≥ 1 an independent one with the same physics.
+    each r ≥ 1 an independent one with the same physics. ``diagnostics`` = False skips the
+    run-wide diagnostics (``SimulationResult.diagnostics`` is then empty; the signals are the
+    same).
     """
     kk = validate_fault_vector(k)
     fidelity = _check_fidelity(fidelity)
     man = get_manoeuvre(manoeuvre)
-    params = default_parameters() if params is None else params
-    if not isinstance(params, EMAParameters):
-        raise ValueError(f"params must be an EMAParameters, got {type(params).__name__}")
+    params = _check_params(params)
     try:
         noise = float(noise_std)
     except (TypeError, ValueError) as exc:
@@ -168,49 +207,63 @@ def simulate(k: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "defa
     cmd = command_samples(man, step, n_out * sps)
     t0 = time.perf_counter()
     if fidelity == "hf":
-        raw = hf.run(phys, params, cmd, step, sps, n_out, init=init)
+        raw = hf.run(phys, params, cmd, step, sps, n_out, init=init, diagnostics=diagnostics)
     else:
-        raw = lf.run(phys, params, cmd, step, sps, n_out, init=init)
+        raw = lf.run(phys, params, cmd, step, sps, n_out, init=init, diagnostics=diagnostics)
     wall = time.perf_counter() - t0
-    current, phase = raw["current"], raw["phase_currents"]
-    if noise > 0.0:
-        rng = np.random.default_rng(seed)
-        current = add_sensor_noise(current, noise, rng)
-        if phase is not None:
-            phase = add_sensor_noise(phase, noise, rng)
-    diag = {name: float(v) for name, v in zip(kernels.DIAG_FIELDS, raw["diag"], strict=True)}
-    return SimulationResult(
-        t=man.time_grid(), current=current, phase_currents=phase,
-        position_command=raw["position_command"], position=raw["position"],
-        motor_torque=raw["motor_torque"], wall_time_s=wall, fidelity=fidelity,
-        manoeuvre=man.key, k=kk, dt=step, params_hash=parameter_hash(params),
-        noise_std=noise, seed=seed, diagnostics=diag, realisation=int(realisation))
+    return _result(raw, man, fidelity, kk, step, params, wall, realisation, diagnostics,
+                   noise=noise, seed=seed)
 
 
 def _simulate_item(item: tuple) -> SimulationResult:
-    k, fidelity, manoeuvre, params, dt, realisation = item
+    k, fidelity, manoeuvre, params, dt, realisation, diagnostics = item
     return simulate(k, fidelity=fidelity, manoeuvre=manoeuvre, params=params, dt=dt,
-                    realisation=realisation)
+                    realisation=realisation, diagnostics=diagnostics)
+
+
+def _simulate_hf_block(item: tuple) -> list[SimulationResult]:
+    """Rows of one HF block in lock step (``hf.run_batch``); same results as :func:`simulate`."""
+    KK, man, params, dt, reals, diagnostics = item
+    phys = [physical_parameters(row, params) for row in KK]
+    step, sps = _resolve_dt(dt, "hf", params, phys[0], man)
+    n_out = man.n_samples
+    cmd = command_samples(man, step, n_out * sps)
+    inits = np.array([realisation_state(r, params) for r in reals])
+    t0 = time.perf_counter()
+    raws = hf.run_batch(phys, params, cmd, step, sps, n_out, inits, diagnostics=diagnostics)
+    wall = (time.perf_counter() - t0) / len(raws)
+    return [_result(raw, man, "hf", row, step, params, wall, r, diagnostics)
+            for raw, row, r in zip(raws, KK, reals, strict=True)]
 
 
 def simulate_batch(K: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "default",
                    params: EMAParameters | None = None, dt: float | None = None,
-                   workers: int | None = None, realisations: object = 0
-                   ) -> list[SimulationResult]:
+                   workers: int | None = None, realisations: object = 0,
+                   diagnostics: bool = False) -> list[SimulationResult]:
     """Simulate every row of ``K`` (n, 7) on a process pool (``mfdi_core.parallel``).
 
     Deterministic: result j equals ``simulate(K[j], ..., realisation=r_j)`` whatever
     ``workers`` is (every input is validated here, before any process starts). ``realisations``
-    is one integer for every row or a sequence of n.
+    is one integer for every row or a sequence of n. HF rows run ``kernels_batch.LANES`` at a
+    time in lock step (one pool item per group of lanes); LF rows one by one. The run-wide
+    diagnostics are computed only when ``diagnostics`` is True (``wall_time_s`` of an HF row
+    is its group's time over its rows).
     """
     KK = validate_fault_batch(K)
     fidelity = _check_fidelity(fidelity)
     man = get_manoeuvre(manoeuvre)
-    params = default_parameters() if params is None else params
+    params = _check_params(params)
     for row in KK:  # reject a bad step before starting workers
         _resolve_dt(dt, fidelity, params, physical_parameters(row, params), man)
     reals = np.broadcast_to(np.asarray(realisations), (KK.shape[0],)).tolist()
     for r in reals:
         realisation_state(r, params)
-    items = [(row, fidelity, man, params, dt, r) for row, r in zip(KK, reals, strict=True)]
-    return map_ordered(_simulate_item, items, workers=workers)
+    if fidelity == "lf":
+        items = [(row, fidelity, man, params, dt, r, diagnostics)
+                 for row, r in zip(KK, reals, strict=True)]
+        return map_ordered(_simulate_item, items, workers=workers)
+    lanes = kernels_batch.LANES
+    blocks = [(KK[s:s + lanes], man, params, dt, reals[s:s + lanes], diagnostics)
+              for s in range(0, KK.shape[0], lanes)]
+    return [res for block in map_ordered(_simulate_hf_block, blocks, workers=workers)
+            for res in block]
