@@ -1,6 +1,6 @@
 """Bench unit, held out: calibrate on half of the healthy manoeuvres, diagnose the other half.
 
-``mfdi calibrate`` then ``mfdi diagnose --params`` on the same bag (the issue's commands) judge
+``mfdi calibrate`` then ``mfdi diagnose --params`` on the same bag (the bench workflow) judge
 the unit's files on the manoeuvres they were made from; here the calibration (parameters, sensor
 noise, healthy baseline, map) sees manoeuvres A and the diagnosis only B, both ways round, so
 the adequacy and the upper bounds are those of new manoeuvres of the unit. Each diagnosis is

@@ -1,10 +1,10 @@
-"""EGO, MFEI and NM-MFEI on the multifidelity benchmark functions (issue 13 protocol); JSON.
+"""EGO, MFEI and NM-MFEI on the multifidelity benchmark functions; JSON.
 
     .venv/bin/python benchmarks/benchfuncs.py [--benchmarks forrester_m5,park91a,currin,borehole]
         [--methods ego,mfei,nm-mfei] [--seeds 10] [--workers 2]
         [--out benchmarks/results/benchfuncs.json]
 
-Protocol (the one of the BoTorch 0.18.1 peer figures quoted in issue 13):
+Protocol (the one of the BoTorch 0.18.1 peer figures in ``PEERS``):
 
 * cost in HF-equivalent evaluations with fixed costs LF = 0.1, HF = 1 (LF:HF = 1:10), the
   initial design included;
@@ -49,7 +49,7 @@ def mf_init(d: int) -> tuple[int, int]:
     return 2 * (d + 1), 2
 
 
-#: BoTorch 0.18.1 peer figures (issue 13; median HF-equivalent cost to 1 % of the range).
+#: BoTorch 0.18.1 peer figures (median HF-equivalent cost to 1 % of the range).
 PEERS = {"forrester_m5": {"EGO": 6.0, "MF-MES": 3.8},
          "park91a": {"EGO": 11.0, "MF-MES": 8.6, "MFKG": 8.8},
          "borehole": {"EGO": 19.0, "MF-MES": 16.8}}

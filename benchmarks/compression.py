@@ -1,6 +1,6 @@
 """Benchmarks of the informative compression: identifiability (CRLB) and reconstruction.
 
-``--mode crlb`` (default; issue 12 item 6) — how much of the full signal's information a map
+``--mode crlb`` (default) — how much of the full signal's information a map
 keeps. For every selector (``dmd-som`` (paper), ``qdeim``, ``uniform``, ``fisher``), every
 total number of points N (``--points``, default 40,120,240,480) and two channel sets (I only,
 the paper's mode; I + phase A + phase B, docs/identifiability.md §7) it reports the

@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/cost_to_accuracy.py [--campaign benchmarks/results/fdi_local_50b]
         [--out benchmarks/results/cost_to_accuracy.json]
 
-Issue 13's protocol, from a finished campaign's ``runs.jsonl`` (no new runs): per fault, the
+Cost to accuracy, from a finished campaign's ``runs.jsonl`` (no new runs): per fault, the
 target is the looser of 2 × the bound on friction and the final friction |error| EGO reaches;
 each method's cost is the HF-equivalent budget spent (and the wall time) when its best
 HF-observed point first has a friction |error| within the target (the trace of the global

@@ -1,4 +1,4 @@
-"""What one HF run costs the local stage, in process and through the ROS model servers (issue 13).
+"""What one HF run costs the local stage, in process and through the ROS model servers.
 
     .venv/bin/python benchmarks/hf_pool.py [--sizes 1,2,8,48] [--repeats 3]
         [--out benchmarks/results/hf_pool.json]

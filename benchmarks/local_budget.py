@@ -1,4 +1,4 @@
-"""Accuracy and wall time of the full-signal local stage against its HF-run budget (issue 13).
+"""Accuracy and wall time of the full-signal local stage against its HF-run budget.
 
     .venv/bin/python benchmarks/local_budget.py [--faults 12]
         [--runs 800=benchmarks/results/fdi_local_50b 500=... 300=...]

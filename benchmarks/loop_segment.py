@@ -7,7 +7,7 @@ imports ``mfdi_core`` from there, starts :class:`MFBO` from an N-point 7-D initi
 (2:1 LF:HF for the MF methods, noise fitted as the Diagnoser does, BLAS on one thread), runs 21
 iterations and prints the mean/median per-iteration overhead (fit + acquisition) of the last
 20 (the first, a cold fit, is excluded) with the load average before and after. Works with the
-loop before issue 13 (its overhead records have the same ``fit_s``/``acq_s`` fields).
+loop before its overhead cuts (94bf101: overhead records with the same ``fit_s``/``acq_s``).
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Scaling on this machine: fault-database throughput and Diagnoser wall time vs q (issue 8).
+"""Scaling on this machine: fault-database throughput and Diagnoser wall time vs q.
 
 Prints one JSON object with two sections:
 

@@ -1,4 +1,4 @@
-"""Wrong-basin rate of the local stage with and without the phase currents (issue 12 item 8).
+"""Wrong-basin rate of the local stage with and without the phase currents.
 
     .venv/bin/python benchmarks/fdi.py --faults 12 --workers 2 --methods ego+local \\
         --out benchmarks/results/fdi_local_full

@@ -1,4 +1,4 @@
-"""EMA HF/LF simulators (issue 3): physics, fault signatures, identifiability, API, bad input.
+"""EMA HF/LF simulators: physics, fault signatures, identifiability, API, bad input.
 
 Every physics test asserts a number. Simulations are shared through module-scoped fixtures so
 the whole file stays fast (one HF run ≈ 0.03 s after compilation).
@@ -40,7 +40,7 @@ from mfdi_core.ema.signal import rms
 REPO = Path(__file__).resolve().parents[2]
 DEG = math.pi / 180.0
 
-#: Documented tolerances [A] (also in the README text of issue 3).
+#: Documented tolerances [A] (also in docs/models.md and docs/performance.md).
 HF_LF_NOMINAL_RMS_BOUND_A = 0.30     # measured 0.24 A (docs/models.md §7: ≈ 0.2 A)
 DT_HALVING_RMS_TOL_A = 0.15          # 1 µs vs 0.5 µs, measured 0.11 A (ripple-aliasing floor)
 POWER_BALANCE_TOL = 0.02

@@ -1,4 +1,4 @@
-"""Scale-out: the same commands on a Dask cluster give the local results (issue 8)."""
+"""Scale-out: the same commands on a Dask cluster give the local results."""
 from __future__ import annotations
 
 from mfdi_core.cli import main
