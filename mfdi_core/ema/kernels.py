@@ -81,37 +81,24 @@ def commutation(x: float) -> float:
 
 
 @njit(cache=True)
-def phase_angles(theta_e: float) -> tuple[float, float, float]:
-    """(θe + ψ_j) mod 2π for j = A, B, C."""
-    x = theta_e % TWO_PI
-    xb = x + PSI_B
-    if xb < 0.0:
-        xb += TWO_PI
-    xc = x + PSI_C
-    if xc >= TWO_PI:
-        xc -= TWO_PI
-    return x, xb, xc
-
-
-@njit(cache=True)
-def borello(w: float, ta: float, fs: float, fd: float, j: float, dt: float) -> float:
+def borello(w: float, ta: float, fs: float, fd: float, dt_j: float) -> float:
     """One step of the Borello discontinuous dry-friction model (docs/models.md §3.5) → new speed.
 
     [C] four-case logic of Borello & Dalla Vedova (IJEIT 3(8), 2014): moving → keeps moving
     (Coulomb torque FD opposing ω); moving → stops when the speed would change sign and the
     active torque |Ta| ≤ FS; stopped → stays stopped while |Ta| ≤ FS; stopped → breaks away
-    with ω = dt (Ta − FD sign Ta)/J.
+    with ω = dt (Ta − FD sign Ta)/J. ``dt_j`` = dt/J.
     """
     if w != 0.0:
         sw = 1.0 if w > 0.0 else -1.0
-        wn = w + dt * (ta - fd * sw) / j
+        wn = w + dt_j * (ta - fd * sw)
         if wn * sw <= 0.0 and abs(ta) <= fs:
             return 0.0
         return wn
     if abs(ta) <= fs:
         return 0.0
     st = 1.0 if ta > 0.0 else -1.0
-    return dt * (ta - fd * st) / j
+    return dt_j * (ta - fd * st)
 
 
 @njit(cache=True)
@@ -204,9 +191,10 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     Implementation (same equations, written for a short step-to-step dependency chain): the
     electrical angle is reduced by a revolution counter instead of ``%``; every constant
     division is a multiplication by a reciprocal computed once; cos/sin of the eccentricity
-    angle θm − φ are advanced each step by the rotation through dθm = ωm dt (Taylor series,
-    exact to rounding for |dθm| ≤ 1e-2 rad) and recomputed exactly at every output sample; the
-    Hall observer runs only when it is the speed feedback; the three phases are scalars.
+    angle θm − φ are advanced each step by the rotation through dθm = ωm dt (cos to dθ⁴, sin to
+    dθ³: relative error ≤ dθ⁴/120 ≈ 5e-16 per step at ωmax and 1 µs) and recomputed exactly
+    at every output sample; the Hall observer runs only when it is the speed feedback; the
+    three phases are scalars.
     """
     vdc = p[0]
     pp = p[1]
@@ -504,15 +492,7 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
             if dz != 0.0:
                 tt += ct * (w_m * inv_nr - w_u)
             ta = tm - cm * w_m - tt * inv_nr_eta
-            if w_m != 0.0:                     # Borello friction, docs/models.md §3.5 [C]
-                sgn = 1.0 if w_m > 0.0 else -1.0
-                w_m_new = w_m + dt_jm * (ta - fd * sgn)
-                if w_m_new * sgn <= 0.0 and abs(ta) <= fs:
-                    w_m_new = 0.0
-            elif abs(ta) <= fs:
-                w_m_new = 0.0
-            else:
-                w_m_new = dt_jm * (ta - (fd if ta > 0.0 else -fd))
+            w_m_new = borello(w_m, ta, fs, fd, dt_jm)
             w_u += dt_ju * (tt - cu * w_u + hq_a * alpha + hq_d * th_u)
             th_u += dt * w_u
             if th_u >= thmax and w_u > 0.0:
@@ -526,8 +506,8 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
             th_m += d_th
             if has_ecc:                        # rotate (cos, sin) of θm − φ by dθm
                 d2 = d_th * d_th
-                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)))
-                sd = d_th * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0)))
+                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0))
+                sd = d_th * (1.0 - d2 * (1.0 / 6.0))
                 ca, sn = ca * cd - sn * sd, sn * cd + ca * sd
             if want_diag:
                 peak_w = max(peak_w, abs(w_m))
@@ -723,16 +703,7 @@ def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
             if dz != 0.0:
                 tt += ct * (w_m * inv_nr - w_u)
             ta = tm - cm * w_m - tt * inv_nr_eta
-            if w_m != 0.0:                     # Borello friction, docs/models.md §3.5 [C]
-                sgn = 1.0 if w_m > 0.0 else -1.0
-                w_new = w_m + dt_jm * (ta - fd * sgn)
-                if w_new * sgn <= 0.0 and abs(ta) <= fs:
-                    w_new = 0.0
-            elif abs(ta) <= fs:
-                w_new = 0.0
-            else:
-                w_new = dt_jm * (ta - (fd if ta > 0.0 else -fd))
-            w_m = w_new
+            w_m = borello(w_m, ta, fs, fd, dt_jm)
             w_u += dt_ju * (tt - cu * w_u - k_load * th_u)
             th_u += dt * w_u
             if th_u >= thmax and w_u > 0.0:
@@ -745,8 +716,8 @@ def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
             th_m += d_th
             if has_ecc:
                 d2 = d_th * d_th
-                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)))
-                sd = d_th * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0)))
+                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0))
+                sd = d_th * (1.0 - d2 * (1.0 / 6.0))
                 ca, sn = ca * cd - sn * sd, sn * cd + ca * sd
             if want_diag:
                 peak_w = max(peak_w, abs(w_m))

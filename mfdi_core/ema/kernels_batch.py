@@ -289,8 +289,8 @@ def hf_kernel_batch(p: np.ndarray, fb: np.ndarray, cmd: np.ndarray, dt: float, s
                 w_u = 0.0 if hit_hi | hit_lo else w_u
                 d_th = dt * w_new
                 d2 = d_th * d_th
-                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)))
-                sd = d_th * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0)))
+                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0))
+                sd = d_th * (1.0 - d2 * (1.0 / 6.0))
                 # --- store ------------------------------------------------------------
                 st[_OIA + b] = ia
                 st[_OIB + b] = ib
