@@ -187,7 +187,9 @@ def hf_kernel_batch(p: np.ndarray, fb: np.ndarray, cmd: np.ndarray, dt: float, s
             n = k_out * sps + s
             c_n = cmd[n]
             acc_cmd += c_n
-            compare = c_cnt == 0               # comparators evaluated every n_cmp steps
+            # comparators evaluated every n_cmp steps; in between an infinite half band holds
+            # every gate state (a lane-uniform value, not a branch inside the lane loop)
+            band = hh if c_cnt == 0 else math.inf
             c_cnt += 1
             if c_cnt == n_cmp:
                 c_cnt = 0
@@ -253,11 +255,11 @@ def hf_kernel_batch(p: np.ndarray, fb: np.ndarray, cmd: np.ndarray, dt: float, s
                 sb = st[_SB + b]
                 sc = st[_SC + b]
                 ref = i_ref * _commutation(x0)
-                sa = (1.0 if ia < ref - hh else (-1.0 if ia > ref + hh else sa)) if compare else sa
+                sa = 1.0 if ia < ref - band else (-1.0 if ia > ref + band else sa)
                 ref = i_ref * _commutation(x1)
-                sb = (1.0 if ib < ref - hh else (-1.0 if ib > ref + hh else sb)) if compare else sb
+                sb = 1.0 if ib < ref - band else (-1.0 if ib > ref + band else sb)
                 ref = i_ref * _commutation(x2)
-                sc = (1.0 if ic < ref - hh else (-1.0 if ic > ref + hh else sc)) if compare else sc
+                sc = 1.0 if ic < ref - band else (-1.0 if ic > ref + band else sc)
                 a0 = (sa * half_v - v_f * _sign(ia)) - lp[_R0 + b] * ia - kc0 * w_m
                 a1 = (sb * half_v - v_f * _sign(ib)) - lp[_R1 + b] * ib - kc1 * w_m
                 a2 = (sc * half_v - v_f * _sign(ic)) - lp[_R2 + b] * ic - kc2 * w_m
