@@ -268,7 +268,8 @@ def against(args: argparse.Namespace) -> dict:
     loads = [r["load_1min"] for r in rounds]
     return {
         "against": {"rev": args.against, "commit": rev}, "today": _git("rev-parse", "HEAD"),
-        "dirty": bool(_git("status", "--porcelain", "--untracked-files=no")),
+        "dirty": bool(_git("status", "--porcelain", "--untracked-files=no", "--", ".",
+                           ":!benchmarks/results")),
         "trees": info, "manoeuvre": "default@1", "steps_per_run": steps,
         "batch_runs": BATCH_RUNS, "rounds": args.rounds,
         "today_figures": _summary(rounds, "today", steps),
@@ -282,6 +283,8 @@ def against(args: argparse.Namespace) -> dict:
             >= TARGET_BATCH_SPEEDUP,
             f"simulate_ge_{TARGET_SCALAR_SPEEDUP:g}x": ratios["scalar_simulate"]
             >= TARGET_SCALAR_SPEEDUP,
+            f"simulate_without_diagnostics_ge_{TARGET_SCALAR_SPEEDUP:g}x":
+                ratios.get("scalar_simulate_no_diagnostics", 0.0) >= TARGET_SCALAR_SPEEDUP,
             "deterministic_rms_le_1e-6_a": det_rms <= TARGET_DETERMINISTIC_RMS_A},
         "load_average": {"before_1_5_15": [round(x, 2) for x in load_before],
                          "during_1min_min_median_max": [round(min(loads), 2),
