@@ -474,14 +474,13 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
             na = ia + da
             nb = ib + dbb
             nc = ic + dc
-            if want_diag:
-                e_in += 0.5 * dt * (va * (ia + na) + vb * (ib + nb) + vc * (ic + nc))
-                e_cu += 0.5 * dt * (r0 * (ia * ia + na * na) + r1 * (ib * ib + nb * nb)
-                                    + r2 * (ic * ic + nc * nc))
-                e_mech += dt * tm * w_m
-                e_dev += 0.5 * dt * (ga * (ia + na) + gb * (ib + nb) + gc * (ic + nc))
-                max_di = max(max_di, abs(da), abs(dbb), abs(dc))
-                peak_i = max(peak_i, abs(na), abs(nb), abs(nc))
+            if want_diag:                      # sums scaled by their constants at the end
+                e_in += sa_ * (ia + na) + sb_ * (ib + nb) + sc_ * (ic + nc)
+                e_cu += r0 * (ia * ia) + r1 * (ib * ib) + r2 * (ic * ic)
+                e_mech += tm * w_m
+                e_dev += ga * (ia + na) + gb * (ib + nb) + gc * (ic + nc)
+                max_di = max(max_di, max(max(abs(da), abs(dbb)), abs(dc)))
+                peak_i = max(peak_i, max(max(abs(na), abs(nb)), abs(nc)))
             ia = na
             ib = nb
             ic = nc
@@ -526,12 +525,16 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     if want_diag:
         diag[0] = peak_i
         diag[1] = max_di
-        diag[2] = e_in
-        diag[3] = e_cu
-        diag[4] = e_mech
+        # trapezoidal energy terms: E_in = dt/2 Σ_n Σ_j s_j Vdc/2 (i_j,n + i_j,n+1); the
+        # copper term's sum Σ_n (S_n + S_n+1), S_n = Σ_j R_j i_j,n², is 2 Σ_n<N S_n − S_0 + S_N
+        cu_0 = r0 * init[1] * init[1] + r1 * init[2] * init[2] + r2 * init[3] * init[3]
+        cu_end = r0 * ia * ia + r1 * ib * ib + r2 * ic * ic
+        diag[2] = e_in * (0.5 * dt * half_v)
+        diag[3] = 0.5 * dt * (2.0 * e_cu - cu_0 + cu_end)
+        diag[4] = e_mech * dt
         diag[5] = 0.5 * (f[3] * ia * ia + f[4] * ib * ib + f[5] * ic * ic)
         diag[6] = peak_w
-        diag[8] = e_dev
+        diag[8] = 0.5 * dt * e_dev
     diag[7] = n_out * sps
     return out_i, out_ph, out_cmd, out_pos, out_tm, diag
 
