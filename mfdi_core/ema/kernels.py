@@ -558,6 +558,9 @@ def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     not the paper's intent of a cheaper model of the same actuator. Load proportional to
     deflection T_L = −K_L θu [A]; no F-16 dynamics; the same inelastic end stops as HF.
 
+    The drive as built (comparator update period, device drops) is HF only: the LF keeps its
+    ideal sign-function current control (it reads Vdc; ``energy_device_j`` stays 0).
+
     Implementation as :func:`hf_kernel` (revolution counter, reciprocals, rotated
     eccentricity, diagnostics only when ``want_diag``).
     """
