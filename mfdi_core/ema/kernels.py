@@ -81,37 +81,24 @@ def commutation(x: float) -> float:
 
 
 @njit(cache=True)
-def phase_angles(theta_e: float) -> tuple[float, float, float]:
-    """(θe + ψ_j) mod 2π for j = A, B, C."""
-    x = theta_e % TWO_PI
-    xb = x + PSI_B
-    if xb < 0.0:
-        xb += TWO_PI
-    xc = x + PSI_C
-    if xc >= TWO_PI:
-        xc -= TWO_PI
-    return x, xb, xc
-
-
-@njit(cache=True)
-def borello(w: float, ta: float, fs: float, fd: float, j: float, dt: float) -> float:
+def borello(w: float, ta: float, fs: float, fd: float, dt_j: float) -> float:
     """One step of the Borello discontinuous dry-friction model (docs/models.md §3.5) → new speed.
 
     [C] four-case logic of Borello & Dalla Vedova (IJEIT 3(8), 2014): moving → keeps moving
     (Coulomb torque FD opposing ω); moving → stops when the speed would change sign and the
     active torque |Ta| ≤ FS; stopped → stays stopped while |Ta| ≤ FS; stopped → breaks away
-    with ω = dt (Ta − FD sign Ta)/J.
+    with ω = dt (Ta − FD sign Ta)/J. ``dt_j`` = dt/J.
     """
     if w != 0.0:
         sw = 1.0 if w > 0.0 else -1.0
-        wn = w + dt * (ta - fd * sw) / j
+        wn = w + dt_j * (ta - fd * sw)
         if wn * sw <= 0.0 and abs(ta) <= fs:
             return 0.0
         return wn
     if abs(ta) <= fs:
         return 0.0
     st = 1.0 if ta > 0.0 else -1.0
-    return dt * (ta - fd * st) / j
+    return dt_j * (ta - fd * st)
 
 
 @njit(cache=True)
@@ -204,9 +191,10 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     Implementation (same equations, written for a short step-to-step dependency chain): the
     electrical angle is reduced by a revolution counter instead of ``%``; every constant
     division is a multiplication by a reciprocal computed once; cos/sin of the eccentricity
-    angle θm − φ are advanced each step by the rotation through dθm = ωm dt (Taylor series,
-    exact to rounding for |dθm| ≤ 1e-2 rad) and recomputed exactly at every output sample; the
-    Hall observer runs only when it is the speed feedback; the three phases are scalars.
+    angle θm − φ are advanced each step by the rotation through dθm = ωm dt (cos to dθ⁴, sin to
+    dθ³: relative error ≤ dθ⁴/120 ≈ 5e-16 per step at ωmax and 1 µs) and recomputed exactly
+    at every output sample; the Hall observer runs only when it is the speed feedback; the
+    three phases are scalars.
     """
     vdc = p[0]
     pp = p[1]
@@ -486,14 +474,13 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
             na = ia + da
             nb = ib + dbb
             nc = ic + dc
-            if want_diag:
-                e_in += 0.5 * dt * (va * (ia + na) + vb * (ib + nb) + vc * (ic + nc))
-                e_cu += 0.5 * dt * (r0 * (ia * ia + na * na) + r1 * (ib * ib + nb * nb)
-                                    + r2 * (ic * ic + nc * nc))
-                e_mech += dt * tm * w_m
-                e_dev += 0.5 * dt * (ga * (ia + na) + gb * (ib + nb) + gc * (ic + nc))
-                max_di = max(max_di, abs(da), abs(dbb), abs(dc))
-                peak_i = max(peak_i, abs(na), abs(nb), abs(nc))
+            if want_diag:                      # sums scaled by their constants at the end
+                e_in += sa_ * (ia + na) + sb_ * (ib + nb) + sc_ * (ic + nc)
+                e_cu += r0 * (ia * ia) + r1 * (ib * ib) + r2 * (ic * ic)
+                e_mech += tm * w_m
+                e_dev += ga * (ia + na) + gb * (ib + nb) + gc * (ic + nc)
+                max_di = max(max_di, max(max(abs(da), abs(dbb)), abs(dc)))
+                peak_i = max(peak_i, max(max(abs(na), abs(nb)), abs(nc)))
             ia = na
             ib = nb
             ic = nc
@@ -504,15 +491,7 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
             if dz != 0.0:
                 tt += ct * (w_m * inv_nr - w_u)
             ta = tm - cm * w_m - tt * inv_nr_eta
-            if w_m != 0.0:                     # Borello friction, docs/models.md §3.5 [C]
-                sgn = 1.0 if w_m > 0.0 else -1.0
-                w_m_new = w_m + dt_jm * (ta - fd * sgn)
-                if w_m_new * sgn <= 0.0 and abs(ta) <= fs:
-                    w_m_new = 0.0
-            elif abs(ta) <= fs:
-                w_m_new = 0.0
-            else:
-                w_m_new = dt_jm * (ta - (fd if ta > 0.0 else -fd))
+            w_m_new = borello(w_m, ta, fs, fd, dt_jm)
             w_u += dt_ju * (tt - cu * w_u + hq_a * alpha + hq_d * th_u)
             th_u += dt * w_u
             if th_u >= thmax and w_u > 0.0:
@@ -526,8 +505,8 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
             th_m += d_th
             if has_ecc:                        # rotate (cos, sin) of θm − φ by dθm
                 d2 = d_th * d_th
-                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)))
-                sd = d_th * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0)))
+                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0))
+                sd = d_th * (1.0 - d2 * (1.0 / 6.0))
                 ca, sn = ca * cd - sn * sd, sn * cd + ca * sd
             if want_diag:
                 peak_w = max(peak_w, abs(w_m))
@@ -546,12 +525,16 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     if want_diag:
         diag[0] = peak_i
         diag[1] = max_di
-        diag[2] = e_in
-        diag[3] = e_cu
-        diag[4] = e_mech
+        # trapezoidal energy terms: E_in = dt/2 Σ_n Σ_j s_j Vdc/2 (i_j,n + i_j,n+1); the
+        # copper term's sum Σ_n (S_n + S_n+1), S_n = Σ_j R_j i_j,n², is 2 Σ_n<N S_n − S_0 + S_N
+        cu_0 = r0 * init[1] * init[1] + r1 * init[2] * init[2] + r2 * init[3] * init[3]
+        cu_end = r0 * ia * ia + r1 * ib * ib + r2 * ic * ic
+        diag[2] = e_in * (0.5 * dt * half_v)
+        diag[3] = 0.5 * dt * (2.0 * e_cu - cu_0 + cu_end)
+        diag[4] = e_mech * dt
         diag[5] = 0.5 * (f[3] * ia * ia + f[4] * ib * ib + f[5] * ic * ic)
         diag[6] = peak_w
-        diag[8] = e_dev
+        diag[8] = 0.5 * dt * e_dev
     diag[7] = n_out * sps
     return out_i, out_ph, out_cmd, out_pos, out_tm, diag
 
@@ -574,6 +557,9 @@ def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     up during every current-limited slew and the LF overshoots by several degrees, which is
     not the paper's intent of a cheaper model of the same actuator. Load proportional to
     deflection T_L = −K_L θu [A]; no F-16 dynamics; the same inelastic end stops as HF.
+
+    The drive as built (comparator update period, device drops) is HF only: the LF keeps its
+    ideal sign-function current control (it reads Vdc; ``energy_device_j`` stays 0).
 
     Implementation as :func:`hf_kernel` (revolution counter, reciprocals, rotated
     eccentricity, diagnostics only when ``want_diag``).
@@ -723,16 +709,7 @@ def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
             if dz != 0.0:
                 tt += ct * (w_m * inv_nr - w_u)
             ta = tm - cm * w_m - tt * inv_nr_eta
-            if w_m != 0.0:                     # Borello friction, docs/models.md §3.5 [C]
-                sgn = 1.0 if w_m > 0.0 else -1.0
-                w_new = w_m + dt_jm * (ta - fd * sgn)
-                if w_new * sgn <= 0.0 and abs(ta) <= fs:
-                    w_new = 0.0
-            elif abs(ta) <= fs:
-                w_new = 0.0
-            else:
-                w_new = dt_jm * (ta - (fd if ta > 0.0 else -fd))
-            w_m = w_new
+            w_m = borello(w_m, ta, fs, fd, dt_jm)
             w_u += dt_ju * (tt - cu * w_u - k_load * th_u)
             th_u += dt * w_u
             if th_u >= thmax and w_u > 0.0:
@@ -745,8 +722,8 @@ def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
             th_m += d_th
             if has_ecc:
                 d2 = d_th * d_th
-                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)))
-                sd = d_th * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0)))
+                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0))
+                sd = d_th * (1.0 - d2 * (1.0 / 6.0))
                 ca, sn = ca * cd - sn * sd, sn * cd + ca * sd
             if want_diag:
                 peak_w = max(peak_w, abs(w_m))
