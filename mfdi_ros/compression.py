@@ -1,13 +1,14 @@
 """``compression`` node: reassembles manoeuvres from ``StatorCurrents`` and applies the map.
 
-Chunks go through the manoeuvre intake (:class:`mfdi_core.bags.intake.ManoeuvreIntake`:
-ordered by ``first_sample``, duplicates ignored, malformed chunks rejected with the reason);
-with a calibrated unit (``unit_path``) its healthy baseline is subtracted from a complete
-manoeuvre (:mod:`mfdi_core.fdi.baseline`), then the ``EncodingMap`` (which refuses a
-manoeuvre, sample rate or length it was not built for) gives its values, published as one
-``CompressedSignal``. A manoeuvre whose chunks stop coming is dropped after
-``chunk_timeout_s``. Every rejection or drop is logged and turns the node's ``/diagnostics``
-status WARN for ``warn_hold_s``; good data around it is still processed.
+Chunks go through the manoeuvre intake (:class:`mfdi_core.bags.intake.ManoeuvreIntake`: ordered by
+``first_sample``, duplicates ignored, malformed chunks rejected with the reason); with a calibrated
+unit (``unit_path``) its healthy baseline is subtracted from a complete manoeuvre
+(:mod:`mfdi_core.fdi.baseline`), then the ``EncodingMap`` (which refuses a manoeuvre, sample rate
+or length it was not built for) gives its values, published as one ``CompressedSignal``. A
+manoeuvre whose chunks stop coming is dropped after ``chunk_timeout_s``. Each ``CompressedSignal``
+states the unit it was corrected for (``parameter_hash``: of the unit's parameters, the nominal set
+without one). Every rejection or drop is logged and turns the node's ``/diagnostics`` status WARN
+for ``warn_hold_s``; good data around it is still processed.
 """
 from __future__ import annotations
 
@@ -15,61 +16,90 @@ import time
 from typing import Any
 
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.node import Node
 
 from mfdi_core.bags.intake import CHUNK, DROPPED, ManoeuvreIntake, Rejection
 from mfdi_ros import diagnostics as diag
-from mfdi_ros.node_common import Params, as_array, run_node
-from mfdi_ros.node_maps import load_node_unit
+from mfdi_ros.managed_node import ManagedNode
+from mfdi_ros.node_common import as_array, run_node
+from mfdi_ros.node_maps import load_node_unit, unit_parameters
 from mfdi_ros.topics import COMPRESSED, COMPRESSED_QOS, STATOR_CURRENTS, STATOR_CURRENTS_QOS
 
 NODE_NAME = "mfdi_compression"
 
 
-class CompressionNode(Node):
-    """``StatorCurrents`` chunks in, one ``CompressedSignal`` per manoeuvre out."""
+class CompressionNode(ManagedNode):
+    """``StatorCurrents`` chunks in, one ``CompressedSignal`` per manoeuvre out (managed node:
+    :mod:`mfdi_ros.managed_node`). ``configure`` loads map and unit; ``activate`` subscribes
+    to the chunks and starts the time-out timer; ``deactivate`` unsubscribes and drops the
+    manoeuvres still being assembled (counted in ``dropped_on_deactivate``)."""
 
     def __init__(self, encoding_map: Any = None, **kwargs: Any) -> None:
-        super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
+        super().__init__(kwargs.pop("node_name", NODE_NAME), hardware_id="mfdi", **kwargs)
         from mfdi_msgs.msg import CompressedSignal, StatorCurrents
 
-        p = self.params = Params(self)
+        p = self.params
         p.declare("map_path", "", "encoding map file ('' = the packaged default map)",
                   read_only=True)
         p.declare("unit_path", "", "the unit's parameter YAML (mfdi calibrate): its map "
                   "<stem>.map.json unless map_path, and its healthy baseline, subtracted from "
-                  "every manoeuvre before the map ('' = none; set the same on the diagnosis "
-                  "node)", read_only=True)
+                  "every manoeuvre before the map ('' = none; set the same on every node)",
+                  read_only=True)
         p.declare("chunk_timeout_s", 2.0, "drop a manoeuvre when no chunk came for this long",
                   float_range=(0.01, 3600.0), on_change=self._set_timeout)
         p.declare("max_pending", 8, "manoeuvres assembled at once (oldest dropped beyond)",
                   int_range=(1, 1000), read_only=True)
         p.declare("warn_hold_s", 10.0, "keep the status WARN this long after a rejection/drop",
                   float_range=(0.0, 86400.0))
-        self.map, self.baseline, _ = load_node_unit(p.value("map_path"), p.value("unit_path"))\
-            if encoding_map is None else (encoding_map, None, None)
-        self.intake = ManoeuvreIntake({"map": self.map}, baseline=self.baseline,
-                                      timeout_s=p.value("chunk_timeout_s"),
-                                      max_pending=p.value("max_pending"))
-        self._out_type = CompressedSignal
+        self._given_map = encoding_map
+        self._out_type, self._in_type = CompressedSignal, StatorCurrents
+        self.map: Any = None
+        self.baseline: Any = None
+        self.parameter_hash = ""
+        self.intake: Any = None
         self.published = 0
         self.rejected_manoeuvres = 0
+        self.dropped_on_deactivate = 0
         self.last_problem = ""
         self._problem_t = -1e18
         self.last_published: dict[str, Any] = {}
-        self._pub = self.create_publisher(CompressedSignal, COMPRESSED, COMPRESSED_QOS)
-        self._sub = self.create_subscription(StatorCurrents, STATOR_CURRENTS, self._on_chunk,
-                                             STATOR_CURRENTS_QOS)
         self._timer_group = MutuallyExclusiveCallbackGroup()
-        self.create_timer(0.1, self._expire, self._timer_group)
-        self.updater = diag.Updater(self, hardware_id="mfdi", callback_group=self._timer_group)
+
+    def configure(self) -> None:
+        p = self.params
+        _, self.parameter_hash = unit_parameters(str(p.value("unit_path")))
+        self.map, self.baseline, _ = load_node_unit(p.value("map_path"), p.value("unit_path"))\
+            if self._given_map is None else (self._given_map, None, None)
+        self.intake = ManoeuvreIntake({"map": self.map}, baseline=self.baseline,
+                                      timeout_s=p.value("chunk_timeout_s"),
+                                      max_pending=p.value("max_pending"))
+        self._pub = self.configured_publisher(self._out_type, COMPRESSED, COMPRESSED_QOS)
         self.updater.add("compression", self._diag)
-        CompressedSignal()  # warm up
-        self.get_logger().info(f"ready: map {self.map.map_id} ({self.map.manoeuvre} at "
+        self._out_type()  # warm up
+        self.get_logger().info(f"configured: map {self.map.map_id} ({self.map.manoeuvre} at "
                                f"{self.map.sample_rate_hz:g} Hz, {len(self.map.sample_indices)} "
-                               "informative samples)" + ("" if self.baseline is None else
-                               f"; unit {p.value('unit_path')}: healthy baseline "
-                               f"{self.baseline.summary()}"))
+                               f"informative samples), unit {self.parameter_hash[:12]}"
+                               + ("" if self.baseline is None else
+                                  f"; unit {p.value('unit_path')}: healthy baseline "
+                                  f"{self.baseline.summary()}"))
+
+    def activate(self) -> None:
+        self.while_active(self.create_subscription(self._in_type, STATOR_CURRENTS,
+                                                   self._on_chunk, STATOR_CURRENTS_QOS))
+        self.while_active(self.create_timer(0.1, self._expire, self._timer_group))
+        self.get_logger().info(f"ready: map {self.map.map_id}")
+
+    def deactivate(self) -> None:
+        pending = list(self.intake.pending_ids)
+        if pending:
+            self.dropped_on_deactivate += len(pending)
+            self.intake = ManoeuvreIntake({"map": self.map}, baseline=self.baseline,
+                                          timeout_s=self.params.value("chunk_timeout_s"),
+                                          max_pending=self.params.value("max_pending"))
+            self.get_logger().warning(f"deactivated: dropped manoeuvre(s) {pending} still "
+                                      "being assembled")
+
+    def release(self) -> None:
+        self.map = self.baseline = self.intake = None
 
     @property
     def assembler(self) -> Any:
@@ -77,7 +107,8 @@ class CompressionNode(Node):
         return self.intake.assembler
 
     def _set_timeout(self, value: float) -> None:
-        self.intake.timeout_s = float(value)
+        if self.intake is not None:
+            self.intake.timeout_s = float(value)
 
     def _problem(self, text: str) -> None:
         self.last_problem = text
@@ -101,6 +132,7 @@ class CompressionNode(Node):
             out.header.stamp.sec, out.header.stamp.nanosec = divmod(int(man.stamp_ns), 10**9)
             out.manoeuvre_id = int(man.manoeuvre_id)
             out.map_id = str(self.map.map_id)
+            out.parameter_hash = self.parameter_hash
             out.sample_indices = as_array("I", self.map.sample_indices)
             out.values = as_array("d", values)
             self._pub.publish(out)
@@ -128,12 +160,14 @@ class CompressionNode(Node):
             st.summary(diag.OK, f"map {self.map.map_id} loaded; {self.published} manoeuvres "
                        "compressed")
         st.add("map_id", self.map.map_id)
+        st.add("parameter_hash", self.parameter_hash)
         st.add("healthy_baseline", "none" if self.baseline is None else
                f"{self.baseline.manoeuvres} manoeuvres, {self.baseline.manoeuvre}")
         st.add("published", self.published)
         for key, val in self.intake.stats.items():
             st.add(f"chunks_{key}" if key in ("duplicates", "rejected", "late") else key, val)
         st.add("rejected_manoeuvres", self.rejected_manoeuvres)
+        st.add("dropped_on_deactivate", self.dropped_on_deactivate)
         st.add("pending", self.intake.pending_ids)
         st.add("last_problem", self.last_problem)
 

@@ -35,10 +35,14 @@ threshold); ``"<prefix>: model adequacy"`` is WARN when the p-value is below
 or a model-form error). Without a local stage the levels are the paper's point-estimate rule (k
 ≥ threshold). The statuses are written by :mod:`mfdi_ros.diagnosis_statuses`.
 
-A calibrated unit (``unit_path``, the YAML of ``mfdi calibrate``; give the compression node the
-same): the map is the unit's, the sensor noise its calibrated one, and its healthy baseline
-(:mod:`mfdi_core.fdi.baseline`) is subtracted from the raw currents (the compression node
-subtracts it before the map) with its variance in the local stage's noise model.
+A calibrated unit (``unit_path``, the YAML of ``mfdi calibrate``; give every node the same): the
+node diagnoses only signals of its unit (``CompressedSignal.parameter_hash``; another one is
+rejected with a WARN and counted in ``rejected_unit``), asks the model servers for it
+(``EvaluateModel.parameter_hash``) and states it in ``FaultEstimate``; the map is the unit's, the
+sensor noise its calibrated one, and its healthy baseline (:mod:`mfdi_core.fdi.baseline`) is
+subtracted from the raw currents (the compression node subtracts it before the map) with its
+variance in the local stage's noise model.
+
 
 Threading (docs/platform.md §4.4): the subscriptions, the service clients and the timers are in
 separate callback groups on a ``MultiThreadedExecutor``; the Diagnoser runs in a worker thread,
@@ -70,16 +74,15 @@ from typing import Any
 import numpy as np
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
-from rclpy.node import Node
 
 from mfdi_core.ema.simulation import FIDELITIES
 from mfdi_ros import diagnosis_statuses as statuses
-from mfdi_ros import diagnostics as diag
 from mfdi_ros.diagnosis_jobs import DiagnosisJobs, Job
 from mfdi_ros.diagnosis_parameters import DiagnoserSettings, declare_parameters, service_names
+from mfdi_ros.managed_node import ManagedNode
 from mfdi_ros.model_client import RealisationServiceModel, ServiceModel
-from mfdi_ros.node_common import Params, run_node
-from mfdi_ros.node_maps import load_node_unit
+from mfdi_ros.node_common import run_node
+from mfdi_ros.node_maps import load_node_unit, unit_parameters
 from mfdi_ros.raw_currents import RawCurrents
 from mfdi_ros.topics import (
     COMPRESSED,
@@ -93,48 +96,94 @@ from mfdi_ros.topics import (
 NODE_NAME = "mfdi_diagnosis"
 
 
-class DiagnosisNode(Node):
-    """``CompressedSignal`` in, ``FaultEstimate`` and ``/diagnostics`` out."""
+class DiagnosisNode(ManagedNode):
+    """``CompressedSignal`` in, ``FaultEstimate`` and ``/diagnostics`` out (managed node).
+
+    ``configure`` loads map and unit, connects the model-service clients and starts the worker;
+    ``activate`` subscribes to the compressed signals and the raw currents; ``deactivate``
+    unsubscribes and skips the manoeuvres waiting in the queue (counted in ``skipped``), while
+    a diagnosis in progress *finishes and is published* (counted in
+    ``finished_after_deactivate``): its input was accepted while active. ``cleanup`` stops
+    the worker (a diagnosis then in progress is abandoned at its next model call).
+    """
 
     def __init__(self, encoding_map: Any = None, **kwargs: Any) -> None:
         super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
         from mfdi_msgs.msg import CompressedSignal, FaultEstimate, StatorCurrents
 
-        p = self.params = Params(self)
+        p = self.params
+        self.jobs: Any = None
         declare_parameters(p, on_timeouts=self._set_timeouts,
                            on_depth=lambda v: self.jobs.set_depth(v),
                            on_fuse=lambda v: self.jobs.set_fuse(v),
                            on_skip_log_period=lambda v: self.jobs.set_skip_log_period(v))
-        self.map, self.baseline, self.unit_sensor_sd = \
-            load_node_unit(p.value("map_path"), p.value("unit_path")) if encoding_map is None \
-            else (encoding_map, None, None)
+        self._given_map = encoding_map
+        self._types = (CompressedSignal, FaultEstimate, StatorCurrents)
         self.jobs = DiagnosisJobs(int(p.value("queue_depth")), int(p.value("fuse_manoeuvres")),
                                   float(p.value("skip_log_period_s")), log=self.get_logger())
-        self._connect_models()
-        self.raw = RawCurrents(self.full_observation, self.baseline, log=self.get_logger())
+        self.map: Any = None
+        self.parameter_hash = ""
         self.local_fallbacks, self.last_local_observation = 0, ""
+        self.rejected_unit = self.finished_after_deactivate = 0
         self.last_result: Any = None
         self.last_manoeuvre_id: int | None = None
         self.last_error = self.last_reject = ""
         self.last_reject_t = -1e18
         self._estimate_type = FaultEstimate
-        self._pub = self.create_publisher(FaultEstimate, FAULT_ESTIMATE, FAULT_ESTIMATE_QOS)
-        self.create_subscription(CompressedSignal, COMPRESSED, self._on_signal, COMPRESSED_QOS,
-                                 callback_group=MutuallyExclusiveCallbackGroup())
-        raw_group = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(StatorCurrents, STATOR_CURRENTS, self._on_chunk,
-                                 STATOR_CURRENTS_QOS, callback_group=raw_group)
-        self.create_timer(0.5, self.raw.expire, raw_group)
-        self._add_statuses()
         self._stop = threading.Event()
+        self._worker: threading.Thread | None = None
+
+    def configure(self) -> None:
+        p = self.params
+        _, self.parameter_hash = unit_parameters(str(p.value("unit_path")))
+        self.map, self.baseline, self.unit_sensor_sd = \
+            load_node_unit(p.value("map_path"), p.value("unit_path")) \
+            if self._given_map is None else (self._given_map, None, None)
+        self._connect_models()
+        self.raw = RawCurrents(self.full_observation, self.baseline, log=self.get_logger())
+        self._pub = self.create_publisher(self._estimate_type, FAULT_ESTIMATE,
+                                          FAULT_ESTIMATE_QOS)
+        self._add_statuses()
+        self._stop.clear()
         self._worker = threading.Thread(target=self._work, daemon=True, name="diagnoser")
         self._worker.start()
-        FaultEstimate()  # warm up
-        self.get_logger().info(f"ready: map {self.map.map_id}, method {p.value('method')}, "
+        self._estimate_type()  # warm up
+        self.get_logger().info(f"configured: map {self.map.map_id}, unit "
+                               f"{self.parameter_hash[:12]}, method {p.value('method')}, "
                                f"budget {p.value('budget')}, local stage "
                                f"{p.value('local_stage')} (budget {p.value('local_budget')}), "
                                f"queue depth {p.value('queue_depth')} (full: the oldest "
                                f"waiting manoeuvre is skipped), fuse {p.value('fuse_manoeuvres')}")
+
+    def activate(self) -> None:
+        signal_type, _, chunk_type = self._types
+        self.while_active(self.create_subscription(
+            signal_type, COMPRESSED, self._on_signal, COMPRESSED_QOS,
+            callback_group=MutuallyExclusiveCallbackGroup()))
+        raw_group = MutuallyExclusiveCallbackGroup()
+        self.while_active(self.create_subscription(chunk_type, STATOR_CURRENTS, self._on_chunk,
+                                                   STATOR_CURRENTS_QOS, callback_group=raw_group))
+        self.while_active(self.create_timer(0.5, self.raw.expire, raw_group))
+        self.get_logger().info(f"ready: map {self.map.map_id}, unit {self.parameter_hash[:12]}")
+
+    def deactivate(self) -> None:
+        dropped = self.jobs.drop_waiting()
+        busy = self.jobs.counters()["busy_id"]
+        if busy is not None:
+            self.finished_after_deactivate += 1
+        self.get_logger().info(f"deactivated: {dropped} waiting manoeuvre(s) skipped"
+                               + ("" if busy is None else
+                                  f"; manoeuvre {busy} in progress will be published"))
+
+    def release(self) -> None:
+        self.close_worker()
+        for m in getattr(self, "models", []) + [getattr(self, "full_pool", None)]:
+            for srv in getattr(m, "servers", []):
+                self.destroy_client(srv.client)
+        if getattr(self, "_pub", None) is not None:
+            self.destroy_publisher(self._pub)
+            self._pub = None
+        self.map = None
 
     def _connect_models(self) -> None:
         """The service-backed models: one pool per fidelity on the map, the HF pool again for
@@ -147,6 +196,8 @@ class DiagnosisNode(Node):
         n_values = len(self.map.sample_indices)
         self.models = [ServiceModel(self, fid, self.service_names(fid), self.map.map_id,
                                     n_values, group) for fid in FIDELITIES]
+        for m in self.models:
+            m.parameter_hash = self.parameter_hash
         #: the local stage's HF model: the HF pool, each row with its switching realisation
         self.local_model = RealisationServiceModel(self.models[-1])
         #: the full-signal local stage: its observation and the HF pool serving it
@@ -154,13 +205,12 @@ class DiagnosisNode(Node):
         self.full_pool = ServiceModel(self, "hf", self.service_names("hf"),
                                       self.full_observation.map_id,
                                       len(value_channels(self.full_observation)), group)
+        self.full_pool.parameter_hash = self.parameter_hash
         self.full_model = RealisationServiceModel(self.full_pool)
         self._set_timeouts()
 
     def _add_statuses(self) -> None:
-        """The /diagnostics statuses (:mod:`mfdi_ros.diagnosis_statuses`), on their own timer."""
-        self.updater = diag.Updater(self, hardware_id="mfdi",
-                                    callback_group=MutuallyExclusiveCallbackGroup())
+        """The /diagnostics statuses (:mod:`mfdi_ros.diagnosis_statuses`)."""
         self.updater.add("health", lambda st: statuses.report_health(st, self))
         self.updater.add("queue", lambda st: statuses.report_queue(
             st, self.jobs, float(self.params.value("warn_hold_s"))))
@@ -203,6 +253,11 @@ class DiagnosisNode(Node):
         if msg.map_id != self.map.map_id:
             raise ValueError(f"foreign map_id '{msg.map_id}' (this node diagnoses with map "
                              f"'{self.map.map_id}')")
+        if msg.parameter_hash and msg.parameter_hash != self.parameter_hash:
+            self.rejected_unit += 1
+            raise ValueError(f"another unit: parameter_hash {msg.parameter_hash[:12]} (this "
+                             f"node diagnoses unit {self.parameter_hash[:12]}; give the "
+                             "compression and diagnosis nodes the same unit_path)")
         expected = np.asarray(self.map.sample_indices, dtype=np.int64)
         idx = np.asarray(msg.sample_indices, dtype=np.int64)
         values = np.asarray(msg.values, dtype=np.float64)
@@ -338,6 +393,8 @@ class DiagnosisNode(Node):
         msg = self._estimate_type()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.manoeuvre_id = int(manoeuvre_id)
+        msg.map_id = str(self.map.map_id)
+        msg.parameter_hash = self.parameter_hash
         msg.names = [str(n) for n in result.names]
         msg.k = [float(v) for v in result.k]
         msg.discrepancy = float(result.discrepancy)
@@ -357,13 +414,20 @@ class DiagnosisNode(Node):
         msg.adequacy_p_value = statuses.finite_or_nan(adequacy.get("p_value"))
         self._pub.publish(msg)
 
-    def close(self) -> None:
+    def close_worker(self) -> None:
         """Stop the worker thread (an in-progress diagnosis is abandoned at its next call)."""
         self._stop.set()
-        for m in self.models:
+        for m in getattr(self, "models", []):
             m.closing = True
         self.jobs.wake()
-        self._worker.join(timeout=2.0)
+        if self._worker is not None:
+            self._worker.join(timeout=2.0)
+            self._worker = None
+
+    def close(self) -> None:
+        """Stop the worker, shut down (``run_node`` calls it before destroying the node)."""
+        self.close_worker()
+        super().close()
 
 
 def _result_line(manoeuvre_id: int, result: Any, wall_s: float) -> str:

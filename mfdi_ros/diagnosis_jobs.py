@@ -126,6 +126,13 @@ class DiagnosisJobs:
         with self._cv:
             self.skip_log_period_s = float(period_s)
 
+    def drop_waiting(self) -> int:
+        """Skip every waiting job (the node was deactivated); return how many."""
+        with self._cv:
+            n = len(self._queue)
+            self._make_room(0)
+            return n
+
     def _make_room(self, keep: int, arriving: int | None = None) -> None:
         """Skip the oldest waiting jobs until at most ``keep`` wait (lock held)."""
         while len(self._queue) > max(0, keep):

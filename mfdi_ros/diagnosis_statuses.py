@@ -72,6 +72,9 @@ def report_health(st: diag.Status, node: Any) -> None:
     else:
         st.summary(diag.OK, f"map {node.map.map_id} loaded; {c['diagnosed']} diagnoses")
     st.add("map_id", node.map.map_id)
+    st.add("parameter_hash", node.parameter_hash)
+    st.add("rejected_unit", node.rejected_unit)
+    st.add("finished_after_deactivate", node.finished_after_deactivate)
     for key in ("method", "budget", "local_stage", "local_budget"):
         st.add(key, p.value(key))
     # inputs as this node's participant sees the graph: a publisher discovered here is one

@@ -79,6 +79,11 @@ class Updater:
         """Add a producer of fully named statuses (e.g. one per fault mode)."""
         self._extra.append(fn)
 
+    def clear(self) -> None:
+        """Remove every task and producer (a managed node's ``cleanup``)."""
+        self._tasks.clear()
+        self._extra.clear()
+
     def status(self, name: str) -> Status:
         """A blank status with this updater's hardware id."""
         return Status(name, self.hardware_id)

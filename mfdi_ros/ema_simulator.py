@@ -16,12 +16,13 @@ from typing import Any
 
 import numpy as np
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from mfdi_core.ema.simulation import FIDELITIES
 from mfdi_ros import diagnostics as diag
-from mfdi_ros.node_common import Params, chunk_to_msg, run_node
+from mfdi_ros.managed_node import ManagedNode
+from mfdi_ros.node_common import chunk_to_msg, run_node
+from mfdi_ros.node_maps import unit_parameters
 from mfdi_ros.topics import STATOR_CURRENTS, STATOR_CURRENTS_QOS
 
 NODE_NAME = "mfdi_ema_simulator"
@@ -46,27 +47,28 @@ def first_manoeuvre_id() -> int:
     return int(time.time() * 10) % (2**32 - 2**20) + 1
 
 
-class EmaSimulatorNode(Node):
-    """Simulate diagnostic manoeuvres and publish them as ``StatorCurrents`` chunks."""
+class EmaSimulatorNode(ManagedNode):
+    """Simulate diagnostic manoeuvres and publish them as ``StatorCurrents`` chunks (managed
+    node: ``configure`` loads the unit and warms the model up; ``~/run_manoeuvre`` and the
+    timer exist while active; ``deactivate`` stops a manoeuvre being published, counted in
+    ``stopped_on_deactivate``)."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
+        super().__init__(kwargs.pop("node_name", NODE_NAME), hardware_id="ema", **kwargs)
         from mfdi_msgs.msg import StatorCurrents
 
         self._msg_type = StatorCurrents
-        p = self.params = Params(self)
+        p = self.params
         p.declare("fault", [0.0] * 7, "injected fault vector k (7 values in [0, 1]: friction, "
                   "backlash, short circuit A/B/C, eccentricity, eccentricity phase)",
                   validate=_check_fault)
         p.declare("manoeuvre", "default", "diagnostic manoeuvre name or key (e.g. default@1)",
                   validate=_check_manoeuvre)
         p.declare("fidelity", "hf", "model that plays the real actuator", choices=FIDELITIES)
-        p.declare("params_path", "", "EMA parameter YAML of the simulated unit ('' = the "
+        p.declare("unit_path", "", "EMA parameter YAML of the simulated unit ('' = the "
                   "nominal set)", read_only=True)
-        from mfdi_core.ema.params import EMAParameters
-
-        path = str(p.value("params_path"))
-        self.unit_params = EMAParameters.from_yaml(path) if path else None
+        self.unit_params: Any = None
+        self.parameter_hash = ""
         p.declare("period_s", 0.0, "start a manoeuvre every period_s seconds; 0 = only on "
                   "~/run_manoeuvre", float_range=(0.0, 86400.0), on_change=self._reset_timer)
         p.declare("start_delay_s", 1.0, "delay before the first timed manoeuvre",
@@ -88,35 +90,56 @@ class EmaSimulatorNode(Node):
         p.declare("wait_for_subscriber_s", 5.0, "wait up to this long for a subscriber before "
                   "publishing a manoeuvre", float_range=(0.0, 600.0))
 
-        if p.declare("warm_up", True, "simulate once at start-up (JIT compilation) before "
-                     "offering ~/run_manoeuvre", read_only=True):
-            from mfdi_core.ema import simulate
-
-            simulate(np.zeros(7), fidelity=p.value("fidelity"), manoeuvre=p.value("manoeuvre"),
-                     params=self.unit_params)
-        self._pub = self.create_publisher(StatorCurrents, STATOR_CURRENTS, STATOR_CURRENTS_QOS)
+        p.declare("warm_up", True, "simulate once on configure (JIT compilation) before "
+                  "offering ~/run_manoeuvre", read_only=True)
         self._group = MutuallyExclusiveCallbackGroup()
-        self.create_service(Trigger, "~/run_manoeuvre", self._on_trigger,
-                            callback_group=self._group)
         self._lock = threading.Lock()
         self._worker: threading.Thread | None = None
         self._stop = threading.Event()
         self._next_id = first_manoeuvre_id()
         self.count = 0
+        self.stopped_on_deactivate = 0
         self.last: dict[str, Any] = {}
         self.last_error = ""
         self._timer = None
         self._start_timer = None
-        self.updater = diag.Updater(self, hardware_id="ema")
+
+    def configure(self) -> None:
+        p = self.params
+        self.unit_params, self.parameter_hash = unit_parameters(str(p.value("unit_path")))
+        if p.value("warm_up"):
+            from mfdi_core.ema import simulate
+
+            simulate(np.zeros(7), fidelity=p.value("fidelity"), manoeuvre=p.value("manoeuvre"),
+                     params=self.unit_params)
+        self._pub = self.configured_publisher(self._msg_type, STATOR_CURRENTS,
+                                              STATOR_CURRENTS_QOS)
         self.updater.add("simulator", self._diag)
+        self._msg_type()  # warm up the type support so the first manoeuvre is not delayed
+
+    def activate(self) -> None:
+        p = self.params
+        self._stop.clear()
+        self.while_active(self.create_service(Trigger, "~/run_manoeuvre", self._on_trigger,
+                                              callback_group=self._group))
         self._reset_timer(p.value("period_s"), initial=True)
-        # warm up the message type support so the first manoeuvre is not delayed
-        self._msg_type()
         self.get_logger().info(f"ready: fault={list(p.value('fault'))}, "
-                               f"manoeuvre={p.value('manoeuvre')}, fidelity={p.value('fidelity')}")
+                               f"manoeuvre={p.value('manoeuvre')}, fidelity={p.value('fidelity')}"
+                               f", unit {self.parameter_hash[:12]}")
+
+    def deactivate(self) -> None:
+        self._reset_timer(0.0)
+        if self.busy:
+            self.stopped_on_deactivate += 1
+        self._stop_worker()
+
+    def release(self) -> None:
+        self.unit_params = None
 
     # -- triggering ------------------------------------------------------------------------
     def _reset_timer(self, period: float, initial: bool = False) -> None:
+        if period > 0 and self.state != "active" and not initial:
+            return  # a period set while inactive takes effect on activate
         for t in (self._timer, self._start_timer):
             if t is not None:
                 t.cancel()
@@ -228,15 +251,20 @@ class EmaSimulatorNode(Node):
         else:
             st.summary(diag.OK, "running a manoeuvre" if busy else "idle")
         st.add("manoeuvres", self.count)
+        st.add("stopped_on_deactivate", self.stopped_on_deactivate)
         st.add("fault", list(self.params.value("fault")))
         for key, val in self.last.items():
             st.add(f"last_{key}", val)
 
-    def close(self) -> None:
-        """Stop the worker (called by ``run_node`` before the node is destroyed)."""
+    def _stop_worker(self) -> None:
         self._stop.set()
         if self._worker is not None:
             self._worker.join(timeout=5.0)
+
+    def close(self) -> None:
+        """Stop the worker, shut down (called by ``run_node`` before the node is destroyed)."""
+        self._stop_worker()
+        super().close()
 
 
 def main(args: list[str] | None = None) -> int:

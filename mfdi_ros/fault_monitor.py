@@ -15,10 +15,10 @@ from collections import deque
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.node import Node
 
 from mfdi_ros import diagnostics as diag
-from mfdi_ros.node_common import Params, run_node
+from mfdi_ros.managed_node import ManagedNode
+from mfdi_ros.node_common import run_node
 from mfdi_ros.topics import DIAGNOSTICS, DIAGNOSTICS_QOS, FAULT_ESTIMATE, FAULT_ESTIMATE_QOS
 
 NODE_NAME = "mfdi_fault_monitor"
@@ -26,14 +26,17 @@ NODE_NAME = "mfdi_fault_monitor"
 KEEP_ESTIMATES = 100
 
 
-class FaultMonitorNode(Node):
-    """Print and log every ``FaultEstimate`` and the worst ``/diagnostics`` level."""
+class FaultMonitorNode(ManagedNode):
+    """Print and log every ``FaultEstimate`` and the worst ``/diagnostics`` level (managed
+    node: subscribed while active; ``configure`` checks that ``log_file`` can be appended to).
+    """
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
         from mfdi_msgs.msg import FaultEstimate
 
-        p = self.params = Params(self)
+        self._estimate_type = FaultEstimate
+        p = self.params
         p.declare("status_prefix", "mfdi", "consider /diagnostics statuses whose name starts "
                   "with this ('' = all)")
         p.declare("log_file", "", "append each estimate as a JSON line to this file ('' = no)")
@@ -43,11 +46,20 @@ class FaultMonitorNode(Node):
         self.received = 0
         self.levels: dict[str, bytes] = {}
         self.messages: dict[str, str] = {}
-        self.create_subscription(FaultEstimate, FAULT_ESTIMATE, self._on_estimate,
-                                 FAULT_ESTIMATE_QOS)
-        self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics,
-                                 DIAGNOSTICS_QOS)
         self._worst_reported: bytes | None = None
+
+    def configure(self) -> None:
+        path = str(self.params.value("log_file"))
+        if path:
+            with open(path, "a", encoding="utf-8"):
+                pass  # refuse a log file that cannot be written now, not at the first estimate
+
+    def activate(self) -> None:
+        self.while_active(self.create_subscription(
+            self._estimate_type, FAULT_ESTIMATE, self._on_estimate, FAULT_ESTIMATE_QOS))
+        self.while_active(self.create_subscription(
+            DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS))
+        p = self.params
         self.get_logger().info(f"ready: status_prefix={p.value('status_prefix')}, "
                                f"log_file={p.value('log_file')}")
 
@@ -60,7 +72,10 @@ class FaultMonitorNode(Node):
         return max(items)
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        own = f"{self.get_name()}: "
         for st in msg.status:
+            if st.name.startswith(own):  # the monitor does not watch itself
+                continue
             level = st.level if isinstance(st.level, bytes) else bytes([st.level])
             self.levels[st.name] = level
             self.messages[st.name] = st.message

@@ -6,6 +6,15 @@ forwards each process's output line by line prefixed with ``[<node name>]``, and
 graph down cleanly (SIGINT, then SIGTERM, then SIGKILL after timeouts) on Ctrl-C / SIGTERM or as
 soon as one node exits. Children get ``PR_SET_PDEATHSIG`` so they never outlive the launcher.
 
+The nodes are managed nodes (:mod:`mfdi_ros.managed_node`) and start ``unconfigured``; the
+launcher then drives them (:mod:`mfdi_ros.lifecycle`, the standard ``lifecycle_msgs``
+services): ``configure`` on every node at once, and when all are ``inactive``, ``activate`` on
+every node (``target`` ``inactive`` or ``unconfigured`` stops earlier). It logs each node's
+state (``[launch] mfdi_diagnosis: active``). When a node's ``configure`` fails, it logs the
+node's reason and :meth:`Launcher.wait` returns that node, so ``mfdi launch`` stops the graph
+and exits 1. A node started again later (:meth:`Launcher.restart_node`) is brought to the same
+target on its own.
+
 The graph file (YAML)::
 
     params_file: mfdi.yaml          # relative to the graph file; '' for none
@@ -15,7 +24,7 @@ The graph file (YAML)::
       - {name: mfdi_model_lf, executable: model_server, parameters: {fidelity: lf}}
       - {name: mfdi_diagnosis, executable: diagnosis}
 
-This module never imports rclpy: it only starts processes.
+Only the bring-up imports rclpy (its client runs in its own context on the graph's domain).
 """
 from __future__ import annotations
 
@@ -43,6 +52,9 @@ EXECUTABLES: dict[str, str] = {
     "diagnosis": "mfdi_ros.diagnosis",
     "fault_monitor": "mfdi_ros.fault_monitor",
 }
+
+#: How far the launcher brings the nodes (:mod:`mfdi_ros.lifecycle` ``STATES``).
+LIFECYCLE_TARGETS = ("unconfigured", "inactive", "active")
 
 DEFAULT_GRAPH = Path(__file__).resolve().parent.parent / "config" / "graph.yaml"
 
@@ -187,8 +199,19 @@ class Launcher:
     """
 
     def __init__(self, graph: GraphSpec, env: Mapping[str, str] | None = None,
-                 output: TextIO | None = sys.stdout, python: str = sys.executable) -> None:
+                 output: TextIO | None = sys.stdout, python: str = sys.executable,
+                 target: str = "active", bring_up_timeout_s: float = 600.0) -> None:
+        if target not in LIFECYCLE_TARGETS:
+            raise ValueError(f"target must be one of {', '.join(LIFECYCLE_TARGETS)}, "
+                             f"got {target!r}")
         self.graph, self.python, self.output = graph, python, output
+        self.target, self.bring_up_timeout_s = target, bring_up_timeout_s
+        #: each node's last known lifecycle state, and the first failed configure
+        self.states: dict[str, str] = {}
+        self.failure: tuple[str, str] | None = None
+        self._up = threading.Event()
+        self._client: Any = None
+        self._client_lock = threading.Lock()
         self.env = dict(os.environ if env is None else env)  # child envs built from os.environ
         self.env.update(graph.env)
         self.env.setdefault("PYTHONUNBUFFERED", "1")
@@ -224,12 +247,18 @@ class Launcher:
 
     # -- life cycle ------------------------------------------------------------------------
     def start(self) -> None:
-        """Start every node (in graph order)."""
+        """Start every node (in graph order), then bring them to ``target`` in a thread."""
         for spec in self.graph.nodes:
-            self.start_node(spec)
+            self._start_process(spec)
+        self._bring_up_in_thread([n.name for n in self.graph.nodes], self._up)
 
     def start_node(self, spec: NodeSpec) -> None:
-        """Start one node (also one added to the graph later, e.g. a late monitor)."""
+        """Start one node (also one added to the graph later, e.g. a late monitor) and bring
+        it to ``target`` in a thread."""
+        self._start_process(spec)
+        self._bring_up_in_thread([spec.name], threading.Event())
+
+    def _start_process(self, spec: NodeSpec) -> None:
         if spec.name in self.procs and self.procs[spec.name].popen.poll() is None:
             raise RuntimeError(f"{spec.name} is already running")
         old = self.procs.get(spec.name)
@@ -251,6 +280,83 @@ class Launcher:
         verb = "restarted" if old is not None else "started"
         self.procs[spec.name] = proc
         self.log(f"{verb} {spec.name} ({spec.executable}, pid {popen.pid})")
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def _bring_up_in_thread(self, names: list[str], done: threading.Event) -> None:
+        if self.target == "unconfigured":
+            done.set()
+            return
+        threading.Thread(target=self.bring_up, args=(names, done), daemon=True,
+                         name="bring-up").start()
+
+    def lifecycle_client(self) -> Any:
+        """The launcher's :class:`~mfdi_ros.lifecycle.LifecycleClient` (made on first use)."""
+        with self._client_lock:
+            if self._client is None:
+                from mfdi_ros.lifecycle import LifecycleClient
+
+                self._client = LifecycleClient(env=self.env, name="mfdi_launch")
+            return self._client
+
+    def _set_state(self, name: str, state: str) -> None:
+        self.states[name] = state
+        self.log(f"{name}: {state}")
+
+    def bring_up(self, names: list[str], done: threading.Event | None = None) -> bool:
+        """``configure`` every named node at once, then ``activate`` them (up to ``target``);
+        False (``failure`` says why) when one fails or does not come up."""
+        try:
+            client = self.lifecycle_client()
+            for step in ("configure", "activate")[:1 + (self.target == "active")]:
+                ok = self._transition_all(client, names, step)
+                if not ok:
+                    return False
+            return True
+        except Exception as exc:  # the bring-up must not die silently
+            self._fail(names[0] if names else "launch", f"bring-up failed: {exc!r}")
+            return False
+        finally:
+            if done is not None:
+                done.set()
+
+    def _transition_all(self, client: Any, names: list[str], step: str) -> bool:
+        results: dict[str, tuple[bool, str]] = {}
+
+        def one(name: str) -> None:
+            proc = self.procs.get(name)
+
+            def alive() -> bool:
+                return proc is not None and proc.popen.poll() is None
+            if step == "configure" and not client.wait_for(
+                    name, self.bring_up_timeout_s,
+                    alive=lambda: alive() and not self._stop_requested.is_set()):
+                results[name] = (False, "its lifecycle services did not appear"
+                                 + ("" if alive() else " (the process exited)"))
+                return
+            results[name] = client.transition(name, step, self.bring_up_timeout_s)
+
+        workers = [threading.Thread(target=one, args=(n,), daemon=True) for n in names]
+        for w in workers:
+            w.start()
+        for w in workers:
+            w.join()
+        for name in names:
+            ok, text = results.get(name, (False, f"{step} did not finish"))
+            if ok:
+                self._set_state(name, text)
+            elif not self._stop_requested.is_set():
+                self._fail(name, text)
+        return all(results.get(n, (False, ""))[0] for n in names)
+
+    def _fail(self, name: str, reason: str) -> None:
+        if self.failure is None:
+            self.failure = (name, reason)
+        self.log(f"{name}: {reason}")
+
+    def wait_up(self, timeout: float | None = None) -> bool:
+        """Wait for the bring-up of :meth:`start`; True when every node reached ``target``
+        (else ``failure`` says why, or the wait timed out)."""
+        return self._up.wait(timeout) and self.failure is None
 
     def alive(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.popen.poll() is None]
@@ -274,6 +380,10 @@ class Launcher:
         """
         deadline = None if timeout is None else time.monotonic() + timeout
         while not self._stop_requested.is_set():
+            if self.failure is not None:
+                name, reason = self.failure
+                self.log(f"{name} did not come up ({reason}); shutting the graph down")
+                return name
             if watch:
                 for name, p in self.procs.items():
                     code = p.popen.poll()
@@ -310,6 +420,10 @@ class Launcher:
             if p.reader is not None:
                 p.reader.join(timeout=2.0)
             self.exit_codes[name] = p.popen.poll()
+        with self._client_lock:
+            if self._client is not None:
+                self._client.close()
+                self._client = None
         return dict(self.exit_codes)
 
     def __enter__(self) -> Launcher:
@@ -321,12 +435,13 @@ class Launcher:
 
 
 def run(graph: GraphSpec, env: Mapping[str, str] | None = None,
-        duration_s: float | None = None) -> int:
-    """Run a graph in the foreground until Ctrl-C/SIGTERM, ``duration_s``, or a node exits.
+        duration_s: float | None = None, target: str = "active") -> int:
+    """Run a graph in the foreground until Ctrl-C/SIGTERM, ``duration_s``, a node exits or a
+    node's configure fails (its reason is logged).
 
     Exit code 0 when a requested shutdown found every node exiting 0, else 1.
     """
-    launcher = Launcher(graph, env=env)
+    launcher = Launcher(graph, env=env, target=target)
     previous = {}
 
     def _handler(signum: int, _frame: object) -> None:

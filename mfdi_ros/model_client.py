@@ -87,6 +87,9 @@ class ServiceModel:
         self.node, self.fidelity = node, fidelity
         self.service_name = ", ".join(names)
         self.map_id, self.n_values = map_id, int(n_values)
+        #: the caller's unit, sent with every request ('' = any; a server of another unit
+        #: refuses the request)
+        self.parameter_hash = ""
         self.timeout_base_s, self.timeout_per_k_s = timeout_base_s, timeout_per_k_s
         self.discovery_s = discovery_s
         self._req_type = EvaluateModel.Request
@@ -218,6 +221,7 @@ class ServiceModel:
             req = self._req_type()
             req.k = as_array("d", K[idx].ravel())
             req.map_id = self.map_id
+            req.parameter_hash = self.parameter_hash
             if reals is not None:
                 req.realisations = as_array("q", reals[idx])
             srv.requests += 1

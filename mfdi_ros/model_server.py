@@ -28,12 +28,13 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from rclpy.node import Node
 
 from mfdi_core.ema.simulation import FIDELITIES
 from mfdi_ros import diagnostics as diag
-from mfdi_ros.node_common import Params, as_array, run_node, stop_requested
+from mfdi_ros.managed_node import ManagedNode
+from mfdi_ros.node_common import as_array, run_node, stop_requested
 from mfdi_ros.node_maps import load_node_map as load_map
+from mfdi_ros.node_maps import unit_parameters
 from mfdi_ros.topics import MODEL_SERVICE, SERVICE_QOS
 
 NODE_NAME = "mfdi_model_server"
@@ -148,21 +149,25 @@ def evaluate_request(model: Any, map_id: str, k: Any, request_map_id: str,
     return Y.ravel(), ""
 
 
-class ModelServerNode(Node):
-    """One fidelity of the EMA model behind an ``EvaluateModel`` service."""
+class ModelServerNode(ManagedNode):
+    """One fidelity of the EMA model behind an ``EvaluateModel`` service (managed node:
+    ``configure`` loads map and unit, builds the model and warms it up; the service exists
+    while active). A request stating another unit (``parameter_hash``) is refused with a WARN
+    and counted (``refused_unit``), as one of another map is."""
 
     def __init__(self, encoding_map: Any = None, model: Any = None, **kwargs: Any) -> None:
         super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
         from mfdi_msgs.srv import EvaluateModel
 
-        p = self.params = Params(self)
+        self._srv_type = EvaluateModel
+        p = self.params
         self.fidelity = p.declare("fidelity", "lf", "model fidelity served: lf or hf",
                                   choices=FIDELITIES, read_only=True)
         p.declare("service_name", "", "service name ('' = /mfdi/model/<fidelity>/evaluate)",
                   read_only=True)
         p.declare("map_path", "", "encoding map file ('' = the packaged default map)",
                   read_only=True)
-        p.declare("params_path", "", "EMA parameter YAML of the unit (mfdi calibrate; '' = "
+        p.declare("unit_path", "", "EMA parameter YAML of the unit (mfdi calibrate; '' = "
                   "the nominal set); the map must have been built with the same parameters",
                   read_only=True)
         p.declare("max_batch", 512, "most fault vectors in one request",
@@ -170,34 +175,57 @@ class ModelServerNode(Node):
         p.declare("emulated_cost_s", 0.0, "benchmarks only: each request takes at least this "
                   "long per fault vector (emulates a costlier model; 0 = off)",
                   float_range=(0.0, 3600.0))
-        self.map = encoding_map if encoding_map is not None else load_map(p.value("map_path"))
-        from mfdi_core.ema.params import EMAParameters
-        from mfdi_core.fdi.unit import check_map_parameters
-
-        path = str(p.value("params_path"))
-        self.unit_params = EMAParameters.from_yaml(path) if path else None
-        check_map_parameters(self.map, self.unit_params, f"map {self.map.map_id}",
-                             f"parameters {path}" if path else "the nominal parameters")
-        self.model = model if model is not None else make_model(self.map, self.fidelity,
-                                                                self.unit_params, self.stopping)
+        p.declare("warm_up", True, "evaluate once on configure (JIT compilation) before "
+                  "offering the service, so the first request is not slow", read_only=True)
+        self._given_map, self._given_model = encoding_map, model
+        self.map: Any = None
+        self.model: Any = None
+        self.unit_params: Any = None
+        self.parameter_hash = ""
         self.service_name = p.value("service_name") or MODEL_SERVICE[self.fidelity]
-        if p.declare("warm_up", True, "evaluate once at start-up (JIT compilation) before "
-                     "offering the service, so the first request is not slow", read_only=True):
-            t0 = time.perf_counter()
-            self.model(np.zeros((1, 7)))
-            self.get_logger().info(f"warm-up evaluation took {time.perf_counter() - t0:.2f} s")
         #: models of full-signal observations served besides the map, by their map_id
         self._full_models: dict[str, Any] = {}
         self.requests = self.failures = self.vectors = self.realisation_vectors = 0
+        self.refused_unit = 0
         self.busy_s = 0.0
         self.last_error = ""
         self.last_elapsed_s = 0.0
-        self._srv = self.create_service(EvaluateModel, self.service_name, self._on_request,
-                                        qos_profile=SERVICE_QOS)
-        self.updater = diag.Updater(self, hardware_id="mfdi")
+
+    def configure(self) -> None:
+        from mfdi_core.fdi.unit import check_map_parameters
+
+        p = self.params
+        path = str(p.value("unit_path"))
+        self.map = self._given_map if self._given_map is not None \
+            else load_map(p.value("map_path"))
+        self.unit_params, self.parameter_hash = unit_parameters(path)
+        check_map_parameters(self.map, self.unit_params, f"map {self.map.map_id}",
+                             f"parameters {path}" if path else "the nominal parameters")
+        self.model = self._given_model if self._given_model is not None else make_model(
+            self.map, self.fidelity, self.unit_params, self.stopping)
+        if p.value("warm_up"):
+            t0 = time.perf_counter()
+            self.model(np.zeros((1, 7)))
+            self.get_logger().info(f"warm-up evaluation took {time.perf_counter() - t0:.2f} s")
         self.updater.add(f"model_{self.fidelity}", self._diag)
+
+    def activate(self) -> None:
+        self.while_active(self.create_service(self._srv_type, self.service_name,
+                                              self._on_request, qos_profile=SERVICE_QOS))
         self.get_logger().info(f"serving {self.fidelity.upper()} model on {self.service_name} "
-                               f"(map {self.map.map_id})")
+                               f"(map {self.map.map_id}, unit {self.parameter_hash[:12]})")
+
+    def release(self) -> None:
+        self.map = self.model = self.unit_params = None
+        self._full_models.clear()
+
+    def foreign_unit(self, request_hash: str) -> str:
+        """Why a request of another unit is refused ('' when it is this one or unstated)."""
+        if not request_hash or request_hash == self.parameter_hash:
+            return ""
+        self.refused_unit += 1
+        return (f"parameter_hash {request_hash[:12]} is another unit (this server simulates "
+                f"unit {self.parameter_hash[:12]}; give every node the same unit_path)")
 
     def served_model(self, request_map_id: str) -> tuple[Any, str, str]:
         """``(model, map_id, "")`` of a request's observation: the map, or a full signal of
@@ -226,7 +254,9 @@ class ModelServerNode(Node):
         t0 = time.perf_counter()
         self.requests += 1
         try:
-            model, served_id, reason = self.served_model(str(req.map_id))
+            reason = self.foreign_unit(str(req.parameter_hash))
+            model, served_id, reason = (None, "", reason) if reason else \
+                self.served_model(str(req.map_id))
             if not reason:
                 values, reason = evaluate_request(model, served_id, req.k, req.map_id,
                                                   int(self.params.value("max_batch")),
@@ -271,6 +301,8 @@ class ModelServerNode(Node):
         st.add("map_id", self.map.map_id)
         st.add("requests", self.requests)
         st.add("refused", self.failures)
+        st.add("parameter_hash", self.parameter_hash)
+        st.add("refused_unit", self.refused_unit)
         st.add("fault_vectors", self.vectors)
         st.add("realisation_vectors", self.realisation_vectors)
         st.add("busy_s", f"{self.busy_s:.3f}")

@@ -6,8 +6,13 @@
 * :func:`chunk_to_msg` turns a :class:`mfdi_core.bags.stream.Chunk` into an
   ``mfdi_msgs/StatorCurrents`` message (the way back, for rclpy and bag messages alike, is
   :func:`mfdi_core.bags.stream.chunk_from_message`).
+* :class:`ManagedNode` is the managed-node (``rclpy.lifecycle``) base of every mfdi node: the
+  standard ``lifecycle_msgs`` services (``~/change_state``, ``~/get_state``, …) and
+  ``~/transition_event``, and the four hooks a node fills in (see its docstring).
 * :func:`run_node` is the ``main()`` of every node: exit code 0 on SIGINT and SIGTERM, 1 with a
-  one-line reason when the node cannot start (e.g. an invalid parameter).
+  one-line reason when the process cannot start. A managed node starts ``unconfigured`` (the
+  launcher, or any lifecycle supervisor, configures and activates it), or ``active`` with the
+  parameter ``autostart: true`` (a node run by hand).
 
 The stop order: rclpy's signal handler shuts the context down on SIGINT/SIGTERM from its own
 thread, while the executor may be building its next wait set on the main thread. That wait set
@@ -47,6 +52,7 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -56,10 +62,19 @@ Validator = Callable[[Any], None]
 
 
 class Params:
-    """Declare and validate a node's parameters; ``params.value(name)`` reads one."""
+    """Declare and validate a node's parameters; ``params.value(name)`` reads one.
 
-    def __init__(self, node: Node) -> None:
+    With ``defer_errors`` (managed nodes), an invalid value given at start-up (a params file,
+    ``-p``) does not stop the process: the parameter is declared with its default, the reason
+    is kept in :attr:`errors` (``configure`` then fails with it), and a later valid ``set``
+    clears it.
+    """
+
+    def __init__(self, node: Node, defer_errors: bool = False) -> None:
         self.node = node
+        self.defer_errors = defer_errors
+        #: reasons of the start-up values refused so far, by parameter name (``defer_errors``)
+        self.errors: dict[str, str] = {}
         self._validators: dict[str, Validator] = {}
         self._on_change: dict[str, Callable[[Any], None]] = {}
         self._declaring: str | None = None
@@ -102,6 +117,11 @@ class Params:
         self._declaring = name  # on_change fires for later changes only
         try:
             return self.node.declare_parameter(name, default, desc).value
+        except InvalidParameterValueException as exc:
+            if not self.defer_errors:
+                raise
+            self.errors[name] = str(exc)
+            return self.node.declare_parameter(name, default, desc, ignore_override=True).value
         finally:
             self._declaring = None
 
@@ -123,6 +143,7 @@ class Params:
 
     def _changed(self, params: list) -> None:
         for p in params:
+            self.errors.pop(p.name, None)
             cb = self._on_change.get(p.name)
             if cb is not None and p.name != self._declaring:
                 cb(p.value)
@@ -255,6 +276,11 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
             node.create_timer(STOP_POLL_S, lambda: None,
                               callback_group=MutuallyExclusiveCallbackGroup())
             executor.add_node(node)
+            if node.has_parameter("autostart") and node.get_parameter("autostart").value:
+                try:
+                    node.bring_up()
+                except RuntimeError:  # logged and on /diagnostics; the node stays up
+                    pass
         except Exception as exc:
             if not stop_requested():  # start-up failure: say why, exit non-zero
                 print(f"[FATAL] {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)

@@ -3,9 +3,10 @@
 The compression, diagnosis and model-server nodes name their encoding map by a file path
 (``map_path``, ``""`` = the packaged default map) and, for a calibrated unit, its parameter YAML
 (``unit_path``, written by ``mfdi calibrate``). :func:`load_node_map` reads the first,
-:func:`load_node_unit` both: the unit's map (``<stem>.map.json`` unless ``map_path``), its
-healthy baseline and its calibrated sensor noise. Reading a map file of either kind without the
-node defaults is :func:`mfdi_core.compression.load_map`.
+:func:`load_node_unit` both: the unit's map (``<stem>.map.json`` unless ``map_path``), its healthy
+baseline and its calibrated sensor noise; :func:`unit_parameters` the unit's parameter set and its
+hash, the unit's identity across the graph. Reading a map file of either kind without the node
+defaults is :func:`mfdi_core.compression.load_map`.
 """
 from __future__ import annotations
 
@@ -31,3 +32,13 @@ def load_node_unit(map_path: str, unit_path: str) -> tuple[Any, Any, float | Non
 
     unit = load_unit(unit_path, map_path or None)
     return unit.encoding_map, unit.baseline, unit.sensor_sd
+
+
+def unit_parameters(unit_path: str) -> tuple[Any, str]:
+    """(the unit's ``EMAParameters`` or None for ``""``, its :func:`parameter_hash`): the
+    identity a node states in ``CompressedSignal.parameter_hash`` and checks on input. Without
+    a unit it is the hash of the nominal set."""
+    from mfdi_core.ema.params import EMAParameters, default_parameters, parameter_hash
+
+    params = EMAParameters.from_yaml(unit_path) if unit_path else None
+    return params, parameter_hash(default_parameters() if params is None else params)

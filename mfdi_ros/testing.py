@@ -73,3 +73,10 @@ class StandInMap:
         if not np.all(np.isfinite(a)):
             raise ValueError("signal contains NaN/inf")
         return a[self.sample_indices]
+
+
+def activated(node: Any) -> Any:
+    """A managed node brought to ``active`` in-process (:meth:`ManagedNode.bring_up`);
+    ``RuntimeError`` with the node's reason when its configure or activate fails."""
+    node.bring_up()
+    return node

@@ -1,6 +1,8 @@
 # The diagnosis of one manoeuvre.
 std_msgs/Header header
 uint32 manoeuvre_id
+string map_id                   # the EncodingMap of the diagnosed CompressedSignal
+string parameter_hash           # parameter_hash of the unit the diagnosis used (nominal set without a unit)
 string[] names                  # friction, backlash, short_circuit_a, short_circuit_b, short_circuit_c, eccentricity, eccentricity_phase
 float64[] k                     # identified fault vector, same order as names
 float64 discrepancy             # delta* at k

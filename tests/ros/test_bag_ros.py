@@ -27,7 +27,7 @@ from mfdi_core import interfaces
 from mfdi_core.bags import bagfile, rosbag
 from mfdi_core.bags.stream import chunk_signal
 from mfdi_ros import topics
-from mfdi_ros.testing import spin_until
+from mfdi_ros.testing import activated, spin_until
 from mfdi_ros.topics import (
     COMPRESSED,
     COMPRESSED_QOS,
@@ -276,11 +276,11 @@ def test_live_run_recorded_then_replayed_at_5x_gives_same_compressed_signal(
     from mfdi_ros.ema_simulator import EmaSimulatorNode
 
     ctx = peer_context
-    sim = EmaSimulatorNode(context=ctx, parameter_overrides=[
+    sim = activated(EmaSimulatorNode(context=ctx, parameter_overrides=[
         Parameter("fault", value=[0.3, 0.2, 0.0, 0.4, 0.0, 0.0, 0.0]),
         Parameter("noise_std", value=0.05), Parameter("seed", value=11),
-        Parameter("rate_factor", value=1.0), Parameter("wait_for_subscriber_s", value=10.0)])
-    comp = CompressionNode(context=ctx)
+        Parameter("rate_factor", value=1.0), Parameter("wait_for_subscriber_s", value=10.0)]))
+    comp = activated(CompressionNode(context=ctx))
     rec = BagRecorderNode(str(tmp_path / "live"), topics=[STATOR_CURRENTS, COMPRESSED],
                           context=ctx)
     ex = SingleThreadedExecutor(context=ctx)
@@ -305,7 +305,7 @@ def test_live_run_recorded_then_replayed_at_5x_gives_same_compressed_signal(
     live_span = (live_times[-1] - live_times[0]) / 1e9
 
     # replay the recorded currents at 5x into a fresh compression node
-    comp2 = CompressionNode(context=ctx, node_name="mfdi_compression_replay")
+    comp2 = activated(CompressionNode(context=ctx, node_name="mfdi_compression_replay"))
     probe = rclpy.create_node("probe_rt", context=ctx)
     outs: list[CompressedSignal] = []
     arrivals: list[float] = []

@@ -21,7 +21,7 @@ from rclpy.parameter import Parameter
 from mfdi_ros import diagnostics as diag
 from mfdi_ros.diagnosis_statuses import LEVELS, fault_alarms
 from mfdi_ros.node_common import as_array
-from mfdi_ros.testing import Collector, wait_until
+from mfdi_ros.testing import Collector, activated, wait_until
 from mfdi_ros.topics import (
     COMPRESSED,
     COMPRESSED_QOS,
@@ -79,13 +79,14 @@ class Rig:
         self.wrap = wrap or {}
         for fid in servers:
             self.add_server(fid)
-        self.node = DiagnosisNode(encoding_map=self.map, context=ctx, parameter_overrides=[
+        self.node = activated(DiagnosisNode(
+            encoding_map=self.map, context=ctx, parameter_overrides=[
             Parameter("budget", value=BUDGET), Parameter("diagnostic_updater.period", value=0.2),
             Parameter("local_budget", value=LOCAL_BUDGET),
             Parameter("timeouts.discovery_s", value=0.2),
             # the node mechanics on the map's values (the full-signal stage: test_graph.py and
             # the fallback test below)
-            Parameter("local_stage", value="map"), *overrides])
+            Parameter("local_stage", value="map"), *overrides]))
         self.probe = rclpy.create_node("probe", context=ctx)
         self.est, self.diag = Collector(), Collector()
         self.probe.create_subscription(FaultEstimate, FAULT_ESTIMATE, self.est,
@@ -102,10 +103,10 @@ class Rig:
         from mfdi_ros.model_server import ModelServerNode
 
         model = self.wrap.get(fid, self.lf)
-        node = ModelServerNode(encoding_map=self.map, model=model, context=self.ctx,
+        node = activated(ModelServerNode(encoding_map=self.map, model=model, context=self.ctx,
                                node_name=f"server_{fid}_{len(self.servers)}",
                                parameter_overrides=[Parameter("fidelity", value=fid),
-                                                    Parameter("warm_up", value=False)])
+                                                    Parameter("warm_up", value=False)]))
         self.servers[fid] = node
         self.ex.add_node(node)
         return node

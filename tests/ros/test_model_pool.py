@@ -25,7 +25,7 @@ from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
 
 from mfdi_ros.model_client import ModelUnavailableError, RealisationServiceModel, ServiceModel
-from mfdi_ros.testing import Collector, wait_until
+from mfdi_ros.testing import Collector, activated, wait_until
 from mfdi_ros.topics import DIAGNOSTICS, DIAGNOSTICS_QOS
 
 NAMES = ["/mfdi/model/hf_1/evaluate", "/mfdi/model/hf_2/evaluate"]
@@ -78,11 +78,11 @@ class PoolRig:
         self.ex = MultiThreadedExecutor(num_threads=4, context=ctx)
         self.servers = []
         for i, (name, model) in enumerate(zip(NAMES, models, strict=True)):
-            node = ModelServerNode(encoding_map=self.map, model=model, context=ctx,
+            node = activated(ModelServerNode(encoding_map=self.map, model=model, context=ctx,
                                    node_name=f"pool_server_{i}", parameter_overrides=[
                                        Parameter("fidelity", value="hf"),
                                        Parameter("service_name", value=name),
-                                       Parameter("warm_up", value=False)])
+                                       Parameter("warm_up", value=False)]))
             assert node.service_name == name
             self.servers.append(node)
             self.ex.add_node(node)
@@ -234,15 +234,15 @@ def test_diagnosis_node_pools_and_q(ros_context, core):
     nodes = []
     for i, (fid, name) in enumerate([("lf", "/mfdi/model/lf/evaluate"), ("hf", NAMES[0]),
                                      ("hf", NAMES[1])]):
-        nodes.append(ModelServerNode(encoding_map=emap, model=lf, context=ros_context,
+        nodes.append(activated(ModelServerNode(encoding_map=emap, model=lf, context=ros_context,
                                      node_name=f"srv_{i}", parameter_overrides=[
                                          Parameter("fidelity", value=fid),
                                          Parameter("service_name", value=name),
-                                         Parameter("warm_up", value=False)]))
-    dn = DiagnosisNode(encoding_map=emap, context=ros_context, parameter_overrides=[
+                                         Parameter("warm_up", value=False)])))
+    dn = activated(DiagnosisNode(encoding_map=emap, context=ros_context, parameter_overrides=[
         Parameter("budget", value=4.0), Parameter("q", value=2),
         Parameter("costs", value=[0.1, 1.0]), Parameter("pools.hf", value=NAMES),
-        Parameter("local_budget", value=180)])
+        Parameter("local_budget", value=180)]))
     nodes.append(dn)
     for n in nodes:
         ex.add_node(n)
@@ -281,7 +281,8 @@ def test_sigkilled_server_share_served_by_survivor(ros_env, peer_context):
     emap = load_default_map()
     procs = [subprocess.Popen(
         [sys.executable, "-m", "mfdi_ros.model_server", "--ros-args", "-r",
-         f"__node:=pool_proc_{i}", "-p", "fidelity:=lf", "-p", f"service_name:={name}",
+         f"__node:=pool_proc_{i}", "-p", "autostart:=true", "-p", "fidelity:=lf",
+         "-p", f"service_name:={name}",
          "-p", "diagnostic_updater.period:=0.2"],
         env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT) for i, name in
         enumerate(NAMES)]

@@ -18,7 +18,7 @@ from mfdi_ros.compression import CompressionNode
 from mfdi_ros.fault_monitor import FaultMonitorNode
 from mfdi_ros.model_server import ModelServerNode
 from mfdi_ros.node_common import as_array, chunk_to_msg
-from mfdi_ros.testing import Collector, StandInMap, spin_until, statuses
+from mfdi_ros.testing import Collector, StandInMap, activated, spin_until, statuses
 from mfdi_ros.topics import (
     COMPRESSED,
     COMPRESSED_QOS,
@@ -59,9 +59,10 @@ def probe(ros_context):
 class _Compression:
     def __init__(self, ctx, probe, timeout_s=2.0):
         self.map = StandInMap()
-        self.node = CompressionNode(encoding_map=self.map, context=ctx, parameter_overrides=[
+        self.node = activated(CompressionNode(
+            encoding_map=self.map, context=ctx, parameter_overrides=[
             Parameter("chunk_timeout_s", value=timeout_s),
-            Parameter("diagnostic_updater.period", value=0.2)])
+            Parameter("diagnostic_updater.period", value=0.2)]))
         self.ex = SingleThreadedExecutor(context=ctx)
         self.ex.add_node(self.node)
         self.ex.add_node(probe)
@@ -217,10 +218,10 @@ class _LinearRealisations(_Linear):
 @pytest.fixture(params=[_Linear], ids=["plain"])
 def model_server(ros_context, probe, request):
     m = StandInMap()
-    node = ModelServerNode(encoding_map=m, model=request.param(len(m.sample_indices)),
+    node = activated(ModelServerNode(encoding_map=m, model=request.param(len(m.sample_indices)),
                            context=ros_context,
                            parameter_overrides=[Parameter("fidelity", value="lf"),
-                                                Parameter("max_batch", value=8)])
+                                                Parameter("max_batch", value=8)]))
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
     ex.add_node(probe)
@@ -350,10 +351,10 @@ def test_model_server_fidelity_is_read_only(model_server):
 def test_ema_simulator_publishes_manoeuvres_on_request(ros_context, probe):
     from mfdi_ros.ema_simulator import EmaSimulatorNode
 
-    node = EmaSimulatorNode(context=ros_context, parameter_overrides=[
+    node = activated(EmaSimulatorNode(context=ros_context, parameter_overrides=[
         Parameter("fidelity", value="lf"), Parameter("rate_factor", value=20.0),
         Parameter("chunk_size", value=100), Parameter("noise_std", value=0.05),
-        Parameter("seed", value=1)])
+        Parameter("seed", value=1)]))
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
     ex.add_node(probe)
@@ -405,9 +406,9 @@ def test_ema_simulator_publishes_manoeuvres_on_request(ros_context, probe):
 def test_ema_simulator_refuses_overlapping_request(ros_context):
     from mfdi_ros.ema_simulator import EmaSimulatorNode
 
-    node = EmaSimulatorNode(context=ros_context, parameter_overrides=[
+    node = activated(EmaSimulatorNode(context=ros_context, parameter_overrides=[
         Parameter("fidelity", value="lf"), Parameter("rate_factor", value=1.0),
-        Parameter("wait_for_subscriber_s", value=0.0)])
+        Parameter("wait_for_subscriber_s", value=0.0)]))
     try:
         assert node.start_manoeuvre()[0]
         ok, why = node.start_manoeuvre()
@@ -432,8 +433,8 @@ def test_late_joining_fault_monitor_gets_latest_estimate(ros_context, probe, tmp
     pub.publish(_estimate(1, 0.1))
     pub.publish(_estimate(2, 0.3))
     log = tmp_path / "estimates.jsonl"
-    mon = FaultMonitorNode(context=ros_context,
-                           parameter_overrides=[Parameter("log_file", value=str(log))])
+    mon = activated(FaultMonitorNode(context=ros_context,
+                           parameter_overrides=[Parameter("log_file", value=str(log))]))
     ex.add_node(mon)
     try:
         assert spin_until(ex, lambda: len(mon.estimates) >= 1, 5)
@@ -494,10 +495,10 @@ def test_hf_model_server_serves_the_full_signal_of_its_manoeuvre(ros_context, pr
     from mfdi_core.fdi.identifiability import observe
 
     m = StandInMap()
-    nodes = {fid: ModelServerNode(encoding_map=m, model=_Linear(len(m.sample_indices)),
+    nodes = {fid: activated(ModelServerNode(encoding_map=m, model=_Linear(len(m.sample_indices)),
                                   context=ros_context, node_name=f"full_{fid}",
                                   parameter_overrides=[Parameter("fidelity", value=fid),
-                                                       Parameter("warm_up", value=False)])
+                                                       Parameter("warm_up", value=False)]))
              for fid in ("lf", "hf")}
     ex = SingleThreadedExecutor(context=ros_context)
     for n in (*nodes.values(), probe):

@@ -1,5 +1,5 @@
-"""``params_path`` on the simulator and model-server nodes (issue 14 item 2): real nodes, real
-messages; the unit's parameters reach the simulation, a map of other parameters is refused."""
+"""``unit_path`` on every node: real nodes, real messages; the unit's parameters reach the
+simulation, a map of other parameters is refused (configure fails with the reason)."""
 from __future__ import annotations
 
 import dataclasses
@@ -13,7 +13,7 @@ from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
 from mfdi_core.ema import default_parameters, parameter_hash, simulate
-from mfdi_ros.testing import Collector, StandInMap, spin_until
+from mfdi_ros.testing import Collector, StandInMap, activated, spin_until
 from mfdi_ros.topics import MODEL_SERVICE, STATOR_CURRENTS, STATOR_CURRENTS_QOS
 
 NOM = default_parameters()
@@ -35,13 +35,13 @@ def probe(ros_context):
     node.destroy_node()
 
 
-def test_ema_simulator_plays_the_unit_of_params_path(ros_context, probe, unit_yaml):
+def test_ema_simulator_plays_the_unit_of_unit_path(ros_context, probe, unit_yaml):
     from mfdi_ros.ema_simulator import EmaSimulatorNode
 
-    node = EmaSimulatorNode(context=ros_context, parameter_overrides=[
+    node = activated(EmaSimulatorNode(context=ros_context, parameter_overrides=[
         Parameter("fidelity", value="lf"), Parameter("rate_factor", value=0.0),
-        Parameter("chunk_size", value=100), Parameter("params_path", value=str(unit_yaml)),
-        Parameter("realisation", value=3)])
+        Parameter("chunk_size", value=100), Parameter("unit_path", value=str(unit_yaml)),
+        Parameter("realisation", value=3)]))
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
     ex.add_node(probe)
@@ -50,7 +50,7 @@ def test_ema_simulator_plays_the_unit_of_params_path(ros_context, probe, unit_ya
     cli = probe.create_client(Trigger, "/mfdi_ema_simulator/run_manoeuvre")
     try:
         assert spin_until(ex, cli.service_is_ready, 5)
-        assert not node.set_parameters([Parameter("params_path", value="")])[0].successful
+        assert not node.set_parameters([Parameter("unit_path", value="")])[0].successful
         fut = cli.call_async(Trigger.Request())
         assert spin_until(ex, fut.done, 5) and fut.result().success
         assert spin_until(ex, lambda: len(got.msgs) >= 12, 30)
@@ -72,14 +72,15 @@ def test_model_server_serves_the_unit_and_refuses_a_map_of_other_parameters(
     from mfdi_ros.model_server import ModelServerNode
 
     overrides = [Parameter("fidelity", value="lf"), Parameter("warm_up", value=False),
-                 Parameter("params_path", value=str(unit_yaml))]
-    # the packaged map is built with the nominal set: refused at start-up, one clear line
-    with pytest.raises(ValueError, match="parameter mismatch"):
-        ModelServerNode(encoding_map=load_default_map(), context=ros_context,
-                        parameter_overrides=overrides)
+                 Parameter("unit_path", value=str(unit_yaml))]
+    # the packaged map is built with the nominal set: configure fails, one clear line
+    with pytest.raises(RuntimeError, match="configure failed: ValueError: parameter mismatch"):
+        activated(ModelServerNode(encoding_map=load_default_map(), context=ros_context,
+                                  parameter_overrides=overrides))
     m = StandInMap()
     m.params_hash = parameter_hash(UNIT)  # a map built with the unit's parameters
-    node = ModelServerNode(encoding_map=m, context=ros_context, parameter_overrides=overrides)
+    node = activated(ModelServerNode(encoding_map=m, context=ros_context,
+                                     parameter_overrides=overrides))
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
     ex.add_node(probe)
@@ -124,9 +125,9 @@ def test_compression_subtracts_the_units_healthy_baseline(ros_context, probe):
     from mfdi_ros.topics import COMPRESSED, COMPRESSED_QOS, DIAGNOSTICS, DIAGNOSTICS_QOS
 
     unit = load_unit(BENCH_UNIT)
-    node = CompressionNode(context=ros_context, parameter_overrides=[
+    node = activated(CompressionNode(context=ros_context, parameter_overrides=[
         Parameter("unit_path", value=BENCH_UNIT),
-        Parameter("diagnostic_updater.period", value=0.2)])
+        Parameter("diagnostic_updater.period", value=0.2)]))
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
     ex.add_node(probe)
@@ -170,8 +171,8 @@ def test_diagnosis_node_takes_the_units_map_noise_and_baseline(ros_context):
     from mfdi_ros.diagnosis import DiagnosisNode
 
     unit = load_unit(BENCH_UNIT)
-    node = DiagnosisNode(context=ros_context, parameter_overrides=[
-        Parameter("unit_path", value=BENCH_UNIT)])
+    node = activated(DiagnosisNode(context=ros_context, parameter_overrides=[
+        Parameter("unit_path", value=BENCH_UNIT)]))
     try:
         assert node.map.params_hash == parameter_hash(unit.params)
         noise = node.local_stage(full=True).noise
