@@ -87,6 +87,30 @@ def add_launch_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for every node")
     p.add_argument("--duration", type=float, default=None,
                    help="stop after this many seconds (default: run until Ctrl-C)")
+    p.add_argument("--target-state", choices=("unconfigured", "inactive", "active"),
+                   default="active", help="bring the managed nodes this far: configure all, "
+                   "then activate all (default active); unconfigured or inactive leave that to "
+                   "a supervisor (mfdi lifecycle set NODE TRANSITION)")
+
+
+#: The transitions of ``mfdi lifecycle set`` (the managed-node state machine's labels).
+LIFECYCLE_TRANSITIONS = ("configure", "activate", "deactivate", "cleanup", "shutdown")
+
+
+def add_lifecycle_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``mfdi lifecycle``."""
+    sub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    ls = sub.add_parser("list", help="list the managed nodes and their states")
+    g = sub.add_parser("get", help="print one node's state")
+    g.add_argument("node", help="node name, e.g. mfdi_diagnosis")
+    s = sub.add_parser("set", help="ask a node for a transition")
+    s.add_argument("node", help="node name, e.g. mfdi_diagnosis")
+    s.add_argument("transition", choices=LIFECYCLE_TRANSITIONS)
+    for q in (ls, g, s):
+        q.add_argument("--domain-id", type=int, default=None,
+                       help="ROS domain (default: ROS_DOMAIN_ID)")
+        q.add_argument("--timeout", type=float, default=30.0,
+                       help="seconds to wait for the node's lifecycle services (30)")
 
 
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
