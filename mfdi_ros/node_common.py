@@ -12,7 +12,8 @@
 * :func:`run_node` is the ``main()`` of every node: exit code 0 on SIGINT and SIGTERM, 1 with a
   one-line reason when the process cannot start. A managed node starts ``unconfigured`` (the
   launcher, or any lifecycle supervisor, configures and activates it), or ``active`` with the
-  parameter ``autostart: true`` (a node run by hand).
+  parameter ``autostart: true`` (a node run by hand). Its ``shutdown`` transition ends the
+  process (exit code 0), as SIGINT does.
 
 The stop order: rclpy's signal handler shuts the context down on SIGINT/SIGTERM from its own
 thread, while the executor may be building its next wait set on the main thread. That wait set
@@ -40,6 +41,7 @@ import array
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -256,6 +258,24 @@ class StopSignals:
         return True
 
 
+#: After a managed node reached ``finalized``: spin this long more (the ``change_state``
+#: response goes out), then the process exits 0.
+FINALIZED_GRACE_S = 0.5
+
+
+def spin_until_finalized(executor: Any, node: Node) -> None:
+    """``executor.spin()`` until the context is shut down or the node (a managed node) is
+    ``finalized`` (its ``shutdown`` transition): a finalized node has nothing left to do, so
+    its process ends, exit code 0."""
+    finalized_at = None
+    while rclpy.ok(context=executor.context):
+        executor.spin_once(timeout_sec=STOP_POLL_S)
+        if finalized_at is None and getattr(node, "state", "") == "finalized":
+            finalized_at = time.monotonic()
+        if finalized_at is not None and time.monotonic() - finalized_at > FINALIZED_GRACE_S:
+            return
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
              executor_factory: Callable[[], Any] = SingleThreadedExecutor) -> int:
     """Create the node, spin it until SIGINT/SIGTERM, clean up; return the exit code.
@@ -287,7 +307,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
                 code = 1
         else:
             try:
-                executor.spin()
+                spin_until_finalized(executor, node)
             except Exception as exc:
                 if not stop_requested():  # a failure while running, not the stop race
                     print(f"[FATAL] {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
