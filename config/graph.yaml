@@ -1,6 +1,8 @@
 # The onboard graph started by `mfdi launch` (one process per node) and by
 # launch/mfdi.launch.py on ROS-native installs. Parameters: mfdi.yaml; `parameters:` below
-# override it per node (as do `mfdi launch --set NODE.PARAM=VALUE` and `--fault`).
+# override it per node (as do `mfdi launch --set NODE.PARAM=VALUE` and `--fault`). Every node is
+# a managed (lifecycle) node: `mfdi launch` configures them all, then activates them all
+# (`--target-state inactive|unconfigured` stops earlier; `mfdi lifecycle` drives them by hand).
 params_file: mfdi.yaml
 namespace: ""
 env: {}

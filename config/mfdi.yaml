@@ -1,6 +1,7 @@
 # Parameters of the mfdi onboard nodes (ROS 2 params file: --params-file config/mfdi.yaml).
 # Node names are those of config/graph.yaml; every value is validated by the node at start-up
-# and at run time (an invalid value is rejected with the reason).
+# and at run time (an invalid value is rejected with the reason; one given at start-up makes the
+# managed node's configure fail with that reason).
 /**:
   ros__parameters:
     diagnostic_updater.period: 1.0       # s between /diagnostics publications
@@ -11,7 +12,7 @@ mfdi_ema_simulator:
     fault: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # injected k (friction, backlash, sc A/B/C, ecc, ecc phase)
     manoeuvre: default                    # diagnostic manoeuvre (name or key, e.g. default@1)
     fidelity: hf                          # the model that plays the actuator
-    params_path: ""                       # EMA parameter YAML of the simulated unit; "" = nominal
+    unit_path: ""                         # EMA parameter YAML of the simulated unit; "" = nominal
     period_s: 0.0                         # 0 = run only on ~/run_manoeuvre (std_srvs/Trigger)
     start_delay_s: 2.0
     max_manoeuvres: 0                     # 0 = no limit
@@ -25,8 +26,8 @@ mfdi_ema_simulator:
 mfdi_compression:
   ros__parameters:
     unit_path: ""                         # the unit's calibrated YAML (mfdi calibrate): its map
-                                          # and healthy baseline; "" = nominal (give the diagnosis
-                                          # node the same, the model servers it as params_path)
+                                          # and healthy baseline; "" = nominal (give every node
+                                          # the same: signals of another unit are refused)
     chunk_timeout_s: 2.0                  # drop a manoeuvre with missing chunks after this
     max_pending: 8
     warn_hold_s: 10.0
@@ -36,7 +37,7 @@ mfdi_model_lf:
     fidelity: lf
     service_name: ""                      # "" = /mfdi/model/<fidelity>/evaluate; one name per
                                           # instance (e.g. /mfdi/model/hf_1/evaluate) to share load
-    params_path: ""                       # the unit's calibrated YAML (mfdi calibrate); "" = nominal;
+    unit_path: ""                         # the unit's calibrated YAML (mfdi calibrate); "" = nominal;
                                           # map_path must then be its map (<stem>.map.json)
     max_batch: 512
 
@@ -44,14 +45,14 @@ mfdi_model_hf:
   ros__parameters:
     fidelity: hf
     service_name: ""
-    params_path: ""
+    unit_path: ""
     max_batch: 512
 
 mfdi_model_hf_2:                          # a second HF server on its own name: the local
   ros__parameters:                        # stage's batches are split over both (2 cores)
     fidelity: hf
     service_name: /mfdi/model/hf_2/evaluate
-    params_path: ""
+    unit_path: ""
     max_batch: 512
 
 mfdi_diagnosis:

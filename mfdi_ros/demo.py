@@ -1,7 +1,8 @@
 """The end-to-end demo behind ``make demo`` / ``mfdi demo``.
 
 Starts the onboard graph (``config/graph.yaml``, one process per node, on a reserved ROS
-domain limited to localhost) with an injected incipient fault, triggers one diagnostic
+domain limited to localhost) with an injected incipient fault, brings its managed nodes up
+through the lifecycle (the launcher configures, then activates them all), triggers one diagnostic
 manoeuvre on the simulator, waits for the ``FaultEstimate`` and the ``/diagnostics`` fault-mode
 statuses, prints injected vs identified fault vectors side by side with e(k_i), δ*, model
 evaluations and wall times, saves a summary PNG (and JSON), stops the graph and exits 0.
@@ -208,6 +209,11 @@ def _diagnose_one(la: launch_mod.Launcher, probe: _Probe, t_start: float, timeou
     from mfdi_ros import diagnostics as diag
 
     hf, lf = f"{DIAG}: model_service_hf", f"{DIAG}: model_service_lf"
+    if not la.wait_up(max(0.0, timeout_s - (time.monotonic() - t_start))):
+        raise RuntimeError("the graph did not come up: " + (
+            "{}: {}".format(*la.failure) if la.failure else "timed out in the lifecycle"))
+    say(f"[demo] lifecycle: {len(la.states)} managed nodes configured and activated "
+        f"({', '.join(sorted(set(la.states.values())))})")
     _wait(lambda: probe.level(hf) == diag.OK and probe.level(lf) == diag.OK
           and probe.trigger.service_is_ready() and probe.inputs_seen()
           and la.alive() == list(la.procs),

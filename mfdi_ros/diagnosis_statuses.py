@@ -74,6 +74,7 @@ def report_health(st: diag.Status, node: Any) -> None:
     st.add("map_id", node.map.map_id)
     st.add("parameter_hash", node.parameter_hash)
     st.add("rejected_unit", node.rejected_unit)
+    st.add("last_rejected", node.last_reject)
     st.add("finished_after_deactivate", node.finished_after_deactivate)
     for key in ("method", "budget", "local_stage", "local_budget"):
         st.add(key, p.value(key))

@@ -124,7 +124,7 @@ class LifecycleClient:
                 return False
         return False
 
-    def get_state(self, node: str, timeout_s: float = 10.0) -> str:
+    def get_state(self, node: str, timeout_s: float = 60.0) -> str:
         """The node's current state label (``unconfigured``, ``inactive``, ``active``, …)."""
         from lifecycle_msgs.srv import GetState
 

@@ -73,9 +73,7 @@ def test_overrides_beat_the_shared_params_file(tmp_path, ros_env):
     la.on_line.append(lambda n, s: lines.append(s))
     la.start()
     try:
-        deadline = time.monotonic() + 15
-        while time.monotonic() < deadline and not any("ready" in s for s in lines):
-            time.sleep(0.05)
+        assert la.wait_up(180), la.failure
     finally:
         la.stop()
     assert any(f"log_file={tmp_path / 'est.jsonl'}" in s and "status_prefix=from_file" in s
@@ -103,7 +101,9 @@ def test_launcher_forwards_output_and_stops_all_when_one_dies(tmp_path, ros_env)
     la.start()
     try:
         assert len(la.alive()) == 2
-        time.sleep(1.5)  # let both finish start-up
+        assert la.wait_up(180), la.failure  # both active (started, configured, activated)
+        assert la.states == {"mon_a": "active", "mon_b": "active"}
+        assert any(n == "launch" and s == "mon_b: active" for n, s in lines)
         la.kill_node("mon_a", signal.SIGKILL)
         assert la.wait(timeout=10) == "mon_a"
     finally:
@@ -122,13 +122,10 @@ def test_mfdi_launch_ctrl_c_exits_zero(tmp_path, ros_env):
                             text=True)
     try:
         out = []
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            out.append(line)
-            if "started mon_b" in line:
-                break
-        time.sleep(1.5)
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and sum(
+                f"[launch] {n}: active" in s for s in out for n in ("mon_a", "mon_b")) < 2:
+            out.append(proc.stdout.readline())
         proc.send_signal(signal.SIGINT)
         rest, _ = proc.communicate(timeout=20)
     finally:
@@ -138,6 +135,43 @@ def test_mfdi_launch_ctrl_c_exits_zero(tmp_path, ros_env):
     assert proc.returncode == 0, text
     assert "[launch] received SIGINT; stopping" in text
     assert "exit codes: mon_a=0, mon_b=0" in text
+
+
+def test_mfdi_launch_stops_with_the_reason_of_a_failed_configure(tmp_path, ros_env):
+    bad = tmp_path / "no_such_dir" / "est.jsonl"
+    graph = _graph(tmp_path, "  - {name: mon_a, executable: fault_monitor}\n"
+                             "  - {name: mon_b, executable: fault_monitor, "
+                             f"parameters: {{log_file: '{bad}'}}}}\n")
+    proc = subprocess.run([sys.executable, "-m", "mfdi_core.cli", "launch", str(graph)],
+                          env=ros_env, capture_output=True, text=True, timeout=300)
+    text = proc.stdout + proc.stderr
+    assert proc.returncode == 1, text
+    assert f"[launch] mon_b: configure failed: FileNotFoundError: [Errno 2] No such file or " \
+           f"directory: '{bad}'" in text, text
+    assert "mon_b did not come up" in text and "mon_a: active" not in text, text
+
+
+def test_target_state_inactive_then_mfdi_lifecycle_activates(tmp_path, ros_env):
+    g = launcher.load_graph(_graph(tmp_path, "  - {name: mon_c, executable: fault_monitor}\n"))
+    la = launcher.Launcher(g, env=ros_env, output=None, target="inactive")
+    la.start()
+    try:
+        assert la.wait_up(180), la.failure
+        assert la.states == {"mon_c": "inactive"}
+        cli = [sys.executable, "-m", "mfdi_core.cli", "lifecycle"]
+        out = subprocess.run([*cli, "set", "mon_c", "activate", "--timeout", "120"],
+                             env=ros_env, capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0 and "/mon_c: activate -> active" in out.stdout, out
+        out = subprocess.run([*cli, "set", "mon_c", "configure", "--timeout", "120"],
+                             env=ros_env, capture_output=True, text=True, timeout=300)
+        assert out.returncode == 1 and "configure failed (the node is active" in out.stdout, \
+            out
+        out = subprocess.run([*cli, "list"], env=ros_env, capture_output=True, text=True,
+                             timeout=300)
+        assert out.returncode == 0 and "/mon_c: active" in out.stdout, out
+    finally:
+        codes = la.stop()
+    assert codes == {"mon_c": 0}
 
 
 def _recording_launch_modules(share: Path):

@@ -166,3 +166,77 @@ def test_every_node_is_managed_and_a_bad_unit_fails_configure(tmp_path, ros_env,
     finally:
         _stop(procs)
 
+
+
+BENCH_UNIT = "config/units/bench_unit.yaml"
+
+
+def test_a_graph_of_two_units_refuses_the_foreign_signals(tmp_path, ros_env, peer_context):
+    """Compression of the bench unit, diagnosis of the nominal set on the same map: the
+    CompressedSignal states its unit, the diagnosis node refuses it (WARN, counted, the reason
+    on /diagnostics) and publishes no FaultEstimate."""
+    from mfdi_msgs.msg import CompressedSignal, FaultEstimate
+    from std_srvs.srv import Trigger
+
+    from mfdi_core.ema.params import EMAParameters, parameter_hash
+    from mfdi_ros import launcher
+    from mfdi_ros.testing import Collector
+    from mfdi_ros.topics import (
+        COMPRESSED,
+        COMPRESSED_QOS,
+        DIAGNOSTICS,
+        DIAGNOSTICS_QOS,
+        FAULT_ESTIMATE,
+        FAULT_ESTIMATE_QOS,
+    )
+
+    unit_hash = parameter_hash(EMAParameters.from_yaml(BENCH_UNIT))
+    graph = launcher.load_graph(launcher.DEFAULT_GRAPH)
+    graph.nodes = [
+        launcher.NodeSpec("mfdi_ema_simulator", "ema_simulator", {
+            "fidelity": "lf", "warm_up": False, "rate_factor": 0.0, "unit_path": BENCH_UNIT}),
+        launcher.NodeSpec("mfdi_compression", "compression", {"unit_path": BENCH_UNIT}),
+        launcher.NodeSpec("mfdi_diagnosis", "diagnosis", {
+            "map_path": "config/units/bench_unit.map.json", "unit_path": "",
+            "diagnostic_updater.period": 0.5})]
+    node = rclpy.create_node("unit_probe", context=peer_context)
+    got, est, diags = Collector(), Collector(), Collector()
+    node.create_subscription(CompressedSignal, COMPRESSED, got, COMPRESSED_QOS)
+    node.create_subscription(FaultEstimate, FAULT_ESTIMATE, est, FAULT_ESTIMATE_QOS)
+    node.create_subscription(DiagnosticArray, DIAGNOSTICS, diags, DIAGNOSTICS_QOS)
+    trigger = node.create_client(Trigger, "/mfdi_ema_simulator/run_manoeuvre")
+    ex = SingleThreadedExecutor(context=peer_context)
+    ex.add_node(node)
+    threading.Thread(target=ex.spin, daemon=True).start()
+
+    def health(key: str) -> str | None:
+        for arr in reversed(diags.msgs):
+            for st in arr.status:
+                if st.name == "mfdi_diagnosis: health":
+                    return st.message if key == "message" else \
+                        {kv.key: kv.value for kv in st.values}.get(key)
+        return None
+
+    def wait(cond, cap: float) -> bool:
+        deadline = time.monotonic() + cap
+        while not cond() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        return bool(cond())
+
+    la = launcher.Launcher(graph, env=ros_env, output=None)
+    la.start()
+    try:
+        assert la.wait_up(START_S), la.failure
+        assert wait(lambda: int(health("compressed_publishers") or 0) >= 1, GRAPH_S)
+        assert trigger.wait_for_service(timeout_sec=GRAPH_S)
+        fut = trigger.call_async(Trigger.Request())
+        assert wait(fut.done, GRAPH_S) and fut.result().success
+        assert wait(lambda: len(got.msgs) >= 1, START_S)
+        assert got.msgs[0].parameter_hash == unit_hash
+        assert wait(lambda: int(health("rejected_unit") or 0) >= 1, GRAPH_S)
+        assert "another unit" in (health("last_rejected") or ""), health("last_rejected")
+        assert health("diagnoses") == "0" and est.msgs == []
+    finally:
+        la.stop()
+        ex.shutdown()
+        node.destroy_node()
