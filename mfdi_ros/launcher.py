@@ -210,6 +210,7 @@ class Launcher:
         self.states: dict[str, str] = {}
         self.failure: tuple[str, str] | None = None
         self._up = threading.Event()
+        self._stopping = False
         self._client: Any = None
         self._client_lock = threading.Lock()
         self.env = dict(os.environ if env is None else env)  # child envs built from os.environ
@@ -349,6 +350,8 @@ class Launcher:
         return all(results.get(n, (False, ""))[0] for n in names)
 
     def _fail(self, name: str, reason: str) -> None:
+        if self._stopping:  # a bring-up cut short by stop() is no failure of the node
+            return
         if self.failure is None:
             self.failure = (name, reason)
         self.log(f"{name}: {reason}")
@@ -397,6 +400,7 @@ class Launcher:
 
     def stop(self, timeout_s: float = 10.0) -> dict[str, int | None]:
         """Stop every node: SIGINT, then SIGTERM, then SIGKILL; return the exit codes."""
+        self._stopping = True
         for sig, wait_s in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0),
                             (signal.SIGKILL, 2.0)):
             running = [p for p in self.procs.values() if p.popen.poll() is None]

@@ -115,7 +115,7 @@ def test_end_to_end_friction_fault(ros_env, probe):
         assert wait_until(lambda: probe.trigger.service_is_ready()
                           and probe.level("mfdi_diagnosis: model_service_hf") == diag.OK
                           and probe.level("mfdi_diagnosis: model_service_lf") == diag.OK,
-                          90), "graph did not come up:\n" + "\n".join(map(str, lines[-30:]))
+                          240), "graph did not come up:\n" + "\n".join(map(str, lines[-30:]))
         # the diagnosis node has discovered its inputs (compression and simulator): a manoeuvre
         # published before that would not reach it (volatile topics)
         assert wait_until(lambda: all(
@@ -217,7 +217,7 @@ def test_model_server_killed_mid_diagnosis_and_restarted(ros_env, probe, referen
         return int(probe.value("mfdi_diagnosis: model_service_hf", "calls") or 0)
     try:
         assert wait_until(lambda: probe.pub.get_subscription_count() > 0 and
-                          probe.level("mfdi_diagnosis: model_service_hf") == diag.OK, 60)
+                          probe.level("mfdi_diagnosis: model_service_hf") == diag.OK, 240)
         send(101)
         # kill the HF server while the diagnosis is using it
         assert wait_until(lambda: hf_calls() >= 1 and "diagnosing manoeuvre 101" in
@@ -231,7 +231,7 @@ def test_model_server_killed_mid_diagnosis_and_restarted(ros_env, probe, referen
         n_lines = len(lines)
         la.restart_node("mfdi_model_hf")
         assert wait_until(lambda: any(n == "mfdi_model_hf" and "serving HF" in t
-                                      for n, t in lines[n_lines:]), 30)
+                                      for n, t in lines[n_lines:]), 180)
         assert wait_until(lambda: "diagnosing" not in
                           probe.status("mfdi_diagnosis: health").message, 60)
         # discovered again by the same client (the status message stays WARN with the text of

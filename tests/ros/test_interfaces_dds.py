@@ -31,9 +31,10 @@ def _samples():
     sc.phase_a, sc.phase_b, sc.phase_c = [1.5, -2.0], [0.25, 3.0], [-1.75, -1.0]
     sc.equivalent_current = [1.75, -3.0]
     sc.position_command, sc.position = [0.0, 0.087], [0.0, 0.05]
-    cs = CompressedSignal(manoeuvre_id=7, map_id="abc123", sample_indices=[3, 99, 1000],
-                          values=[0.5, -1.25, 2.0])
-    fe = FaultEstimate(manoeuvre_id=7, names=["friction", "backlash"], k=[0.3, 0.01],
+    cs = CompressedSignal(manoeuvre_id=7, map_id="abc123", parameter_hash="9f" * 32,
+                          sample_indices=[3, 99, 1000], values=[0.5, -1.25, 2.0])
+    fe = FaultEstimate(manoeuvre_id=7, map_id="abc123", parameter_hash="9f" * 32,
+                       names=["friction", "backlash"], k=[0.3, 0.01],
                        discrepancy=0.02, method="NM-MFEI", evaluations=[40, 306],
                        model_cost_s=1.5, elapsed_s=3.25, converged=True,
                        k_std=[0.0125, 0.25], k_low=[0.2755, 0.0], k_high=[0.3245, 0.5],

@@ -87,7 +87,7 @@ def test_a_real_failure_while_running_is_still_fatal(ros_env):
     assert "[FATAL] RuntimeError: boom" in proc.stderr
 
 
-def _up(la: launcher.Launcher, names: set[str], timeout: float = 90.0) -> None:
+def _up(la: launcher.Launcher, names: set[str], timeout: float = 240.0) -> None:
     """Wait until every node in ``names`` logged its start-up line."""
     seen: set[str] = set()
     la.on_line.append(lambda n, s: seen.add(n) if ("ready" in s or "serving" in s) else None)

@@ -97,6 +97,12 @@ def test_model_server_serves_the_unit_and_refuses_a_map_of_other_parameters(
         nominal = ObservedModel(m, "lf", workers=1)(K, [0])[0]
         np.testing.assert_allclose(served, unit, atol=1e-9)
         assert np.max(np.abs(served - nominal)) > 0.05
+        # a request stating another unit is refused, and counted; its own unit is served
+        for stated, ok in (("0" * 64, False), (parameter_hash(UNIT), True)):
+            fut = cli.call_async(EvaluateModel.Request(k=list(K.ravel()), map_id=m.map_id,
+                                                       parameter_hash=stated))
+            assert spin_until(ex, fut.done, 30) and fut.result().success is ok
+        assert node.refused_unit == 1 and node.parameter_hash == parameter_hash(UNIT)
     finally:
         ex.shutdown()
         node.destroy_node()
