@@ -267,6 +267,9 @@ def spin_until_finalized(executor: Any, node: Node) -> None:
     """``executor.spin()`` until the context is shut down or the node (a managed node) is
     ``finalized`` (its ``shutdown`` transition): a finalized node has nothing left to do, so
     its process ends, exit code 0."""
+    if not hasattr(node, "settled_state"):  # a plain node: nothing ends it but the stop
+        executor.spin()
+        return
     finalized_at = None
     while rclpy.ok(context=executor.context):
         executor.spin_once(timeout_sec=STOP_POLL_S)
