@@ -287,7 +287,7 @@ def test_live_run_recorded_then_replayed_at_5x_gives_same_compressed_signal(
     for n in (sim, comp, rec):
         ex.add_node(n)
     try:
-        assert spin_until(ex, lambda: comp._sub.get_publisher_count() > 0
+        assert spin_until(ex, lambda: comp.count_publishers(STATOR_CURRENTS) > 0
                           and rec._subs[STATOR_CURRENTS].get_publisher_count() > 0, 10.0)
         assert sim.start_manoeuvre()[0]
         assert spin_until(ex, lambda: rec.writer.topics.get(COMPRESSED, 0) >= 1, 30.0), \
