@@ -33,7 +33,9 @@ def _nodes(context, *_args, **_kwargs):
     fault = LaunchConfiguration("fault").perform(context)
     actions = []
     for spec in graph["nodes"]:
-        overrides = dict(spec.get("parameters") or {})
+        # The nodes are managed: without a lifecycle supervisor, each brings itself up
+        # (configure, then activate) as the project's launcher would.
+        overrides = {"autostart": True, **dict(spec.get("parameters") or {})}
         if fault and spec["executable"] == "ema_simulator":
             overrides["fault"] = [float(v) for v in fault.split(",")]
         parameters = ([params_file] if params_file else []) + ([overrides] if overrides else [])
