@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 from rclpy.node import Node
 
+from mfdi_core.ema.run_blocks import LANES
 from mfdi_core.ema.simulation import FIDELITIES
 from mfdi_ros import diagnostics as diag
 from mfdi_ros.node_common import Params, as_array, run_node, stop_requested
@@ -45,17 +46,22 @@ class RealisationModel:
     A thin adapter over :class:`mfdi_core.fdi.identifiability.ObservedModel` (simulate each
     row with its own switching realisation, then the map's values); ``realisations=None`` is
     all 0, the deterministic run (the same values as ``mfdi_core.fdi.in_process_models``).
-    Rows are simulated one after the other in the server's process (``workers=1``), and
-    ``stopping()`` (if given) is asked before each HF run and each ``LF_ROWS_PER_CHECK`` LF
-    runs (≈ 70 ms of work either way): once it is true the call raises
+    One request is one batch, simulated in the server's process (``workers=1``): its HF rows
+    run ``LANES`` at a time in lock step (the batched kernel,
+    :func:`mfdi_core.ema.run_blocks.simulate_rows`). ``stopping()`` (if given) is asked before
+    each group of ``HF_ROWS_PER_CHECK`` HF rows (one lock-step call, ≈ 2 scalar runs of work)
+    and each ``LF_ROWS_PER_CHECK`` LF runs (≈ 70 ms): once it is true the call raises
     :class:`AbandonedRequestError`, so a server told to stop in the middle of a long batch
-    (hundreds of HF runs) exits within one run instead of finishing the batch. Each row is
-    its own run, so the values are those of one call on the whole batch.
+    (hundreds of HF runs) exits within one group instead of finishing the batch. Each row is
+    its own run (each lane equals the scalar run within rounding), so the values are those of
+    one call on the whole batch.
     """
 
     accepts_realisations = True
     #: LF runs between two stop checks (one LF run ≈ 5 ms; a call per run would add ≈ 7 %)
     LF_ROWS_PER_CHECK = 16
+    #: HF rows between two stop checks: one lock-step group of the batched kernel
+    HF_ROWS_PER_CHECK = LANES
 
     def __init__(self, encoding_map: Any, fidelity: str, params: Any = None,
                  stopping: Callable[[], bool] | None = None) -> None:
@@ -71,7 +77,7 @@ class RealisationModel:
             np.asarray(realisations, dtype=np.int64)
         if self.stopping is None:
             return self.inner(K, r)
-        step = 1 if self.fidelity == "hf" else self.LF_ROWS_PER_CHECK
+        step = self.HF_ROWS_PER_CHECK if self.fidelity == "hf" else self.LF_ROWS_PER_CHECK
         rows = []
         for i in range(0, K.shape[0], step):
             if self.stopping():

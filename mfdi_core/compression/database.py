@@ -228,20 +228,22 @@ def model_identity(params: Any = None) -> tuple[str, str]:
 
 def build_database(manoeuvre: str = "default", n_samples: int = 100, seed: int = 0,
                    workers: int | None = None, path: str | os.PathLike | None = None, *,
-                   fidelity: str = "hf", gamma: float = DEFAULT_GAMMA, chunk_size: int = 4,
+                   fidelity: str = "hf", gamma: float = DEFAULT_GAMMA, chunk_size: int = 8,
                    progress: Any = None, scheduler: str | None = None,
                    params: Any = None) -> FaultDatabase:
     """Simulate ``n_samples`` scaled-LHS fault conditions of one manoeuvre (paper §V: 100).
 
-    Parallel through :func:`map_ordered` in chunks of ``chunk_size`` fault vectors; results do
-    not depend on ``workers``. With ``path``: a complete database already at ``path`` with the
-    same settings is returned as is; otherwise progress is checkpointed after every round of
-    finished chunk in ``<path>.partial.npz`` and reused on the next call, and the final
-    database is written to ``path``. A file at ``path`` built with other settings is an error
-    (never overwritten). ``progress(done, total)`` is called as simulations finish.
-    ``scheduler`` (or ``$MFDI_SCHEDULER``) runs the simulations on a Dask cluster instead of
-    the local pool, with identical results. ``params`` (``EMAParameters``, default nominal):
-    the unit the database simulates; its hash is recorded (``parameter_hash``).
+    Parallel through :func:`map_ordered` in chunks of ``chunk_size`` fault vectors (default 8,
+    one lock-step group of the batched HF kernel, ``mfdi_core.ema.kernels_batch.LANES``);
+    results do not depend on ``workers`` or ``chunk_size``. With ``path``: a complete database
+    already at ``path`` with the same settings is returned as is; otherwise progress is
+    checkpointed after every round of finished chunk in ``<path>.partial.npz`` and reused on the
+    next call, and the final database is written to ``path``. A file at ``path`` built with
+    other settings is an error (never overwritten). ``progress(done, total)`` is called as
+    simulations finish. ``scheduler`` (or ``$MFDI_SCHEDULER``) runs the simulations on a Dask
+    cluster instead of the local pool, with identical results. ``params`` (``EMAParameters``,
+    default nominal): the unit the database simulates; its hash is recorded
+    (``parameter_hash``).
     """
     if int(n_samples) < 1:
         raise ValueError(f"n_samples must be >= 1, got {n_samples}")

@@ -47,8 +47,9 @@ class ObservedModel:
 
     The model the local stage and the campaigns call: every row its own switching
     realisation (:func:`mfdi_core.ema.simulate`), observed through a map or a full signal
-    (``FullSignal``). Picklable; ``workers`` as
-    :func:`mfdi_core.ema.simulate_batch`.
+    (``FullSignal``). One call is one batch: its rows run ``LANES`` at a time in lock step,
+    the groups spread over ``workers`` processes (:func:`mfdi_core.ema.run_blocks.simulate_rows`,
+    default all CPUs). Picklable.
     """
 
     def __init__(self, observation: Any, fidelity: str = "hf", params: Any = None,
@@ -63,11 +64,11 @@ class ObservedModel:
         self.model_s = 0.0
 
     def __call__(self, K: np.ndarray, realisations: Sequence[int] | np.ndarray) -> np.ndarray:
-        from mfdi_core.ema import simulate_batch
+        from mfdi_core.ema.run_blocks import simulate_rows
 
         K = np.clip(np.atleast_2d(np.asarray(K, float)), 0.0, 1.0)
-        runs = simulate_batch(K, self.fidelity, self.manoeuvre, params=self.params,
-                              workers=self.workers, realisations=np.asarray(realisations))
+        runs = simulate_rows(K, np.asarray(realisations), self.fidelity, self.manoeuvre,
+                             params=self.params, workers=self.workers)
         self.runs += len(runs)
         self.model_s += float(sum(r.wall_time_s for r in runs))
         return np.array([observe(r, self.observation) for r in runs])

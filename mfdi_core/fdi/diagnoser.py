@@ -398,13 +398,15 @@ class InProcessModel:
         self.manoeuvre = manoeuvre
 
     def __call__(self, K: np.ndarray) -> np.ndarray:
-        from mfdi_core.ema import simulate
+        """The deterministic run of every row, in this process; a batch of HF rows runs
+        ``LANES`` at a time in lock step (:func:`mfdi_core.ema.run_blocks.simulate_rows`)."""
+        from mfdi_core.ema.run_blocks import simulate_rows
 
-        K = np.atleast_2d(np.asarray(K, float))
+        K = np.clip(np.atleast_2d(np.asarray(K, float)), 0.0, 1.0)
         out = np.empty((K.shape[0], self.encoding_map.n_points))
-        for i, k in enumerate(K):
-            r = simulate(np.clip(k, 0.0, 1.0), fidelity=self.fidelity, manoeuvre=self.manoeuvre,
-                         params=self.params)
+        runs = simulate_rows(K, 0, self.fidelity, self.manoeuvre, params=self.params,
+                             workers=1)
+        for i, r in enumerate(runs):
             out[i] = self.encoding_map.transform(r.current, manoeuvre=r.manoeuvre)
         return out
 

@@ -50,15 +50,6 @@ def deviation_bounds(base: EMAParameters, names: Sequence[str],
     return lo, hi
 
 
-def _simulate_observed(item: tuple) -> np.ndarray:
-    """Worker: one HF run at (k, params, realisation), observed (top level, so it pickles)."""
-    from mfdi_core.ema import simulate
-
-    k, manoeuvre, params, realisation, observation = item
-    r = simulate(k, "hf", manoeuvre, params=params, realisation=int(realisation))
-    return observe(r, observation)
-
-
 class ParameterModel:
     """``model(Θ (m, p), realisations (m,)) -> (m, n)``: the observed HF signal at k with the
     parameters ``base`` deviated by θ (relative) in ``names``: a
@@ -85,12 +76,23 @@ class ParameterModel:
 
     def __call__(self, Theta: np.ndarray, realisations: Sequence[int] | np.ndarray
                  ) -> np.ndarray:
-        from mfdi_core.parallel import map_ordered
+        """One batch: consecutive rows of equal θ (the replicates of one point) share their
+        parameter set and run ``LANES`` at a time in lock step
+        (:func:`mfdi_core.ema.run_blocks.simulate_rows`)."""
+        from mfdi_core.ema.run_blocks import simulate_rows
 
         Th = np.atleast_2d(np.asarray(Theta, float))
-        items = [(self.k, self.manoeuvre, self.params_at(th), int(r), self.observation)
-                 for th, r in zip(Th, np.asarray(realisations).ravel(), strict=True)]
-        self.runs += len(items)
-        return np.array(map_ordered(_simulate_observed, items, workers=self.workers))
+        reals = np.asarray(realisations, dtype=np.int64).ravel()
+        if reals.size != Th.shape[0]:
+            raise ValueError(f"realisations must be one per row: got {reals.size} for "
+                             f"{Th.shape[0]} rows")
+        sets: list[EMAParameters] = []
+        for i, th in enumerate(Th):  # one object per distinct θ in a row (cheap equality)
+            same = i > 0 and np.array_equal(th, Th[i - 1])
+            sets.append(sets[-1] if same else self.params_at(th))
+        runs = simulate_rows(np.tile(self.k, (len(Th), 1)), reals, "hf", self.manoeuvre,
+                             params=sets, workers=self.workers)
+        self.runs += len(runs)
+        return np.array([observe(r, self.observation) for r in runs])
 
 
