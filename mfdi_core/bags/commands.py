@@ -224,7 +224,9 @@ def _add_diagnose(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--method", choices=METHODS, default="nm-mfei",
                    help="acquisition strategy (default nm-mfei)")
     p.add_argument("--budget", type=float, default=None,
-                   help="evaluation budget (default: the Diagnoser's)")
+                   help="global-stage budget in HF-equivalent evaluations (default: the "
+                   "diagnosis node's 30 with the loop's decision time charged; with --costs "
+                   "the Diagnoser's 60)")
     p.add_argument("--seed", type=int, default=0, help="random seed (0)")
     p.add_argument("--costs", type=parse_costs, default=None, metavar="LF,HF",
                    help="fixed seconds per LF and HF evaluation, for runs reproducible on any "

@@ -40,23 +40,36 @@ class BagDiagnosis:
                 "problems": self.problems}
 
 
+#: Global-stage budget [HF-equivalent evaluations] of a diagnosis with measured costs: the
+#: diagnosis node's (``config/mfdi.yaml``), with its decision time charged.
+MEASURED_COST_BUDGET = 30.0
+
+
 def make_diagnoser(encoding_map: Any, *, method: str = "nm-mfei", budget: float | None = None,
                    seed: int = 0, costs: Sequence[float] | None = None,
                    local_stage: Any = None, params: Any = None) -> Any:
     """The :class:`mfdi_core.fdi.Diagnoser` with in-process models for ``encoding_map``.
 
-    ``costs`` (seconds per LF, HF evaluation) fixes the cost model; by default the Diagnoser
-    measures wall time per call, which makes the run depend on the machine's load.
+    ``costs`` (seconds per LF, HF evaluation) fixes the cost model (and ``budget`` defaults to
+    the Diagnoser's); by default the Diagnoser measures wall time per call, which makes the run
+    depend on the machine's load, and the diagnosis node's global stage is used:
+    :data:`MEASURED_COST_BUDGET` HF-equivalents with the loop's decision time charged
+    (``charge_decisions``, ``config/mfdi.yaml``). Uncharged, the LF runs look nearly free and
+    the loop's own decisions take the time: measured on ``bags/short_circuit_b``, 267 LF
+    evaluations and 316 of the diagnosis's 450 s outside the models (``docs/speed.md``).
     ``local_stage`` (:func:`mfdi_core.fdi.in_process_local_stage`) adds the local stage;
     ``params`` (``EMAParameters``, default nominal) the unit the models simulate.
     """
     from mfdi_core.fdi import Diagnoser, in_process_models
 
     kwargs: dict[str, Any] = {"method": method, "seed": seed, "local_stage": local_stage}
+    if costs is None:
+        kwargs["charge_decisions"] = True
+        kwargs["budget"] = MEASURED_COST_BUDGET
+    else:
+        kwargs["costs"] = list(costs)
     if budget is not None:
         kwargs["budget"] = budget
-    if costs is not None:
-        kwargs["costs"] = list(costs)
     return Diagnoser(encoding_map, in_process_models(encoding_map, params), **kwargs)
 
 

@@ -219,3 +219,18 @@ def test_diagnose_sample_bag_recovers_documented_fault():
             assert relative_error(truth[i:i + 1], k[i:i + 1])[0] <= REL_TOL_PERCENT, (i, k)
         else:
             assert abs(k[i] - truth[i]) <= ABS_TOL_HEALTHY, (i, k)
+
+
+def test_measured_costs_run_the_nodes_global_stage_and_fixed_costs_the_diagnosers():
+    """With measured costs the CLI's Diagnoser is the node's (budget 30, decisions charged);
+    with fixed costs the Diagnoser's own budget, nothing charged; an explicit budget wins."""
+    from mfdi_core.bags.diagnosis import MEASURED_COST_BUDGET, make_diagnoser
+    from mfdi_core.compression import load_default_map
+
+    emap = load_default_map()
+    measured = make_diagnoser(emap)
+    assert measured.budget == MEASURED_COST_BUDGET == 30.0
+    assert measured.options == {"charge_decisions": True} and measured.costs is None
+    fixed = make_diagnoser(emap, costs=(0.01, 0.05))
+    assert fixed.budget == 60.0 and fixed.options == {} and fixed.costs == [0.01, 0.05]
+    assert make_diagnoser(emap, budget=12.0).budget == 12.0
