@@ -220,7 +220,8 @@ def test_bag_record_stops_cleanly_on_sigint(tmp_path, ros_env):
 
 
 def test_model_server_stops_in_the_middle_of_a_long_request(ros_env, peer_context):
-    """SIGINT while an HF server works through a long batch (400 runs, 15-40 s here): it
+    """SIGINT while an HF server works through a long batch (2400 runs: about 30 s even with
+    the batched kernel on an idle machine, checked between lock-step groups): it
     abandons the batch between two runs, answers the request as refused, and exits 0 within
     seconds. The stop reaches the node as a context shutdown, not as a KeyboardInterrupt
     raised wherever the main thread happens to be (inside the model's kernel, or inside
@@ -244,8 +245,8 @@ def test_model_server_stops_in_the_middle_of_a_long_request(ros_env, peer_contex
         _up(la, {"mfdi_model_hf"})
         assert client.wait_for_service(timeout_sec=30)
         req = EvaluateModel.Request()
-        K = np.zeros((400, 7))
-        K[:, 0] = np.linspace(0.0, 0.5, 400)
+        K = np.zeros((2400, 7))
+        K[:, 0] = np.linspace(0.0, 0.5, 2400)
         req.k = K.ravel().tolist()
         fut = client.call_async(req)
         ex.spin_until_future_complete(fut, timeout_sec=3.0)
