@@ -234,7 +234,7 @@ def test_model_server_stops_in_the_middle_of_a_long_request(ros_env, peer_contex
     from mfdi_ros.topics import MODEL_SERVICE, SERVICE_QOS
 
     graph = launcher.GraphSpec(nodes=[launcher.NodeSpec("mfdi_model_hf", "model_server",
-                                                        {"fidelity": "hf"})])
+                                                        {"fidelity": "hf", "max_batch": 2400})])
     la = launcher.Launcher(graph, env=ros_env, output=None)
     node = rclpy.create_node("long_request_client", context=peer_context)
     client = node.create_client(EvaluateModel, MODEL_SERVICE["hf"], qos_profile=SERVICE_QOS)
