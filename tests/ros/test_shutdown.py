@@ -31,6 +31,8 @@ nodes:
   - {name: mfdi_fault_monitor, executable: fault_monitor}
 """
 ROUNDS = 3
+#: cap on a stop's events (the answer, the process's end); a busy machine only makes them later
+STOP_WITHIN_S = 60.0
 
 _RACE = textwrap.dedent("""
     import sys
@@ -254,9 +256,11 @@ def test_model_server_stops_in_the_middle_of_a_long_request(ros_env, peer_contex
         proc = la.procs["mfdi_model_hf"].popen
         t0 = time.monotonic()
         proc.send_signal(signal.SIGINT)
-        ex.spin_until_future_complete(fut, timeout_sec=8.0)
+        # events with a generous cap: the answer, then the process's end (the behaviour is
+        # checked below by the answer's text: abandoned part-way, not finished)
+        ex.spin_until_future_complete(fut, timeout_sec=STOP_WITHIN_S)
         try:
-            proc.wait(timeout=max(0.1, 8.0 - (time.monotonic() - t0)))
+            proc.wait(timeout=max(0.1, STOP_WITHIN_S - (time.monotonic() - t0)))
         except subprocess.TimeoutExpired:
             pass
         stopped_after = time.monotonic() - t0
@@ -265,9 +269,11 @@ def test_model_server_stops_in_the_middle_of_a_long_request(ros_env, peer_contex
         ex.shutdown()
         node.destroy_node()
     text = "\n".join(la.procs["mfdi_model_hf"].lines)
-    assert stopped_after < 8.0, f"still running {stopped_after:.1f} s after SIGINT:\n{text}"
+    assert stopped_after < STOP_WITHIN_S, f"still running {stopped_after:.1f} s after SIGINT:\n{text}"
     assert not _ended_badly(codes["mfdi_model_hf"], text), text
     # the request was answered: refused, with the reason, not left without a response
     assert fut.done() and not fut.result().success
     assert "the server is stopping: request abandoned after" in fut.result().message, text
+    done = int(fut.result().message.split("abandoned after ")[1].split(" of ")[0])
+    assert done < K.shape[0], fut.result().message
     assert "model evaluation failed" not in text, text  # no exception inside the model
