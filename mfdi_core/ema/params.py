@@ -6,19 +6,22 @@ confirmed from a public source, [R] recalled from the PoliTO / Stevens–Lewis l
 assumed by this project. The set is this project's self-consistent 270 VDC BLDC EMA for an
 elevator-like surface [A]; only the F-16 short-period coefficients are [C] (Stevens & Lewis).
 
-A user describes their own actuator with a YAML file holding every key exactly once
-(:meth:`EMAParameters.from_yaml`); start from ``default_parameters().to_yaml(path)``. The keys
-of the drive as built (:data:`DRIVE_FIELDS`: comparator update period, device forward drop,
-current ADC) may be left out: their defaults are the ideal drive of the nominal model, and
-while they stay at those defaults they do not enter :func:`parameter_hash` either, so a
-parameter set written before they existed loads, simulates and hashes as it did.
+A user describes their own actuator with a flat YAML file of the keys that differ from the
+nominal set, each at most once (:meth:`EMAParameters.from_yaml`; a key left out keeps its
+nominal value, so ``vdc: 250`` alone is a unit; ``default_parameters().to_yaml(path)`` writes
+them all). Every bad key is named with its reason (unknown key, not a number, out of range).
+The keys of the drive as built (:data:`DRIVE_FIELDS`: comparator update period, device forward
+drop, current ADC) default to the ideal drive of the nominal model, and while they stay at
+those defaults they do not enter :func:`parameter_hash` either, so a parameter set written
+before they existed loads, simulates and hashes as it did.
 """
 from __future__ import annotations
 
+import difflib
 import hashlib
 import json
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -179,54 +182,49 @@ class EMAParameters:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], source: str = "parameters") -> EMAParameters:
-        """Build from a mapping holding every key exactly once (missing/unknown → ValueError).
+    def from_dict(cls, data: dict[str, Any], source: str = "parameters",
+                  base: EMAParameters | None = None) -> EMAParameters:
+        """Build from a mapping of the keys that differ from ``base`` (nominal by default).
 
-        The :data:`DRIVE_FIELDS` may be missing: they then take their (ideal) defaults.
+        Every key left out keeps ``base``'s value, so a file states only what is known about
+        a unit. Every bad key is reported, one clause each, in one ``ValueError``: an unknown
+        key (with the closest known name), a value that is not a number (or not an integer),
+        a value outside its allowed range (with the range and unit); then the checks between
+        fields (``backlash_max`` >= ``backlash0``).
         """
         if not isinstance(data, dict):
             raise ValueError(f"{source}: expected a mapping of parameter names to numbers, "
                              f"got {type(data).__name__}")
-        names = cls.field_names()
-        missing = [n for n in names if n not in data and n not in DRIVE_FIELDS]
-        unknown = sorted(str(k) for k in data if k not in names)
-        if missing or unknown:
-            parts = []
-            if missing:
-                parts.append(f"missing keys {missing}")
-            if unknown:
-                parts.append(f"unknown keys {unknown}")
-            raise ValueError(f"{source}: {'; '.join(parts)} (expected exactly: {list(names)})")
+        meta = {f.name: f.metadata for f in fields(cls)}
         values: dict[str, Any] = {}
-        for n in names:
-            if n not in data:
+        errors: list[str] = []
+        for key, raw in data.items():
+            name = str(key)
+            if name not in meta:
+                errors.append(unknown_key_message(name, meta))
                 continue
-            v = data[n]
-            if isinstance(v, str):  # PyYAML reads '2.5e-3' (no dot) as a string
-                try:
-                    v = float(v)
-                except ValueError as exc:
-                    raise ValueError(f"{source}: parameter {n} must be a number, "
-                                     f"got {data[n]!r}") from exc
-            values[n] = v
-        return cls(**values)
+            value, error = _parse_value(name, raw, meta[name])
+            if error:
+                errors.append(error)
+            else:
+                values[name] = value
+        if errors:
+            raise ValueError(f"{source}: " + "; ".join(errors))
+        try:
+            return replace(default_parameters() if base is None else base, **values)
+        except ValueError as exc:
+            raise ValueError(f"{source}: {exc}") from None
 
     @classmethod
-    def from_yaml(cls, path: str | Path) -> EMAParameters:
-        """Load a YAML file with every parameter key (flat mapping); see the class docstring."""
-        p = Path(path)
-        with p.open("r", encoding="utf-8") as fh:
-            try:
-                data = yaml.safe_load(fh)
-            except yaml.YAMLError as exc:
-                raise ValueError(f"{p}: not valid YAML: {exc}") from exc
-        return cls.from_dict(data if data is not None else {}, source=str(p))
+    def from_yaml(cls, path: str | Path, base: EMAParameters | None = None) -> EMAParameters:
+        """Load a flat YAML mapping of the keys that differ from ``base`` (nominal by default);
+        see :meth:`from_dict` for the errors. An empty file is ``base``."""
+        return cls.from_dict(read_parameter_mapping(path), source=str(path), base=base)
 
     def to_yaml(self, path: str | Path | None = None) -> str:
         """Return (and optionally write) the YAML form, each key commented with unit and tag."""
-        lines = ["# mfdi EMA parameters (docs/models.md §2); every key is required but the "
-                 "drive-as-built keys (comparator_period, device_drop, adc_bits, "
-                 "adc_full_scale; default: the ideal drive)."]
+        lines = ["# mfdi EMA parameters (docs/models.md §2); a key left out takes the "
+                 "nominal value."]
         for f in fields(self):
             value = getattr(self, f.name)
             text = repr(value) if isinstance(value, float) else str(value)
@@ -236,6 +234,72 @@ class EMAParameters:
         if path is not None:
             Path(path).write_text(out, encoding="utf-8")
         return out
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """The safe loader, refusing a key written twice in one mapping (PyYAML keeps the last)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"key {key!r} written twice", key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def read_parameter_mapping(path: str | Path) -> dict[str, Any]:
+    """The mapping of a parameter YAML file ({} for an empty one); ``ValueError`` naming the
+    file for invalid YAML or a document that is not a mapping."""
+    p = Path(path)
+    with p.open("r", encoding="utf-8") as fh:
+        try:
+            data = yaml.load(fh, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader)
+        except yaml.YAMLError as exc:
+            raise ValueError(f"{p}: not valid YAML: {exc}") from exc
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{p}: expected a mapping of parameter names to numbers, got "
+                         f"{type(data).__name__}")
+    return data
+
+
+def unknown_key_message(name: str, meta: dict[str, Any]) -> str:
+    """The error clause of an unknown key, with the closest known names."""
+    close = difflib.get_close_matches(name, list(meta), n=2, cutoff=0.6)
+    hint = f" (did you mean {' or '.join(close)}?)" if close else \
+        " (the keys are the EMAParameters fields, docs/models.md §2)"
+    return f"{name}: unknown key{hint}"
+
+
+def _parse_value(name: str, raw: Any, meta: Any) -> tuple[float | int | None, str]:
+    """One file value as the field's number, or the error clause that says why not.
+
+    PyYAML reads ``2.5e-3`` (no dot) as a string, so numeric strings are accepted.
+    """
+    value = raw
+    if isinstance(raw, str):
+        try:
+            value = float(raw)
+        except ValueError:
+            return None, f"{name}: {raw!r} is not a number [{meta.get('unit')}]"
+    if raw is None:
+        return None, f"{name}: no value (a number [{meta.get('unit')}]; leave the key out " \
+            "for the nominal value)"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None, f"{name}: {raw!r} is not a number [{meta.get('unit')}]"
+    if name in INTEGER_FIELDS:
+        if not float(value).is_integer():
+            return None, f"{name}: {raw!r} is not an integer"
+        value = int(value)
+    try:
+        _check_field(name, value, meta)
+    except ValueError as exc:
+        return None, f"{name}: {str(exc).removeprefix(f'parameter {name} = ')}"
+    return value, ""
 
 
 def _check_field(name: str, value: float, meta: Any) -> None:

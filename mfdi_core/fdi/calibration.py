@@ -77,7 +77,7 @@ from mfdi_core.fdi.identifiability import (
     value_channels,
 )
 from mfdi_core.fdi.parameter_fit import CalibrationData, ParameterFit
-from mfdi_core.fdi.parameter_model import CANDIDATES
+from mfdi_core.fdi.parameter_model import CANDIDATES, usable_candidates
 from mfdi_core.fdi.parameter_selection import (
     MAX_CORR,
     MAX_REL_SD,
@@ -124,6 +124,12 @@ class Calibration:
     path: list[float] = field(default_factory=list)
     #: the healthy baseline at the calibrated parameters (:mod:`mfdi_core.fdi.baseline`)
     baseline: Any = None
+    #: the unit's design the calibration started from (:class:`~mfdi_core.fdi.unit.UnitDesign`
+    #: as JSON; None: the nominal set)
+    design: dict[str, Any] | None = None
+    #: why the calibration was refused (:func:`mfdi_core.bags.calibration.refusals`) when it was
+    #: written anyway (``--force``); written first in the header and in the side-car
+    forced: list[str] = field(default_factory=list)
 
     @property
     def chi2_ratio(self) -> float:
@@ -173,18 +179,24 @@ class Calibration:
                       "sensor_sd": self.sensor_sd, "sensor_noise": self.sensor_noise},
             "manoeuvres": self.manoeuvres, "sources": list(self.sources),
             "baseline": None if self.baseline is None else self.baseline.to_dict(),
+            "design": self.design, "forced": list(self.forced),
         }
 
     def header(self) -> str:
         """The YAML comment header: what was calibrated, with sd, and what stayed nominal."""
         d = self.to_dict()
-        lines = [f"# mfdi unit calibration ({time.strftime('%Y-%m-%d', time.gmtime())}): "
-                 f"{self.manoeuvres} healthy manoeuvres of {', '.join(self.sources) or '-'}",
-                 "# calibrated (value +- sd, deviation from nominal):"]
+        lines = [f"# FORCED (--force): written although refused: {why}" for why in self.forced]
+        lines += [f"# mfdi unit calibration ({time.strftime('%Y-%m-%d', time.gmtime())}): "
+                  f"{self.manoeuvres} healthy manoeuvres of {', '.join(self.sources) or '-'}"]
+        if self.design is not None:
+            lines.append(f"# design {self.design['source']} (fixed): " + ", ".join(
+                f"{n} = {v:g}" for n, v in self.design["fixed"].items()))
+        lines.append("# calibrated (value +- sd, deviation from the design or nominal):")
         for n, c in d["calibrated"].items():
             lines.append(f"#   {n}: {c['value']:.6g} +- {c['sd']:.2g}  "
                          f"({100 * c['relative']:+.2f} % +- {100 * c['relative_sd']:.2f} %)")
-        lines.append("# left nominal (the healthy current does not tell them apart):")
+        lines.append("# left at the design or nominal value (fixed, or not told apart by the "
+                     "healthy current):")
         for n, why in d["left_nominal"].items():
             lines.append(f"#   {n}: {why}")
         f = d["fit"]
@@ -214,10 +226,12 @@ def calibrate(Y: np.ndarray, observation: Any, *, base: EMAParameters | None = N
               adequacy_runs: int = 8, max_iter: int = 4, step: float = STEP,
               max_rel_sd: float = MAX_REL_SD, max_corr: float = MAX_CORR,
               workers: int | None = None, seed: int = 0,
-              sources: Sequence[str] = ()) -> Calibration:
+              sources: Sequence[str] = (), fixed: Sequence[str] = ()) -> Calibration:
     """Calibrate the unit behind the healthy manoeuvres ``Y`` (M × n, in ``observation``).
 
     Module doc, steps 1–4. ``sensor_sd`` is used only when M = 1 (no measured scatter).
+    ``base`` is the unit's design (nominal by default); the candidates it ``fixed``, and those
+    at 0 in it, stay as they are (:func:`~mfdi_core.fdi.parameter_model.usable_candidates`).
     HF runs: 2·p_c·``jacobian_runs`` (selection, p_c candidates) + per iteration
     2·p·``jacobian_runs`` + ``model_runs`` + 2·p·``final_jacobian_runs`` + ``adequacy_runs``.
     """
@@ -244,7 +258,12 @@ def calibrate(Y: np.ndarray, observation: Any, *, base: EMAParameters | None = N
                  final_jacobian_runs=final_jacobian_runs, adequacy_runs=adequacy_runs,
                  max_iter=max_iter, step=step, max_corr=max_corr)
     # 1. which parameters: J of every candidate at θ = 0
-    sel, full_runs = data.select(tuple(candidates), max_rel_sd)
+    usable, skipped = usable_candidates(base, candidates, fixed)
+    if not usable:
+        raise ValueError(f"no candidate parameter to calibrate: {skipped}")
+    sel, full_runs = data.select(usable, max_rel_sd)
+    sel.candidates = sel.candidates + tuple(skipped)
+    sel.dropped.update(skipped)
     if not sel.kept:
         raise ValueError("no candidate parameter is identifiable from these manoeuvres "
                          f"(relative Cramér–Rao sd: {sel.rel_sd_all})")

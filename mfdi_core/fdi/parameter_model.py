@@ -19,11 +19,16 @@ from mfdi_core.ema.params import EMAParameters, default_parameters
 from mfdi_core.fdi.identifiability import observe
 
 #: Candidate parameters [A]: every electrical, mechanical and load parameter of §2 that a
-#: manufacturing or temperature tolerance moves (not the controller gains, which are software,
-#: nor the F-16 coefficients, nor numerics and fault-mapping constants).
+#: manufacturing or temperature tolerance moves, the sensor and controller timing (the LVDT's
+#: lag, the position loop's derivative filter; the hysteresis band), and the drive (DC-link
+#: voltage, device forward drop) — not the controller gains, which are software, nor the F-16
+#: coefficients, nor numerics and fault-mapping constants. The comparator update period is a
+#: design value (a whole number of HF steps, not a continuous deviation): a unit file states it.
+#: A candidate whose base value is 0 (the ideal drive's device drop) has no relative deviation
+#: and is left out (:func:`usable_candidates`); a design file that states a value fixes it.
 CANDIDATES: tuple[str, ...] = ("r0", "l0", "ke0", "hyst_band", "jm", "cm", "fs0", "fd0", "kt",
                                "ct", "backlash0", "efficiency", "ju", "cu", "hinge_hq",
-                               "c_h_alpha")
+                               "c_h_alpha", "tau_lvdt", "tau_d", "vdc", "device_drop")
 #: (The hinge moment is Hq (C_hα α + C_hδ δ): of Hq, C_hα, C_hδ only the two products act, so
 #: hinge_hq and c_h_alpha span the load; c_h_delta would make the set exactly degenerate.)
 #: Bounds of a relative deviation θ_i (a unit more than 50 % off nominal is another design).
@@ -48,6 +53,30 @@ def deviation_bounds(base: EMAParameters, names: Sequence[str],
         if top is not None and v > 0:  # stay inside the allowed range (e.g. efficiency <= 1)
             hi[i] = min(hi[i], float(top) / v - 1.0 - 1e-9)
     return lo, hi
+
+
+def usable_candidates(base: EMAParameters, names: Sequence[str],
+                      fixed: Sequence[str] = ()) -> tuple[tuple[str, ...], dict[str, str]]:
+    """The ``names`` a relative deviation can calibrate from ``base``, and why the others not:
+    fixed by the unit's design, or 0 / not finite in ``base`` (p = p⁰ (1 + θ) needs p⁰ ≠ 0).
+    An unknown name raises ``ValueError``."""
+    known = set(EMAParameters.field_names())
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise ValueError(f"unknown parameter {bad[0]!r}; candidates are EMAParameters fields "
+                         f"such as {', '.join(CANDIDATES)}")
+    keep: list[str] = []
+    skipped: dict[str, str] = {}
+    for n in dict.fromkeys(names):
+        v = float(getattr(base, n))
+        if n in fixed:
+            skipped[n] = "fixed by the unit's design"
+        elif v == 0 or not np.isfinite(v):
+            skipped[n] = (f"{v:g} in the base set: a relative deviation needs another value "
+                          "(state it in the unit's design to use it)")
+        else:
+            keep.append(n)
+    return tuple(keep), skipped
 
 
 def _simulate_observed(item: tuple) -> np.ndarray:

@@ -1,4 +1,11 @@
-"""A unit's files: its parameters, its encoding map, its calibration side-car, and their checks.
+"""A unit's files: its design, its parameters, its encoding map, its calibration side-car.
+
+A unit's **design** (:class:`UnitDesign`, :func:`load_design`) is what is known about it before
+any calibration: a flat parameter YAML of the values its data sheet states (they differ from
+the nominal set and stay fixed) and, under the reserved key ``calibrate``, optional extra
+candidates — a list of names, or a mapping name → start value for a value known only
+roughly. The calibration starts from the design and fits the identifiable ones of its
+candidates: the default candidate set minus the fixed keys, plus the extras.
 
 A unit is one actuator as built. Its files sit beside its parameter YAML ``unit.yaml``
 (:func:`unit_files`): ``unit.calibration.json``, the side-car :func:`mfdi_core.fdi.calibration.
@@ -15,7 +22,75 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mfdi_core.ema.params import EMAParameters, default_parameters, parameter_hash
+from mfdi_core.ema.params import (
+    EMAParameters,
+    default_parameters,
+    parameter_hash,
+    read_parameter_mapping,
+    unknown_key_message,
+)
+
+#: The reserved key of a design file that lists extra calibration candidates.
+CALIBRATE_KEY = "calibrate"
+
+
+@dataclass(frozen=True)
+class UnitDesign:
+    """What is known about a unit before calibration (module doc): the base parameter set
+    (nominal + the design's values + the start values), the keys the design fixes, and the
+    calibration's candidates."""
+
+    params: EMAParameters
+    fixed: dict[str, float | int]
+    candidates: tuple[str, ...]
+    source: str = "nominal"
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON (the calibration side-car's ``design``)."""
+        return {"source": self.source, "fixed": dict(self.fixed),
+                "candidates": list(self.candidates),
+                "parameter_hash": parameter_hash(self.params)}
+
+
+def load_design(path: str | Path | None = None, candidates: Any = None) -> UnitDesign:
+    """The design of a unit from its file (module doc), or the nominal set for None.
+
+    ``candidates`` (names) replaces the default candidate set (the design's fixed keys are
+    still taken out, its extras still added). Every bad key is reported by
+    :meth:`EMAParameters.from_dict`; a ``calibrate`` entry naming a fixed key, an unknown
+    name or a bad start value raises ``ValueError`` naming it.
+    """
+    from mfdi_core.fdi.parameter_model import CANDIDATES
+
+    default = tuple(CANDIDATES if candidates is None else candidates)
+    if path is None:
+        return UnitDesign(default_parameters(), {}, default)
+    data = dict(read_parameter_mapping(path))
+    extra = data.pop(CALIBRATE_KEY, None) or []
+    source = str(path)
+    fixed = EMAParameters.from_dict(data, source=source)
+    if isinstance(extra, dict):
+        starts = dict(extra)
+    elif isinstance(extra, list) and all(isinstance(x, str) for x in extra):
+        starts = {}
+        extra_names = list(extra)
+    else:
+        raise ValueError(f"{source}: {CALIBRATE_KEY}: a list of parameter names or a mapping "
+                         f"name → start value, got {extra!r}")
+    if isinstance(extra, dict):
+        extra_names = [str(k) for k in starts]
+    meta = {f: None for f in EMAParameters.field_names()}
+    unknown = [unknown_key_message(n, meta) for n in extra_names if n not in meta]
+    if unknown:
+        raise ValueError(f"{source}: {CALIBRATE_KEY}: " + "; ".join(unknown))
+    both = sorted(set(extra_names) & set(data))
+    if both:
+        raise ValueError(f"{source}: {', '.join(both)}: both fixed (a value) and under "
+                         f"{CALIBRATE_KEY} (a candidate); keep one")
+    base = EMAParameters.from_dict(starts, source=f"{source}: {CALIBRATE_KEY}", base=fixed)
+    names = [n for n in default if n not in data] + [n for n in extra_names if n not in default]
+    return UnitDesign(base, {str(k): getattr(fixed, str(k)) for k in data}, tuple(names),
+                      source)
 
 
 def unit_files(params_path: str | Path) -> dict[str, Path]:

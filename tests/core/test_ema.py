@@ -398,21 +398,20 @@ def test_unstable_dt_depends_on_shorts() -> None:
 
 def test_bad_parameter_files(tmp_path: Path) -> None:
     text = default_parameters().to_yaml()
-    missing = tmp_path / "missing.yaml"
-    missing.write_text("\n".join(ln for ln in text.splitlines() if not ln.startswith("kt:")))
-    with pytest.raises(ValueError, match=r"missing keys \['kt'\]"):
-        EMAParameters.from_yaml(missing)
+    partial = tmp_path / "partial.yaml"   # a key left out keeps its nominal value
+    partial.write_text("\n".join(ln for ln in text.splitlines() if not ln.startswith("kt:")))
+    assert EMAParameters.from_yaml(partial) == default_parameters()
     unknown = tmp_path / "unknown.yaml"
     unknown.write_text(text + "flux_capacitor: 1.21\n")
-    with pytest.raises(ValueError, match=r"unknown keys \['flux_capacitor'\]"):
+    with pytest.raises(ValueError, match=r"flux_capacitor: unknown key"):
         EMAParameters.from_yaml(unknown)
     bad = tmp_path / "bad.yaml"
     bad.write_text(text.replace("r0: 1.2", "r0: -1.2"))
-    with pytest.raises(ValueError, match=r"r0 = -1.2 is outside the allowed range \(0.0, \+inf\)"):
+    with pytest.raises(ValueError, match=r"r0: -1.2 is outside the allowed range \(0.0, \+inf\)"):
         EMAParameters.from_yaml(bad)
     word = tmp_path / "word.yaml"
     word.write_text(text.replace("l0: 0.0025", "l0: big"))
-    with pytest.raises(ValueError, match="l0 must be a number"):
+    with pytest.raises(ValueError, match="l0: 'big' is not a number"):
         EMAParameters.from_yaml(word)
     with pytest.raises(ValueError, match="mapping"):
         EMAParameters.from_dict([1, 2])  # type: ignore[arg-type]

@@ -143,10 +143,10 @@ def test_ideal_drive_is_the_nominal_model() -> None:
 
 
 @pytest.mark.parametrize("text, match", [
-    ("adc_bits: 12.5", r"adc_bits must be an integer >= 0, got 12.5"),
-    ("adc_bits: 30", r"adc_bits = 30 is outside the allowed range \[0, 24\]"),
-    ("device_drop: -2", r"device_drop = -2.0 is outside the allowed range \[0.0, \+inf\)"),
-    ("device_drop: abc", r"device_drop must be a number, got 'abc'"),
+    ("adc_bits: 12.5", r"adc_bits: 12.5 is not an integer"),
+    ("adc_bits: 30", r"adc_bits: 30 is outside the allowed range \[0, 24\]"),
+    ("device_drop: -2", r"device_drop: -2 is outside the allowed range \[0.0, \+inf\)"),
+    ("device_drop: abc", r"device_drop: 'abc' is not a number"),
 ])
 def test_bad_drive_values(tmp_path: Path, text: str, match: str) -> None:
     key = text.split(":")[0]
