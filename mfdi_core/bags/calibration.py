@@ -1,11 +1,20 @@
 """A unit calibrated from recorded data: the calibration applied to the healthy manoeuvres of bags.
 
-:func:`calibrate_unit` fits a unit's identifiable nominal parameters to healthy manoeuvres of
-one profile (:func:`mfdi_core.fdi.calibration.calibrate` on their full-signal values), measures
-its healthy baseline (:func:`mfdi_core.fdi.baseline.estimate_baseline`) and builds the unit's
+:func:`calibrate_unit` fits a unit's identifiable parameters, starting from its design
+(:func:`mfdi_core.fdi.unit.load_design`; nominal by default), to healthy manoeuvres of one
+profile (:func:`mfdi_core.fdi.calibration.calibrate` on their full-signal values), measures its
+healthy baseline (:func:`mfdi_core.fdi.baseline.estimate_baseline`) and builds the unit's
 encoding map, and writes the unit's files. The manoeuvres come from bags through the manoeuvre
 intake (:func:`mfdi_core.bags.manoeuvres.bag_manoeuvres`); the command line
 (``mfdi calibrate --bag``) is :mod:`mfdi_core.bags.commands`.
+
+A calibration can say no (:func:`refusals`). A unit file hides whatever its parameters absorb
+in every later diagnosis, so a calibration is refused — nothing written, the reasons returned —
+when its own adequacy fails (χ²/ν at the estimate above ``max_chi2_ratio``: the parameters do
+not explain the runs, as when they are not healthy), or when a calibrated parameter ends at a
+bound of its deviation (±50 % of the design: the fit pushed it as far as it may to absorb
+something else, a fault or physics the model has not). ``force`` writes it anyway, the reasons
+first in the file's header and in the side-car (``forced``).
 """
 from __future__ import annotations
 
@@ -18,6 +27,43 @@ import numpy as np
 
 from mfdi_core.bags.intake import observe
 from mfdi_core.bags.stream import CompletedManoeuvre
+
+#: Largest χ²/ν at the estimate a calibration may end with [A: the healthy bench unit's fit
+#: ends near 1–2 (docs/bench.md), a faulted recording's at tens].
+MAX_CHI2_RATIO = 3.0
+#: A calibrated deviation θ this close to a bound of it is "at the bound" (relative).
+BOUND_TOLERANCE = 0.005
+
+
+class CalibrationRefusedError(ValueError):
+    """A calibration whose adequacy fails or that leaves parameters at their bounds; nothing
+    was written. ``reasons`` lists why, ``report`` the calibration's report lines."""
+
+    def __init__(self, reasons: list[str], report: list[str]) -> None:
+        super().__init__("calibration refused, nothing written: " + "; ".join(reasons)
+                         + " (--force writes it anyway)")
+        self.reasons = reasons
+        self.report = report
+
+
+def refusals(cal: Any, max_chi2_ratio: float = MAX_CHI2_RATIO,
+             bound_tolerance: float = BOUND_TOLERANCE) -> list[str]:
+    """Why a calibration must not become a unit file (module doc); [] when it may."""
+    from mfdi_core.fdi.parameter_model import deviation_bounds
+
+    out = []
+    if not np.isfinite(cal.chi2_ratio) or cal.chi2_ratio > max_chi2_ratio:
+        out.append(f"its adequacy fails: chi2/nu {cal.chi2_ratio:.3g} > {max_chi2_ratio:g} at "
+                   "the estimate (the parameters do not explain these runs: are they healthy?)")
+    lo, hi = deviation_bounds(cal.nominal, cal.names)
+    at = [f"{n} {100 * t:+.1f} %" for n, t, a, b in zip(cal.names, cal.theta, lo, hi,
+                                                          strict=True)
+          if t <= a + bound_tolerance or t >= b - bound_tolerance]
+    if at:
+        out.append(f"parameters at a bound of their deviation: {', '.join(at)} (the fit "
+                   "absorbs something the unit's parameters are not: a fault or missing "
+                   "physics)")
+    return out
 
 
 def _report(cal: Any, n_candidates: int) -> list[str]:
@@ -56,15 +102,20 @@ def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
                    channels: str = "current", candidates: Sequence[str] | None = None,
                    sensor_noise: float = 0.02, max_rel_sd: float = 0.005, max_corr: float = 0.9,
                    baseline: bool = True, map_samples: int | None = 100,
-                   workers: int | None = None, sources: Sequence[str] = ()
-                   ) -> tuple[Any, list[str]]:
-    """Calibrate a unit on healthy ``manoeuvres`` (one profile) and write its files:
-    ``out`` (parameter YAML), its side-car (with the healthy baseline unless ``baseline`` is
-    False or there is one manoeuvre) and, unless ``map_samples`` is None, its encoding map.
-    Returns the :class:`~mfdi_core.fdi.calibration.Calibration` and the report lines."""
+                   workers: int | None = None, sources: Sequence[str] = (),
+                   design: str | Path | None = None, max_chi2_ratio: float = MAX_CHI2_RATIO,
+                   force: bool = False) -> tuple[Any, list[str]]:
+    """Calibrate a unit on healthy ``manoeuvres`` (one profile), starting from its ``design``
+    file (nominal by default), and write its files: ``out`` (parameter YAML), its side-car
+    (with the healthy baseline unless ``baseline`` is False or there is one manoeuvre) and,
+    unless ``map_samples`` is None, its encoding map. Returns the
+    :class:`~mfdi_core.fdi.calibration.Calibration` and the report lines.
+
+    Raises :class:`CalibrationRefusedError` (nothing written) when :func:`refusals` finds a
+    reason, unless ``force``."""
     from mfdi_core.compression.channels import FullSignal
     from mfdi_core.fdi.calibration import calibrate
-    from mfdi_core.fdi.parameter_model import CANDIDATES
+    from mfdi_core.fdi.unit import load_design
 
     mans = list(manoeuvres)
     if not mans:
@@ -73,17 +124,25 @@ def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
     if len(keys) != 1:
         raise ValueError(f"the manoeuvres are of several profiles ({', '.join(keys)}); "
                          "calibrate one profile at a time")
+    unit = load_design(design, candidates)
     obs = FullSignal.of(keys[0].split("@")[0], channels)
     Y = np.array([observe(obs, m) for m in mans])
-    cands = CANDIDATES if candidates is None else tuple(candidates)
-    cal = calibrate(Y, obs, candidates=cands, sensor_sd=sensor_noise, max_rel_sd=max_rel_sd,
+    cal = calibrate(Y, obs, base=unit.params, candidates=unit.candidates,
+                    fixed=tuple(unit.fixed), sensor_sd=sensor_noise, max_rel_sd=max_rel_sd,
                     max_corr=max_corr, workers=workers, sources=list(sources))
+    cal.design = None if design is None else unit.to_dict()
+    n_cands = len(cal.selection.candidates)
+    reasons = refusals(cal, max_chi2_ratio)
+    if reasons and not force:
+        raise CalibrationRefusedError(reasons, _report(cal, n_cands))
+    cal.forced = reasons
     if baseline and len(mans) >= 2:
         from mfdi_core.fdi.baseline import estimate_baseline
 
         cal.baseline = estimate_baseline(mans, cal.params, workers=workers)
     yaml_path, side = cal.write(out)
-    msg = _report(cal, len(cands))
+    msg = _report(cal, n_cands)
+    msg += [f"FORCED: written although refused: {why}" for why in reasons]
     msg.append(f"-> {yaml_path}, {side}")
     if map_samples is not None:
         msg.append(_build_unit_map(obs.manoeuvre.split("@")[0], cal.params, yaml_path,

@@ -28,13 +28,18 @@ import sys
 from pathlib import Path
 
 from mfdi_core.bags import bagfile
-from mfdi_core.bags.calibration import calibrate_unit
+from mfdi_core.bags.calibration import (
+    MAX_CHI2_RATIO,
+    CalibrationRefusedError,
+    calibrate_unit,
+)
 from mfdi_core.bags.diagnosis import diagnose_bag, json_default, make_diagnoser, print_diagnosis
 from mfdi_core.bags.info import bag_info, print_info
 from mfdi_core.bags.manoeuvres import bag_manoeuvres
 from mfdi_core.bayes.loop import METHODS
 from mfdi_core.fdi.commands import parse_costs
 from mfdi_core.fdi.diagnoser import LOCAL_OBSERVATIONS
+from mfdi_core.fdi.parameter_model import CANDIDATES
 from mfdi_core.interfaces import STATOR_CURRENTS
 
 # --------------------------------------------------------------------------------------------
@@ -157,11 +162,22 @@ def run_calibrate(args: argparse.Namespace) -> int:
         raise ValueError(f"no complete manoeuvre in {', '.join(args.bag)}")
     cands = None if args.candidates is None else tuple(
         c.strip() for c in args.candidates.split(",") if c.strip())
-    cal, msg = calibrate_unit(
-        [m for _, m in mans], args.out, channels=args.channels, candidates=cands,
-        sensor_noise=args.sensor_noise, max_rel_sd=args.max_rel_sd, max_corr=args.max_corr,
-        baseline=not args.no_baseline, map_samples=None if args.no_map else args.map_samples,
-        workers=args.workers, sources=list(dict.fromkeys(str(b) for b, _ in mans)))
+    try:
+        cal, msg = calibrate_unit(
+            [m for _, m in mans], args.out, channels=args.channels, candidates=cands,
+            sensor_noise=args.sensor_noise, max_rel_sd=args.max_rel_sd,
+            max_corr=args.max_corr, baseline=not args.no_baseline,
+            map_samples=None if args.no_map else args.map_samples, workers=args.workers,
+            sources=list(dict.fromkeys(str(b) for b, _ in mans)), design=args.design,
+            max_chi2_ratio=args.max_chi2_ratio, force=args.force)
+    except CalibrationRefusedError as exc:
+        print("\n".join(exc.report), file=sys.stderr)
+        print(f"mfdi calibrate: refused, {args.out} not written:", file=sys.stderr)
+        for why in exc.reasons:
+            print(f"  - {why}", file=sys.stderr)
+        print("  (calibrate on healthy runs of the unit; --force writes the file anyway, "
+              "marked as forced in its header)", file=sys.stderr)
+        return 1
     if args.json:
         print(json.dumps(cal.to_dict(), indent=2))
         print("\n".join(msg), file=sys.stderr)
@@ -181,16 +197,21 @@ def _add_calibrate(subparsers: argparse._SubParsersAction) -> None:
         "(mfdi_core/fdi/calibration.py; docs/bags.md, 'Bench workflow'). "
         "Writes OUT (an EMAParameters YAML, header comments say what was calibrated and what "
         "stayed nominal), OUT's <stem>.calibration.json side-car, and <stem>.map.json, the "
-        "encoding map built with the unit's parameters.")
+        "encoding map built with the unit's parameters. Exit 0: written; 1: refused, nothing "
+        "written (the fit's chi2/nu above --max-chi2-ratio, or a parameter at a bound of its "
+        "deviation: the runs are not explained by a healthy unit); 2: error.")
     cal.add_argument("--bag", action="append", required=True, metavar="DIR",
                      help="bag of healthy manoeuvres (repeatable)")
     cal.add_argument("--out", required=True, metavar="YAML", help="unit parameter file")
     cal.add_argument("--manoeuvre", type=bagfile.manoeuvre_option, default=None, metavar="NAME",
                      help="manoeuvre profile of chunks that name none (default: the default)")
+    cal.add_argument("--design", default=None, metavar="YAML",
+                     help="the unit's design: the values its data sheet states (kept fixed), "
+                     "optional extra candidates under 'calibrate' (e.g. "
+                     "config/units/bench_unit_design.yaml; default: the nominal set)")
     cal.add_argument("--candidates", default=None, metavar="P[,P]",
-                     help="candidate parameters (default: "
-                     "r0,l0,ke0,hyst_band,jm,cm,fs0,fd0,kt,ct,backlash0,efficiency,ju,cu,"
-                     "hinge_hq,c_h_alpha)")
+                     help="candidate parameters, less those the design fixes (default: "
+                     + ",".join(CANDIDATES) + ")")
     cal.add_argument("--channels", default="current", metavar="C[,C]",
                      help="signals fitted: current (default: I is smooth in the parameters), "
                      "phase_a, phase_b, phase_c (their commutation edges make the fit rugged)")
@@ -200,6 +221,12 @@ def _add_calibrate(subparsers: argparse._SubParsersAction) -> None:
                      help="... and its |correlation| with every kept one below (0.9)")
     cal.add_argument("--sensor-noise", type=float, default=0.02, metavar="A",
                      help="sensor noise sd, used only with a single manoeuvre (else measured)")
+    cal.add_argument("--max-chi2-ratio", type=float, default=MAX_CHI2_RATIO,
+                     help="refuse a calibration whose chi2/nu at the estimate is above "
+                     f"({MAX_CHI2_RATIO:g})")
+    cal.add_argument("--force", action="store_true",
+                     help="write the unit even when the calibration is refused (the reasons "
+                     "are recorded in its header and side-car)")
     cal.add_argument("--no-map", action="store_true", help="do not build <stem>.map.json")
     cal.add_argument("--no-baseline", action="store_true",
                      help="do not measure the unit's healthy baseline (the discrepancy its "

@@ -146,3 +146,33 @@ def test_calibrate_command_on_the_bench_bag_and_the_mismatch_refusal(tmp_path, c
     NOM.to_yaml(other)
     rc = main(["diagnose", "--bag", "bags/bench_unit", "--params", str(other)])
     assert rc == 2 and "no encoding map for the unit" in capsys.readouterr().err
+
+
+def test_calibration_says_no_to_a_faulted_recording(tmp_path, capsys):
+    """A faulted recording (friction 0.5, backlash 0.4) does not calibrate into a unit file:
+    exit 1, nothing written, the reasons on stderr; --force writes it, marked as forced; a
+    healthy recording of the same profile is accepted."""
+    quick = ["--candidates", "fd0,efficiency,ke0", "--no-map", "--no-baseline", "--workers", "2"]
+    out = tmp_path / "x.yaml"
+    rc = main(["calibrate", "--bag", "bags/friction_backlash", "--out", str(out), *quick])
+    err = capsys.readouterr().err
+    assert rc == 1, err
+    assert not out.exists() and not unit_files(out)["calibration"].exists()
+    assert "refused" in err and "not written" in err
+    assert "adequacy fails: chi2/nu" in err or "at a bound" in err
+    rc = main(["calibrate", "--bag", "bags/friction_backlash", "--out", str(out), "--force",
+               *quick])
+    captured = capsys.readouterr()
+    assert rc == 0 and "FORCED" in captured.out
+    assert out.read_text(encoding="utf-8").startswith("# FORCED (--force)")
+    side = json.loads(unit_files(out)["calibration"].read_text(encoding="utf-8"))
+    assert side["forced"] and side["fit"]["chi2_ratio"] > 3 or any(
+        "bound" in why for why in side["forced"])
+    EMAParameters.from_yaml(out)                            # a forced file still loads
+    healthy = tmp_path / "healthy.yaml"
+    rc = main(["calibrate", "--bag", "bags/nominal", "--out", str(healthy), *quick])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert healthy.exists() and "FORCED" not in healthy.read_text(encoding="utf-8")
+    side = json.loads(unit_files(healthy)["calibration"].read_text(encoding="utf-8"))
+    assert side["forced"] == [] and side["fit"]["chi2_ratio"] < 3
