@@ -12,7 +12,8 @@
   from :func:`mfdi_core.fdi.alarm.fault_alarms` (the interval rule after a local stage, the
   point estimate without one).
 * :func:`adequacy_status` — ``"<prefix>: model adequacy"``, the level from
-  :func:`mfdi_core.fdi.alarm.adequacy_level`.
+  :func:`mfdi_core.fdi.alarm.adequacy_level`, WARN as well when one channel (I, a phase) fails
+  its own χ² test, naming it (:func:`adequacy_summary`).
 
 The reporters read the node (its parameters, models and latest result); they change nothing.
 """
@@ -197,30 +198,65 @@ def fault_mode_statuses(node: Any) -> list[diag.Status]:
     return out
 
 
+def failing_channels(adequacy: dict[str, Any], p_min: float) -> list[str]:
+    """The channels (I, each phase) whose own χ² p-value is below ``p_min``, worst first
+    (:func:`mfdi_core.fdi.fit_covariance.channel_adequacy` in the result's adequacy)."""
+    per = adequacy.get("channels") or {}
+    bad = [(finite_or_nan(v.get("chi2_ratio")), c) for c, v in per.items()
+           if not finite_or_nan(v.get("p_value")) >= p_min]
+    return [c for _, c in sorted(bad, key=lambda x: -x[0] if np.isfinite(x[0]) else 0.0)]
+
+
+def _channel_ratios(adequacy: dict[str, Any], names: list[str]) -> str:
+    per = adequacy.get("channels") or {}
+    return ", ".join(f"{c} {finite_or_nan(per[c].get('chi2_ratio')):.3g}" for c in names)
+
+
+def adequacy_summary(adequacy: dict[str, Any] | None, p_min: float, local_stage_ran: bool,
+                     local_stop: str | None = None) -> tuple[int, str]:
+    """The alarm level and the message of the model adequacy (:func:`adequacy_status`).
+
+    WARN when the fit's χ² p-value is below ``p_min`` (or unknown after a local stage), or
+    when one channel's is: the message names the failing channels, worst first, with their
+    χ²/ν, so a user sees which signal the model does not explain.
+    """
+    a = adequacy or {}
+    ratio, pv = finite_or_nan(a.get("chi2_ratio")), finite_or_nan(a.get("p_value"))
+    lvl = alarm.adequacy_level(pv, p_min, local_stage_ran=local_stage_ran)
+    failing = failing_channels(a, p_min) if local_stage_ran else []
+    if not local_stage_ran:
+        return lvl, "unknown: no local stage (the paper's scheme alone)"
+    if not np.isfinite(pv):
+        return lvl, f"unknown: the local stage could not measure the residual (stop: {local_stop})"
+    named = (f"; failing channel{'s' if len(failing) > 1 else ''}: "
+             f"{_channel_ratios(a, failing)} (chi2/nu)") if failing else ""
+    if lvl == alarm.WARN:
+        return lvl, (f"residual not explained by the noise model: chi2/nu = {ratio:.3g}, p = "
+                     f"{pv:.2g} < {p_min:g}{named} (another basin or a model error: the "
+                     "intervals are not to be trusted)")
+    if failing:
+        return alarm.WARN, (f"chi2/nu = {ratio:.3g}, p = {pv:.2g} (>= {p_min:g}), but a channel "
+                            f"is not explained{named}, p < {p_min:g}")
+    return lvl, f"chi2/nu = {ratio:.3g}, p = {pv:.2g} (>= {p_min:g})"
+
+
 def adequacy_status(node: Any) -> list[diag.Status]:
-    """``"<prefix>: model adequacy"``: WARN when the local fit's χ² p-value is too small."""
+    """``"<prefix>: model adequacy"``: WARN when the local fit's χ² p-value, or one channel's,
+    is too small (:func:`adequacy_summary`); the χ²/ν of each channel as values."""
     r = node.last_result
     if r is None:
         return []
     st = node.updater.status(f"{node.params.value('status_prefix')}: model adequacy")
     p_min = float(node.params.value("thresholds.adequacy_p_value"))
     a = r.adequacy or {}
-    ratio, pv = finite_or_nan(a.get("chi2_ratio")), finite_or_nan(a.get("p_value"))
-    lvl = LEVELS[alarm.adequacy_level(pv, p_min, local_stage_ran=r.k_std is not None)]
-    if r.k_std is None:
-        text = "unknown: no local stage (the paper's scheme alone)"
-    elif not np.isfinite(pv):
-        text = f"unknown: the local stage could not measure the residual (stop: {r.local_stop})"
-    elif lvl == diag.WARN:
-        text = (f"residual not explained by the noise model: chi2/nu = {ratio:.3g}, p = "
-                f"{pv:.2g} < {p_min:g} (another basin or a model error: the intervals are not "
-                "to be trusted)")
-    else:
-        text = f"chi2/nu = {ratio:.3g}, p = {pv:.2g} (>= {p_min:g})"
-    st.summary(lvl, text)
-    st.add("chi2_ratio", f"{ratio:.6g}")
-    st.add("p_value", f"{pv:.6g}")
+    lvl, text = adequacy_summary(a, p_min, r.k_std is not None, r.local_stop)
+    st.summary(LEVELS[lvl], text)
+    st.add("chi2_ratio", f"{finite_or_nan(a.get('chi2_ratio')):.6g}")
+    st.add("p_value", f"{finite_or_nan(a.get('p_value')):.6g}")
     st.add("dof", a.get("dof", ""))
+    for c, v in (a.get("channels") or {}).items():
+        st.add(f"chi2_ratio[{c}]", f"{finite_or_nan(v.get('chi2_ratio')):.6g}")
+    st.add("failing_channels", ",".join(failing_channels(a, p_min)))
     st.add("threshold_p_value", f"{p_min:g}")
     st.add("manoeuvre_id", node.last_manoeuvre_id)
     st.add("local_evaluations", getattr(r, "local_evaluations", 0))

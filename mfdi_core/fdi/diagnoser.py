@@ -21,7 +21,8 @@ sampled point of least posterior mean, Picheny et al. 2013), not the luckiest ob
 that point and its short-circuit permutations with a χ² stop rule, and gives every fault a
 standard deviation and a 95 % interval (Laplace approximation, widened by the residual the
 noise does not explain) and the fit its adequacy (χ²/ν and p-value against the switching noise
-measured at the estimate). M references of one health state (rows of a 2-D
+measured at the estimate), in all and per channel (``adequacy["channels"]``: I and each phase,
+so a user sees which signal the model fails). M references of one health state (rows of a 2-D
 reference) are fused by their mean, whose noise the local stage divides by M.
 
 Defaults [A] for the EMA problem: the simulator output chatters (hysteresis switching), so δ
@@ -48,6 +49,7 @@ from mfdi_core.bayes.loop import (
 from mfdi_core.ema.faults import FAULT_NAMES, N_FAULTS
 from mfdi_core.fdi.discrepancy import discrepancy
 from mfdi_core.fdi.fit_coordinates import PHASE
+from mfdi_core.fdi.fit_covariance import channel_adequacy
 from mfdi_core.fdi.local_stage import LocalFit, LocalStage
 
 #: Two-sided 95 % normal quantile for the reported intervals.
@@ -329,7 +331,7 @@ class Diagnoser:
         except ValueError as exc:  # e.g. a budget too small for a fit: keep the global result
             out.local_stop = f"not run: {exc}"
             return
-        _apply_fit(out, fit, fits, spent)
+        _apply_fit(out, fit, fits, spent, value_channel_names(stage.observation))
         out.local_model_s = float(getattr(stage.model, "model_s", 0.0)) - model_s0
 
 
@@ -346,8 +348,23 @@ def _references(values: np.ndarray, n: int, what: str) -> tuple[np.ndarray, int]
     return arr.mean(axis=0), int(arr.shape[0])
 
 
-def _apply_fit(out: DiagnosisResult, fit: LocalFit, fits: list[LocalFit], spent: int) -> None:
-    """Put the local stage's estimate, sd, 95 % interval and adequacy into the result."""
+def value_channel_names(observation: Any) -> list[str]:
+    """The channel (``current``, ``phase_a`` …) of every value of an observation: a full
+    signal's channels sample by sample, a channel map's sources, else all ``current`` (a map
+    of I)."""
+    if hasattr(observation, "channels") and hasattr(observation, "n_samples"):
+        return [c for c in observation.channels for _ in range(int(observation.n_samples))]
+    sources = getattr(observation, "value_sources", None)
+    if sources is not None:
+        return [str(c) for c, _ in sources]
+    return ["current"] * _map_length(observation)
+
+
+def _apply_fit(out: DiagnosisResult, fit: LocalFit, fits: list[LocalFit], spent: int,
+               names: Sequence[str] | None = None) -> None:
+    """Put the local stage's estimate, sd, 95 % interval and adequacy into the result; the
+    adequacy per channel (:func:`~mfdi_core.fdi.fit_covariance.channel_adequacy`) when the
+    values' channel ``names`` are given and the noise was measured."""
     out.k = np.asarray(fit.k, float)
     out.k_std = np.asarray(fit.k_std, float)
     out.k_low = np.clip(out.k - Z95 * out.k_std, 0.0, 1.0)
@@ -365,6 +382,9 @@ def _apply_fit(out: DiagnosisResult, fit: LocalFit, fits: list[LocalFit], spent:
                     "zero_compatible": [out.names[i] for i in fit.zero_compatible],
                     "fit_chi2_ratios": [(f.adequacy or {}).get("chi2_ratio", f.chi2_ratio)
                                         for f in fits]}
+    terms = measured.get("value_chi2")
+    if terms is not None and names is not None and len(names) == len(terms):
+        out.adequacy["channels"] = channel_adequacy(terms, names)
     out.local_evaluations = int(spent)
     out.local_stop = fit.stop_reason
 

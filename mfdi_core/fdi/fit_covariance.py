@@ -11,7 +11,8 @@ model-form error, leaves E > 0, and the truth may then lie wherever the fitted m
 within that excess: the 95 % half-width grows from 1.96 sd to sqrt(3.84 + E) sd [A, a
 conservative model-error rule; measured on the campaign, the Birge ratio max(1, χ²/ν) kept
 22 % coverage where fits were off by 20–30 sd]. χ² against χ²_ν is the adequacy of the fit
-(:func:`measured_adequacy`): χ²/ν ≫ 1 says the estimate is not where the data came from.
+(:func:`measured_adequacy`): χ²/ν ≫ 1 says the estimate is not where the data came from; per
+channel (:func:`channel_adequacy`) it says which signal the model fails.
 
 Instead of the noise model, the covariance can be measured from the noise itself
 (:func:`measured_covariance`, replicate runs at k̂), plus what the measured J passes on
@@ -149,7 +150,9 @@ def measured_adequacy(y: np.ndarray, runs: np.ndarray, channels: Sequence[str],
 
     (b the healthy baseline's share, :meth:`NoiseModel.reference_shares`). With a ``profile``,
     χ² = Σ_t ||W_t (y_t − μ̂_t)||², W_t its whitener for an R-run mean (the switching noise
-    along the manoeuvre, channels correlated).
+    along the manoeuvre, channels correlated). ``value_chi2`` holds each value's term of χ²
+    (with a profile, the squared whitened residual: W_t is the symmetric inverse square root,
+    so its components keep their channels), which :func:`channel_adequacy` sums per channel.
     """
     S = np.asarray(runs, float)
     R = len(S)
@@ -163,12 +166,39 @@ def measured_adequacy(y: np.ndarray, runs: np.ndarray, channels: Sequence[str],
     sensor = float(getattr(noise, "sensor_sd", 0.0))
     sd2 = sw2 * (a_sw + 1.0 / R) + sensor ** 2 * a_sensor
     if profile is None:
-        chi2 = float(np.sum((y - mu) ** 2 / sd2))
+        terms = (y - mu) ** 2 / sd2
     else:  # the noise along the manoeuvre, channels correlated
-        chi2 = float(np.sum(profile.apply(profile_whitener(profile, noise, R), y - mu) ** 2))
+        terms = profile.apply(profile_whitener(profile, noise, R), y - mu) ** 2
+    chi2 = float(np.sum(terms))
     dof = y.size - N_FAULTS
     return {"chi2": chi2, "dof": dof, "chi2_ratio": chi2 / dof,
             "p_value": float(stats.chi2.sf(chi2, dof)),
             "switching_sd": {str(c): float(np.sqrt(sw2[chans == c][0]))
                              for c in np.unique(chans)},
-            "runs": R}
+            "runs": R, "value_chi2": np.asarray(terms, float)}
+
+
+def channel_adequacy(value_chi2: np.ndarray, names: Sequence[str], n_fitted: int = N_FAULTS
+                     ) -> dict[str, dict[str, float]]:
+    """The adequacy of each channel (I, each phase) from the per-value terms of χ²
+    (:func:`measured_adequacy`'s ``value_chi2``), in the order the channels come:
+
+        χ²_c = Σ_{j ∈ c} term_j,   ν_c = n_c (n − p)/n,   χ²_c/ν_c and its p-value,
+
+    ν_c the channel's share of the fit's degrees of freedom (p fitted faults over n values). A
+    channel far above 1 is the signal the model does not explain.
+    """
+    terms = np.asarray(value_chi2, float)
+    names = [str(c) for c in names]
+    if terms.shape != (len(names),):
+        raise ValueError(f"{terms.size} χ² terms for {len(names)} channel names")
+    n = max(len(names), 1)
+    out: dict[str, dict[str, float]] = {}
+    for c in dict.fromkeys(names):
+        sel = np.array([x == c for x in names])
+        chi2 = float(np.sum(terms[sel]))
+        n_c = int(sel.sum())
+        dof = n_c * max(n - int(n_fitted), 1) / n
+        out[c] = {"chi2": chi2, "values": n_c, "dof": dof, "chi2_ratio": chi2 / dof,
+                  "p_value": float(stats.chi2.sf(chi2, dof))}
+    return out
