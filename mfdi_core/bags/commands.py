@@ -134,9 +134,16 @@ def run_diagnose(args: argparse.Namespace) -> int:
                         sensor_noise=sensor, fuse=args.fuse,
                         manoeuvre=args.manoeuvre, encoding_map=unit.encoding_map,
                         params=unit.params,
-                        baseline=None if args.no_baseline else unit.baseline)
+                        baseline=unit.baseline if args.subtract_baseline else None,
+                        discrepancy=None if args.no_baseline or args.subtract_baseline
+                        else unit.discrepancy)
+    base = unit.baseline_summary(applied=args.subtract_baseline)
+    if not (args.subtract_baseline or args.no_baseline) and unit.baseline is not None:
+        base["why"] = "the model discrepancy is added to the noise instead (--subtract-baseline)"
     diag.unit = {"params": args.params, "map": unit.map_path, "sensor_noise": sensor,
-                 "baseline": unit.baseline_summary(applied=not args.no_baseline)}
+                 "baseline": base,
+                 "discrepancy": unit.discrepancy_summary(
+                     applied=not (args.no_baseline or args.subtract_baseline))}
     if args.json:
         print(json.dumps(diag.to_dict(), indent=2, default=json_default))
     else:
@@ -269,8 +276,13 @@ def _add_diagnose(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--map", default=None, metavar="JSON",
                    help="encoding map (default: the shipped one, or the unit's); a map built "
                    "with other parameters than the models' is refused")
+    p.add_argument("--subtract-baseline", action="store_true",
+                   help="with --params: subtract the unit's healthy baseline (k = 0) from each "
+                   "manoeuvre instead of adding its model discrepancy to the noise (docs/"
+                   "bench.md: on the seeded runs it does not transfer to a faulted state)")
     p.add_argument("--no-baseline", action="store_true",
-                   help="with --params: do not subtract the unit's healthy baseline (the "
+                   help="with --params: use neither the unit's model discrepancy nor its "
+                   "healthy baseline (the "
                    "discrepancy its calibration measured), even when it is significant")
     p.add_argument("--fuse", action="store_true",
                    help="diagnose all manoeuvres of one manoeuvre key together (one health "

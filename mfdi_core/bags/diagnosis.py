@@ -111,7 +111,8 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
                  local: str = "full", local_budget: int = 800, sensor_noise: float = 0.02,
                  fuse: bool = False, manoeuvre: str | None = None,
                  params: Any = None, baseline: Any = None,
-                 manoeuvre_ids: Collection[int] | None = None) -> BagDiagnosis:
+                 manoeuvre_ids: Collection[int] | None = None,
+                 discrepancy: Any = None) -> BagDiagnosis:
     """Diagnose every manoeuvre of a bag offline (no ROS), one result per good manoeuvre.
 
     Results are ``DiagnosisResult.to_dict()`` plus the manoeuvre's id, key, stamp and sample
@@ -126,8 +127,10 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
     map must have been built with the same (:func:`mfdi_core.fdi.unit.check_map_parameters`).
     ``baseline`` (:class:`~mfdi_core.fdi.baseline.HealthyBaseline`): the unit's healthy
     baseline, subtracted from every manoeuvre before both stages (one that does not fit it is
-    rejected with the reason), its own noise added to the local stage's. ``manoeuvre_ids``:
-    diagnose only these (default: every complete manoeuvre).
+    rejected with the reason), its own noise added to the local stage's. ``discrepancy``
+    (:class:`~mfdi_core.fdi.discrepancy.ModelDiscrepancy`): the unit's model discrepancy, added
+    to the local stage's noise model. ``manoeuvre_ids``: diagnose only these (default: every
+    complete manoeuvre).
     """
     from mfdi_core.fdi import in_process_local_stage, local_observation
 
@@ -156,7 +159,7 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
             stage = None if observation is None else in_process_local_stage(
                 observation, params=params, sensor_sd=sensor_noise,
                 baseline_share=0.0 if baseline is None else baseline.share,
-                max_evals=int(local_budget))
+                discrepancy=discrepancy, max_evals=int(local_budget))
             extra_kw = {} if params is None else {"params": params}
             diagnoser = factory(encoding_map, method=method, budget=budget, seed=seed,
                                 costs=costs, local_stage=stage, **extra_kw)
@@ -177,10 +180,15 @@ def print_diagnosis(diag: BagDiagnosis, out: TextIO | None = None) -> None:
       "rejected\n")
     if diag.unit and diag.unit.get("params"):
         base = diag.unit.get("baseline") or {}
+        disc = diag.unit.get("discrepancy") or {}
         what = ("subtracted" if base.get("applied") else
-                f"not used ({base.get('why', 'none')})")
+                f"not subtracted ({base.get('why', 'none')})")
+        sd = ", ".join(f"{c} {v:.3f} A" for c, v in (disc.get("sd") or {}).items())
+        noise = f"added to the noise (sd {sd})" if disc.get("applied") else \
+            f"not used ({disc.get('why', 'none')})"
         w(f"unit {diag.unit['params']} (map {diag.unit['map']}, sensor noise "
-          f"{float(diag.unit['sensor_noise']):.4f} A); healthy baseline {what}\n")
+          f"{float(diag.unit['sensor_noise']):.4f} A); healthy baseline {what}; model "
+          f"discrepancy {noise}\n")
     for r in diag.results:
         k = r.get("k", [])
         names = r.get("names", [])

@@ -470,18 +470,21 @@ def local_observation(kind: str, encoding_map: Any) -> Any | None:
 
 def in_process_local_stage(observation: Any, params: Any = None, workers: int | None = None,
                            sensor_sd: float | None = None, baseline_share: float = 0.0,
-                           **settings: Any) -> LocalStage:
+                           discrepancy: Any = None, **settings: Any) -> LocalStage:
     """A :class:`LocalStage` on :func:`mfdi_core.ema.simulate` (HF) through ``observation``.
 
     ``observation`` is the encoding map (the local stage then compares the map's values) or a
     :class:`~mfdi_core.compression.channels.FullSignal` (full I, or I plus phases).
     ``sensor_sd`` defaults to the noise model's 0.02 A; ``baseline_share`` is that of a
     healthy baseline the references were corrected by (:mod:`mfdi_core.fdi.baseline`);
-    ``settings`` go to :class:`LocalStage`.
+    ``discrepancy`` (:class:`~mfdi_core.fdi.discrepancy.ModelDiscrepancy`) adds the unit's
+    model discrepancy to the noise model; ``settings`` go to :class:`LocalStage`.
     """
     from mfdi_core.fdi.identifiability import NoiseModel, ObservedModel
 
     noise = NoiseModel(baseline_share=float(baseline_share)) if sensor_sd is None else \
         NoiseModel(sensor_sd=float(sensor_sd), baseline_share=float(baseline_share))
+    if discrepancy is not None:
+        noise = discrepancy.noise(noise, list(dict.fromkeys(value_channel_names(observation))))
     return LocalStage(model=ObservedModel(observation, "hf", params, workers=workers),
                       observation=observation, noise=noise, **settings)

@@ -1,4 +1,5 @@
-"""The discrepancy δ between the reference and a monitoring compressed signal — one home.
+"""The discrepancy δ between the reference and a model — one home: δ of the search, and the
+unit's model-form discrepancy as noise (:class:`ModelDiscrepancy`).
 
 Seed paper eq. 7 and §III.B::
 
@@ -10,7 +11,13 @@ The campaign metrics of the paper (eqs 22–23) live here as well: the relative 
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
 import numpy as np
+
+from mfdi_core.ema.noise_model import NoiseModel
 
 
 def discrepancy(reference: np.ndarray, signals: np.ndarray) -> np.ndarray:
@@ -40,3 +47,107 @@ def relative_error(k_true: np.ndarray, k_est: np.ndarray) -> np.ndarray:
     err = np.abs(kt - ke)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(kt != 0, err / np.abs(kt) * 100.0, np.where(err == 0, 0.0, np.inf))
+
+
+# --------------------------------------------------------------------------------------------
+# the model-form discrepancy as noise: what the unit's model leaves, in the noise model
+
+#: The channels of a model discrepancy (the full signal's, in order).
+DISCREPANCY_CHANNELS = ("current", "phase_a", "phase_b", "phase_c")
+
+
+def channel_kind(name: str) -> str:
+    """``current`` for I, ``phase`` for a phase current (the noise class of a channel)."""
+    return "current" if name == "current" else "phase"
+
+
+@dataclass(frozen=True)
+class ModelDiscrepancy:
+    """The unit's model-form discrepancy as a white variance per channel, σ_δ,c² [A²].
+
+    Kennedy & O'Hagan (2001) write the data as y = η(θ̂) + δ + ε. Measured on the bench unit
+    (docs/bench.md), δ estimated at k = 0 and *subtracted* does not transfer to a faulted
+    state — the faults move the commutation instants the healthy δ sits on — while δ taken as
+    noise of the size the healthy runs show does: each value's variance becomes
+
+        σ_j² = σ_noise,j² + σ_δ,c(j)²,    σ_δ,c² = max(0, mean_j δ̂_c,j² − Var(δ̂_c)),
+
+    δ̂_c the healthy baseline of channel c (its mean residual at the calibrated parameters,
+    :mod:`mfdi_core.fdi.baseline`), Var(δ̂_c) its estimation noise. σ_δ does not shrink with
+    fused manoeuvres (it is the unit's, not a realisation's). [A: a white, stationary variance
+    per channel; the truth adequacy of the seeded runs is its check.]
+    """
+
+    variance: dict[str, float]   #: channel -> σ_δ,c² [A²]
+    source: str = ""
+
+    @classmethod
+    def from_baseline(cls, baseline: Any) -> ModelDiscrepancy:
+        """σ_δ,c² of every channel from a :class:`~mfdi_core.fdi.baseline.HealthyBaseline`."""
+        out = {}
+        for c in DISCREPANCY_CHANNELS:
+            d = np.asarray(baseline.discrepancy[c], float)
+            noise = float(baseline.variance[channel_kind(c)])
+            out[c] = float(max(0.0, float(np.mean(d ** 2)) - noise))
+        return cls(variance=out, source=f"healthy baseline of {baseline.manoeuvres} manoeuvres")
+
+    def sd(self) -> dict[str, float]:
+        """σ_δ,c per channel [A]."""
+        return {c: float(np.sqrt(v)) for c, v in self.variance.items()}
+
+    def noise(self, base: Any, channels: Sequence[str]) -> DiscrepancyNoise:
+        """``base`` (a :class:`~mfdi_core.ema.noise_model.NoiseModel`) with this discrepancy
+        added, for an observation of ``channels`` (their order)."""
+        fields_ = {f: getattr(base, f) for f in base.__dataclass_fields__}
+        var = tuple((c, float(self.variance.get(c, 0.0))) for c in channels)
+        return DiscrepancyNoise(**fields_, discrepancy_var=var)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON (what a diagnosis applied)."""
+        return {"treatment": "white variance per channel", "sd": self.sd(),
+                "source": self.source}
+
+
+@dataclass(frozen=True)
+class DiscrepancyNoise(NoiseModel):
+    """A :class:`~mfdi_core.ema.noise_model.NoiseModel` plus the unit's model discrepancy
+    σ_δ,c² (:class:`ModelDiscrepancy`), per channel of the observation, in order."""
+
+    discrepancy_var: tuple[tuple[str, float], ...] = ()
+
+    def channel_var(self) -> np.ndarray:
+        """σ_δ² of each channel of the observation, in order."""
+        return np.array([v for _, v in self.discrepancy_var], float)
+
+    def kind_var(self, kinds: Sequence[str]) -> np.ndarray:
+        """σ_δ² per value of noise classes ``kinds`` (``current``/``phase``): the mean over
+        the observation's channels of that class."""
+        pooled: dict[str, list[float]] = {}
+        for c, v in self.discrepancy_var:
+            pooled.setdefault(channel_kind(c), []).append(v)
+        mean = {k: float(np.mean(v)) for k, v in pooled.items()}
+        return np.array([mean.get(k, 0.0) for k in kinds], float)
+
+    def value_sd(self, channels: Sequence[str] | int) -> np.ndarray:
+        """σ of each observed value: the noise model's with σ_δ² of its class added."""
+        kinds = ["current"] * channels if isinstance(channels, int) else list(channels)
+        return np.sqrt(super().value_sd(kinds) ** 2 + self.kind_var(kinds))
+
+    def to_dict(self) -> dict[str, Any]:
+        out = super().to_dict()
+        out["discrepancy_sd"] = {c: float(np.sqrt(v)) for c, v in self.discrepancy_var}
+        return out
+
+
+def discrepancy_value_var(noise: Any, kinds: Sequence[str]) -> np.ndarray:
+    """σ_δ² per value for a noise model (0 without a discrepancy)."""
+    if isinstance(noise, DiscrepancyNoise):
+        return noise.kind_var(kinds)
+    return np.zeros(len(kinds))
+
+
+def discrepancy_channel_var(noise: Any, n_channels: int) -> np.ndarray:
+    """σ_δ² per channel of a channel-major observation (0 without a discrepancy)."""
+    if isinstance(noise, DiscrepancyNoise) and len(noise.discrepancy_var) == n_channels:
+        return noise.channel_var()
+    return np.zeros(n_channels)

@@ -28,6 +28,7 @@ from scipy import stats
 
 from mfdi_core.ema.faults import N_FAULTS
 from mfdi_core.fdi.design import projected_noise
+from mfdi_core.fdi.discrepancy import discrepancy_channel_var, discrepancy_value_var
 from mfdi_core.fdi.identifiability import NoiseModel, fisher_information
 from mfdi_core.fdi.noise_profile import NoiseProfile
 
@@ -131,11 +132,20 @@ def measured_covariance(J: np.ndarray, sd: np.ndarray, jacobian_noise_var: np.nd
 
 def profile_whitener(profile: NoiseProfile, noise: NoiseModel, model_runs: int) -> np.ndarray:
     """The whitener of a reference minus a ``model_runs``-run mean under the measured noise
-    ``profile`` and the reference's shares of ``noise`` (:meth:`NoiseProfile.whitener`)."""
-    return profile.whitener(model_runs, float(getattr(noise, "sensor_sd", 0.0)),
-                            int(getattr(noise, "reference_manoeuvres", 1)),
-                            bool(getattr(noise, "reference_switching", True)),
-                            float(getattr(noise, "baseline_share", 0.0)))
+    ``profile`` and the reference's shares of ``noise`` (:meth:`NoiseProfile.whitener`), with
+    the unit's model discrepancy σ_δ,c² on each channel's diagonal when ``noise`` carries one
+    (:class:`~mfdi_core.fdi.discrepancy.DiscrepancyNoise`): W_t = (C_t + diag σ_δ²)^{-1/2}."""
+    args = (model_runs, float(getattr(noise, "sensor_sd", 0.0)),
+            int(getattr(noise, "reference_manoeuvres", 1)),
+            bool(getattr(noise, "reference_switching", True)),
+            float(getattr(noise, "baseline_share", 0.0)))
+    extra = discrepancy_channel_var(noise, profile.n_channels)
+    if not np.any(extra > 0):
+        return profile.whitener(*args)
+    C = profile.residual_cov(*args) + np.diag(extra)[None]
+    lam, V = np.linalg.eigh(C)
+    lam = np.maximum(lam, 1e-12 * np.max(lam))
+    return np.einsum("tij,tj,tkj->tik", V, 1.0 / np.sqrt(lam), V)
 
 
 def measured_adequacy(y: np.ndarray, runs: np.ndarray, channels: Sequence[str],
@@ -148,7 +158,8 @@ def measured_adequacy(y: np.ndarray, runs: np.ndarray, channels: Sequence[str],
         σ_j² = σ̂_sw,c(j)² (1/M + b + 1/R) + σ_sensor² (1/M + b),
         χ² = Σ_j (y_j − μ̂_j)² / σ_j²
 
-    (b the healthy baseline's share, :meth:`NoiseModel.reference_shares`). With a ``profile``,
+    (b the healthy baseline's share, :meth:`NoiseModel.reference_shares`), plus the unit's
+    model discrepancy σ_δ,c² when ``noise`` carries one. With a ``profile``,
     χ² = Σ_t ||W_t (y_t − μ̂_t)||², W_t its whitener for an R-run mean (the switching noise
     along the manoeuvre, channels correlated). ``value_chi2`` holds each value's term of χ²
     (with a profile, the squared whitened residual: W_t is the symmetric inverse square root,
@@ -164,7 +175,8 @@ def measured_adequacy(y: np.ndarray, runs: np.ndarray, channels: Sequence[str],
         sw2[chans == c] = var[chans == c].mean()
     a_sw, a_sensor = noise.reference_shares()
     sensor = float(getattr(noise, "sensor_sd", 0.0))
-    sd2 = sw2 * (a_sw + 1.0 / R) + sensor ** 2 * a_sensor
+    sd2 = sw2 * (a_sw + 1.0 / R) + sensor ** 2 * a_sensor \
+        + discrepancy_value_var(noise, list(channels))
     if profile is None:
         terms = (y - mu) ** 2 / sd2
     else:  # the noise along the manoeuvre, channels correlated

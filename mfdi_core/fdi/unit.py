@@ -126,6 +126,17 @@ class Unit:
     baseline: Any = None
     #: why there is none (no side-car, none measured, not significant, other parameters)
     baseline_note: str = "no unit (nominal parameters)"
+    #: the unit's model discrepancy as noise (:class:`~mfdi_core.fdi.discrepancy.
+    #: ModelDiscrepancy`, from the same healthy baseline), what a diagnosis applies by default
+    discrepancy: Any = None
+
+    def discrepancy_summary(self, applied: bool = True) -> dict[str, Any]:
+        """What the diagnosis did with the model discrepancy (for its JSON)."""
+        if self.discrepancy is None:
+            return {"applied": False, "why": self.baseline_note}
+        d = self.discrepancy.to_dict()
+        d["applied"] = bool(applied)
+        return d
 
     def baseline_summary(self, applied: bool = True) -> dict[str, Any]:
         """What the diagnosis did with the baseline (for its JSON)."""
@@ -146,7 +157,8 @@ def load_unit(params_path: str | Path | None = None, map_path: str | Path | None
     the map is ``map_path`` or, by default, ``<stem>.map.json`` beside the YAML; the sensor
     noise is the side-car's (``<stem>.calibration.json``) when it describes this very
     parameter set, else None (the caller's default); so is its healthy baseline, when it was
-    measured with this parameter set and is significant (:mod:`mfdi_core.fdi.baseline`).
+    measured with this parameter set and is significant (:mod:`mfdi_core.fdi.baseline`), and
+    the model discrepancy it gives (:class:`~mfdi_core.fdi.discrepancy.ModelDiscrepancy`).
     """
     from mfdi_core.compression import default_map_path, load_map
 
@@ -176,8 +188,12 @@ def load_unit(params_path: str | Path | None = None, map_path: str | Path | None
     check_map_parameters(emap, params, f"map {path}",
                          "the nominal parameters" if params_path is None
                          else f"parameters {params_path}")
+    from mfdi_core.fdi.discrepancy import ModelDiscrepancy
+
     return Unit(params=params, encoding_map=emap, sensor_sd=sensor, map_path=path,
-                baseline=baseline, baseline_note=note)
+                baseline=baseline, baseline_note=note,
+                discrepancy=None if baseline is None else ModelDiscrepancy.from_baseline(
+                    baseline))
 
 
 def _side_car_baseline(doc: dict[str, Any], params_hash: str) -> tuple[Any, str]:

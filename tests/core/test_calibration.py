@@ -90,8 +90,10 @@ def test_calibrated_unit_is_recovered_and_diagnoses_as_well_as_the_nominal_one()
 
 def test_calibrate_command_on_the_bench_bag_and_the_mismatch_refusal(tmp_path, capsys):
     out = tmp_path / "unit.yaml"
+    # two candidates leave chi2/nu 3.35 on this unit (above the default 3: refused)
     rc = main(["calibrate", "--bag", "bags/bench_unit", "--out", str(out), "--candidates",
-               "ke0,hinge_hq", "--map-samples", "12", "--workers", "2"])
+               "ke0,hinge_hq", "--map-samples", "12", "--workers", "2",
+               "--max-chi2-ratio", "5"])
     assert rc == 0
     text = capsys.readouterr().out
     assert "calibrated 2 of 2 parameters from 6 healthy manoeuvres" in text
@@ -114,15 +116,21 @@ def test_calibrate_command_on_the_bench_bag_and_the_mismatch_refusal(tmp_path, c
     unit = load_unit(out)                                   # the map beside the YAML
     assert unit.map_path == str(files["map"]) and unit.sensor_sd == side["noise"]["sensor_noise"]
     assert unit.baseline is not None and unit.baseline.manoeuvres == 6
-    # diagnose --params subtracts it and says so; --no-baseline does not (global stage only)
+    # diagnose --params adds its model discrepancy to the noise and says so;
+    # --subtract-baseline subtracts it instead; --no-baseline uses neither (global stage only)
     quick = ["diagnose", "--bag", "bags/bench_unit", "--params", str(out), "--local", "none",
              "--budget", "3", "--costs", "0.01,0.1"]
     capsys.readouterr()
     assert main(quick) == 0
+    text = capsys.readouterr().out
+    assert "model discrepancy added to the noise (sd current" in text
+    assert "healthy baseline not subtracted" in text
+    assert main(quick + ["--subtract-baseline"]) == 0
     assert "healthy baseline subtracted" in capsys.readouterr().out
     assert main(quick + ["--no-baseline", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["unit"]["baseline"]["applied"] is False
+    assert doc["unit"]["discrepancy"]["applied"] is False
     assert doc["unit"]["baseline"]["why"] == "--no-baseline" and len(doc["results"]) == 6
     # a map of other parameters is refused, by the library and by the command line
     with pytest.raises(ValueError, match="parameter mismatch"):
