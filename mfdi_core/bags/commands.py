@@ -133,6 +133,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
                         local=args.local, local_budget=args.local_budget,
                         sensor_noise=sensor, fuse=args.fuse,
                         manoeuvre=args.manoeuvre, encoding_map=unit.encoding_map,
+                        manoeuvre_ids=args.ids,
                         params=unit.params,
                         baseline=unit.baseline if args.subtract_baseline else None,
                         discrepancy=None if args.no_baseline or args.subtract_baseline
@@ -164,7 +165,8 @@ def run_calibrate(args: argparse.Namespace) -> int:
         found = bag_manoeuvres(bag, manoeuvre=args.manoeuvre)
         for b in found.bad:
             print(f"{bag}: manoeuvre {b.manoeuvre_id} skipped: {b.reason}", file=sys.stderr)
-        mans += [(bag, m) for m in found.complete]
+        mans += [(bag, m) for m in found.complete
+                 if args.ids is None or m.manoeuvre_id in args.ids]
     if not mans:
         raise ValueError(f"no complete manoeuvre in {', '.join(args.bag)}")
     cands = None if args.candidates is None else tuple(
@@ -193,6 +195,18 @@ def run_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ids(text: str) -> set[int]:
+    """``--ids 1,2,3`` → {1, 2, 3} (argparse type: a clear error for anything else)."""
+    try:
+        ids = {int(x) for x in text.split(",") if x.strip()}
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected manoeuvre ids like 1,2,3, got {text!r}"
+                                         ) from None
+    if not ids:
+        raise argparse.ArgumentTypeError("no manoeuvre id given")
+    return ids
+
+
 def _add_calibrate(subparsers: argparse._SubParsersAction) -> None:
     """The ``mfdi calibrate`` command."""
     cal = subparsers.add_parser(
@@ -212,6 +226,8 @@ def _add_calibrate(subparsers: argparse._SubParsersAction) -> None:
     cal.add_argument("--out", required=True, metavar="YAML", help="unit parameter file")
     cal.add_argument("--manoeuvre", type=bagfile.manoeuvre_option, default=None, metavar="NAME",
                      help="manoeuvre profile of chunks that name none (default: the default)")
+    cal.add_argument("--ids", type=_ids, default=None, metavar="N[,N]",
+                     help="calibrate on these manoeuvre ids only (default: every complete one)")
     cal.add_argument("--design", default=None, metavar="YAML",
                      help="the unit's design: the values its data sheet states (kept fixed), "
                      "optional extra candidates under 'calibrate' (e.g. "
@@ -284,6 +300,8 @@ def _add_diagnose(subparsers: argparse._SubParsersAction) -> None:
                    help="with --params: use neither the unit's model discrepancy nor its "
                    "healthy baseline (the "
                    "discrepancy its calibration measured), even when it is significant")
+    p.add_argument("--ids", type=_ids, default=None, metavar="N[,N]",
+                   help="diagnose these manoeuvre ids only (default: every complete one)")
     p.add_argument("--fuse", action="store_true",
                    help="diagnose all manoeuvres of one manoeuvre key together (one health "
                    "state: joint likelihood, one result)")
