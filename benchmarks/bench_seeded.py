@@ -303,6 +303,32 @@ def _holdout(doc: dict, path: Path, bench: Path, out_dir: Path, label: str, work
     _save(path, doc)
 
 
+def _fmt(v: object, pct: bool = False) -> str:
+    if v is None:
+        return "–"
+    return f"{float(v):.1f} %" if pct else f"{float(v):.3g}"
+
+
+def table(doc: dict) -> str:
+    """The per-run table of a results document (markdown), for docs/bench.md."""
+    lines = ["| run | k* (k1..k6) | k̃ | e(k) where k* > 0.02 | sd k1..k5 | covered k1..k6 | "
+             "χ²/ν (I / A / B) | wall |", "|---|---|---|---|---|---|---|---|"]
+    for key, r in doc.get("diagnoses", {}).items():
+        if "k" not in r:
+            lines.append(f"| {key} | – | error: {r.get('error')} | | | | | |")
+            continue
+        e = ", ".join("–" if v is None else f"{v:.0f}" for v in r["e_k"][:6])
+        ch = r.get("chi2_ratio_channels") or {}
+        per = " / ".join(_fmt((ch.get(c) or {}).get("chi2_ratio"))
+                         for c in ("current", "phase_a", "phase_b"))
+        cov = "".join("✓" if c else "✗" for c in r.get("covered", [])[:6])
+        sd = ", ".join(f"{v:.3f}" for v in r.get("k_std", [])[:5])
+        lines.append(f"| {key} | {', '.join(f'{v:.2f}' for v in r['k_true'][:6])} | "
+                     f"{', '.join(f'{v:.2f}' for v in r['k'][:6])} | {e} | {sd} | {cov} | "
+                     f"{_fmt(r.get('chi2_ratio'))} ({per}) | {_fmt(r.get('wall_s'))} s |")
+    return "\n".join(lines)
+
+
 STAGES = ("truth", "single", "fused", "holdout", "refuse")
 DESIGN = "config/units/bench_unit_design.yaml"
 
@@ -321,7 +347,12 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--stages", default=",".join(STAGES),
                     help=f"comma-separated, of {','.join(STAGES)} (default all)")
+    ap.add_argument("--table", action="store_true",
+                    help="print the per-run table of the results file and stop")
     args = ap.parse_args()
+    if args.table:
+        print(table(json.loads((Path(args.out_dir) / f"{args.label}.json").read_text())))
+        return 0
     stages = {x.strip() for x in args.stages.split(",") if x.strip()}
     if stages - set(STAGES):
         ap.error(f"unknown stages {sorted(stages - set(STAGES))}")
