@@ -6,11 +6,8 @@
 # (mfdi calibrate --bag HEALTHY --design config/units/bench_unit_design.yaml --out unit.yaml).
 vdc: 270.0                 # [V] DC link, 270 V nominal
 comparator_period: 1.0e-5  # [s] digital current control: comparators evaluated at 100 kHz
+device_drop: 2.0           # [V] IGBT/diode forward drop, data sheet typical (1.5-2.5 V)
 adc_bits: 12               # [bit] current sensing: 12-bit ...
 adc_full_scale: 25.0       # [A] ... over +-25 A
 tau_lvdt: 1.0e-7           # [s] LVDT bandwidth > 10 kHz: no lag worth modelling (the model
                            #     needs tau > 0; 0.1 us against the 1 us HF step is none)
-# Not stated here, by measurement: the data sheet's ~2 V device drop (1.5-2.5 V). In the
-# model's form (v_j0 = s_j Vdc/2 - V_f sign(i_j), device_drop: 2.0) it makes the unit worse
-# on every figure: calibration chi2/nu 2.38 instead of 1.56 on the six healthy runs, and a
-# switching scatter below the bench's (docs/bench.md, section 2). It stays at the ideal 0.

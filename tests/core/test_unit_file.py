@@ -79,14 +79,11 @@ def test_all_bad_keys_in_one_error(tmp_path: Path) -> None:
 def test_the_bench_design_states_the_data_sheet() -> None:
     d = load_design(REPO / "config" / "units" / "bench_unit_design.yaml")
     p = d.params
-    assert (p.vdc, p.comparator_period, p.adc_bits, p.adc_full_scale) == \
-        (270.0, 1e-5, 12, 25.0)
+    assert (p.vdc, p.comparator_period, p.device_drop, p.adc_bits, p.adc_full_scale) == \
+        (270.0, 1e-5, 2.0, 12, 25.0)
     assert p.tau_lvdt <= 0.1 * p.dt_hf          # no lag worth modelling
-    # the data sheet's 2 V drop is left out by measurement (the design file says why)
-    assert p.device_drop == 0.0 and "device_drop" in (REPO / "config" / "units" /
-                                                      "bench_unit_design.yaml").read_text()
-    assert set(d.fixed) == {"vdc", "comparator_period", "adc_bits", "adc_full_scale",
-                            "tau_lvdt"}
+    assert set(d.fixed) == {"vdc", "comparator_period", "device_drop", "adc_bits",
+                            "adc_full_scale", "tau_lvdt"}
     # every other parameter is nominal; the candidates are the default set less the fixed
     for name in EMAParameters.field_names():
         if name not in d.fixed:
