@@ -254,13 +254,16 @@ def _refusals(doc: dict, path: Path, bench: Path, truth: dict, workers: int, ext
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "x.yaml"
             t0 = time.perf_counter()
-            code, _, _ = _cli(["calibrate", "--bag", bag, "--out", str(out), "--workers",
-                               str(workers), *extra], log)
+            start = len(log.read_text(encoding="utf-8").splitlines()) if log.exists() else 0
+            code, stdout, _ = _cli(["calibrate", "--bag", bag, "--out", str(out), "--workers",
+                                    str(workers), *extra], log)
             written = sorted(p.name for p in Path(tmp).iterdir())
-        tail = log.read_text(encoding="utf-8").splitlines()[-6:]
+        tail = log.read_text(encoding="utf-8").splitlines()[start:]   # this call's stderr
         res[name] = {"exit": code, "written": written, "wall_s": round(
             time.perf_counter() - t0, 1), "why": [ln.strip() for ln in tail
-                                                  if ln.strip().startswith("- ")]}
+                                                  if ln.strip().startswith("- ")],
+                     "fit": next((ln.strip() for ln in (stdout.splitlines() + tail)
+                                  if ln.startswith("calibrated ")), "")}
         doc["summary_refusals"] = {"all_refused": all(
             v["exit"] != 0 and not v["written"] for v in res.values()), "n": len(res)}
         _save(path, doc)
