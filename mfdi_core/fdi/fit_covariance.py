@@ -11,7 +11,8 @@ model-form error, leaves E > 0, and the truth may then lie wherever the fitted m
 within that excess: the 95 % half-width grows from 1.96 sd to sqrt(3.84 + E) sd [A, a
 conservative model-error rule; measured on the campaign, the Birge ratio max(1, χ²/ν) kept
 22 % coverage where fits were off by 20–30 sd]. χ² against χ²_ν is the adequacy of the fit
-(:func:`measured_adequacy`): χ²/ν ≫ 1 says the estimate is not where the data came from.
+(:func:`measured_adequacy`): χ²/ν ≫ 1 says the estimate is not where the data came from; per
+channel (:func:`channel_adequacy`) it says which signal the model fails.
 
 Instead of the noise model, the covariance can be measured from the noise itself
 (:func:`measured_covariance`, replicate runs at k̂), plus what the measured J passes on
@@ -27,6 +28,7 @@ from scipy import stats
 
 from mfdi_core.ema.faults import N_FAULTS
 from mfdi_core.fdi.design import projected_noise
+from mfdi_core.fdi.discrepancy import discrepancy_channel_var, discrepancy_value_var
 from mfdi_core.fdi.identifiability import NoiseModel, fisher_information
 from mfdi_core.fdi.noise_profile import NoiseProfile
 
@@ -130,11 +132,20 @@ def measured_covariance(J: np.ndarray, sd: np.ndarray, jacobian_noise_var: np.nd
 
 def profile_whitener(profile: NoiseProfile, noise: NoiseModel, model_runs: int) -> np.ndarray:
     """The whitener of a reference minus a ``model_runs``-run mean under the measured noise
-    ``profile`` and the reference's shares of ``noise`` (:meth:`NoiseProfile.whitener`)."""
-    return profile.whitener(model_runs, float(getattr(noise, "sensor_sd", 0.0)),
-                            int(getattr(noise, "reference_manoeuvres", 1)),
-                            bool(getattr(noise, "reference_switching", True)),
-                            float(getattr(noise, "baseline_share", 0.0)))
+    ``profile`` and the reference's shares of ``noise`` (:meth:`NoiseProfile.whitener`), with
+    the unit's model discrepancy σ_δ,c² on each channel's diagonal when ``noise`` carries one
+    (:class:`~mfdi_core.fdi.discrepancy.DiscrepancyNoise`): W_t = (C_t + diag σ_δ²)^{-1/2}."""
+    args = (model_runs, float(getattr(noise, "sensor_sd", 0.0)),
+            int(getattr(noise, "reference_manoeuvres", 1)),
+            bool(getattr(noise, "reference_switching", True)),
+            float(getattr(noise, "baseline_share", 0.0)))
+    extra = discrepancy_channel_var(noise, profile.n_channels)
+    if not np.any(extra > 0):
+        return profile.whitener(*args)
+    C = profile.residual_cov(*args) + np.diag(extra)[None]
+    lam, V = np.linalg.eigh(C)
+    lam = np.maximum(lam, 1e-12 * np.max(lam))
+    return np.einsum("tij,tj,tkj->tik", V, 1.0 / np.sqrt(lam), V)
 
 
 def measured_adequacy(y: np.ndarray, runs: np.ndarray, channels: Sequence[str],
@@ -147,9 +158,12 @@ def measured_adequacy(y: np.ndarray, runs: np.ndarray, channels: Sequence[str],
         σ_j² = σ̂_sw,c(j)² (1/M + b + 1/R) + σ_sensor² (1/M + b),
         χ² = Σ_j (y_j − μ̂_j)² / σ_j²
 
-    (b the healthy baseline's share, :meth:`NoiseModel.reference_shares`). With a ``profile``,
+    (b the healthy baseline's share, :meth:`NoiseModel.reference_shares`), plus the unit's
+    model discrepancy σ_δ,c² when ``noise`` carries one. With a ``profile``,
     χ² = Σ_t ||W_t (y_t − μ̂_t)||², W_t its whitener for an R-run mean (the switching noise
-    along the manoeuvre, channels correlated).
+    along the manoeuvre, channels correlated). ``value_chi2`` holds each value's term of χ²
+    (with a profile, the squared whitened residual: W_t is the symmetric inverse square root,
+    so its components keep their channels), which :func:`channel_adequacy` sums per channel.
     """
     S = np.asarray(runs, float)
     R = len(S)
@@ -161,14 +175,42 @@ def measured_adequacy(y: np.ndarray, runs: np.ndarray, channels: Sequence[str],
         sw2[chans == c] = var[chans == c].mean()
     a_sw, a_sensor = noise.reference_shares()
     sensor = float(getattr(noise, "sensor_sd", 0.0))
-    sd2 = sw2 * (a_sw + 1.0 / R) + sensor ** 2 * a_sensor
+    sd2 = sw2 * (a_sw + 1.0 / R) + sensor ** 2 * a_sensor \
+        + discrepancy_value_var(noise, list(channels))
     if profile is None:
-        chi2 = float(np.sum((y - mu) ** 2 / sd2))
+        terms = (y - mu) ** 2 / sd2
     else:  # the noise along the manoeuvre, channels correlated
-        chi2 = float(np.sum(profile.apply(profile_whitener(profile, noise, R), y - mu) ** 2))
+        terms = profile.apply(profile_whitener(profile, noise, R), y - mu) ** 2
+    chi2 = float(np.sum(terms))
     dof = y.size - N_FAULTS
     return {"chi2": chi2, "dof": dof, "chi2_ratio": chi2 / dof,
             "p_value": float(stats.chi2.sf(chi2, dof)),
             "switching_sd": {str(c): float(np.sqrt(sw2[chans == c][0]))
                              for c in np.unique(chans)},
-            "runs": R}
+            "runs": R, "value_chi2": np.asarray(terms, float)}
+
+
+def channel_adequacy(value_chi2: np.ndarray, names: Sequence[str], n_fitted: int = N_FAULTS
+                     ) -> dict[str, dict[str, float]]:
+    """The adequacy of each channel (I, each phase) from the per-value terms of χ²
+    (:func:`measured_adequacy`'s ``value_chi2``), in the order the channels come:
+
+        χ²_c = Σ_{j ∈ c} term_j,   ν_c = n_c (n − p)/n,   χ²_c/ν_c and its p-value,
+
+    ν_c the channel's share of the fit's degrees of freedom (p fitted faults over n values). A
+    channel far above 1 is the signal the model does not explain.
+    """
+    terms = np.asarray(value_chi2, float)
+    names = [str(c) for c in names]
+    if terms.shape != (len(names),):
+        raise ValueError(f"{terms.size} χ² terms for {len(names)} channel names")
+    n = max(len(names), 1)
+    out: dict[str, dict[str, float]] = {}
+    for c in dict.fromkeys(names):
+        sel = np.array([x == c for x in names])
+        chi2 = float(np.sum(terms[sel]))
+        n_c = int(sel.sum())
+        dof = n_c * max(n - int(n_fitted), 1) / n
+        out[c] = {"chi2": chi2, "values": n_c, "dof": dof, "chi2_ratio": chi2 / dof,
+                  "p_value": float(stats.chi2.sf(chi2, dof))}
+    return out

@@ -90,8 +90,10 @@ def test_calibrated_unit_is_recovered_and_diagnoses_as_well_as_the_nominal_one()
 
 def test_calibrate_command_on_the_bench_bag_and_the_mismatch_refusal(tmp_path, capsys):
     out = tmp_path / "unit.yaml"
+    # two candidates leave chi2/nu 3.35 on this unit (above the default 3: refused)
     rc = main(["calibrate", "--bag", "bags/bench_unit", "--out", str(out), "--candidates",
-               "ke0,hinge_hq", "--map-samples", "12", "--workers", "2"])
+               "ke0,hinge_hq", "--map-samples", "12", "--workers", "2",
+               "--max-chi2-ratio", "5"])
     assert rc == 0
     text = capsys.readouterr().out
     assert "calibrated 2 of 2 parameters from 6 healthy manoeuvres" in text
@@ -114,15 +116,21 @@ def test_calibrate_command_on_the_bench_bag_and_the_mismatch_refusal(tmp_path, c
     unit = load_unit(out)                                   # the map beside the YAML
     assert unit.map_path == str(files["map"]) and unit.sensor_sd == side["noise"]["sensor_noise"]
     assert unit.baseline is not None and unit.baseline.manoeuvres == 6
-    # diagnose --params subtracts it and says so; --no-baseline does not (global stage only)
+    # diagnose --params adds its model discrepancy to the noise and says so;
+    # --subtract-baseline subtracts it instead; --no-baseline uses neither (global stage only)
     quick = ["diagnose", "--bag", "bags/bench_unit", "--params", str(out), "--local", "none",
              "--budget", "3", "--costs", "0.01,0.1"]
     capsys.readouterr()
     assert main(quick) == 0
+    text = capsys.readouterr().out
+    assert "model discrepancy added to the noise (sd current" in text
+    assert "healthy baseline not subtracted" in text
+    assert main(quick + ["--subtract-baseline"]) == 0
     assert "healthy baseline subtracted" in capsys.readouterr().out
     assert main(quick + ["--no-baseline", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["unit"]["baseline"]["applied"] is False
+    assert doc["unit"]["discrepancy"]["applied"] is False
     assert doc["unit"]["baseline"]["why"] == "--no-baseline" and len(doc["results"]) == 6
     # a map of other parameters is refused, by the library and by the command line
     with pytest.raises(ValueError, match="parameter mismatch"):
@@ -146,3 +154,33 @@ def test_calibrate_command_on_the_bench_bag_and_the_mismatch_refusal(tmp_path, c
     NOM.to_yaml(other)
     rc = main(["diagnose", "--bag", "bags/bench_unit", "--params", str(other)])
     assert rc == 2 and "no encoding map for the unit" in capsys.readouterr().err
+
+
+def test_calibration_says_no_to_a_faulted_recording(tmp_path, capsys):
+    """A faulted recording (friction 0.5, backlash 0.4) does not calibrate into a unit file:
+    exit 1, nothing written, the reasons on stderr; --force writes it, marked as forced; a
+    healthy recording of the same profile is accepted."""
+    quick = ["--candidates", "fd0,efficiency,ke0", "--no-map", "--no-baseline", "--workers", "2"]
+    out = tmp_path / "x.yaml"
+    rc = main(["calibrate", "--bag", "bags/friction_backlash", "--out", str(out), *quick])
+    err = capsys.readouterr().err
+    assert rc == 1, err
+    assert not out.exists() and not unit_files(out)["calibration"].exists()
+    assert "refused" in err and "not written" in err
+    assert "adequacy fails: chi2/nu" in err or "at a bound" in err
+    rc = main(["calibrate", "--bag", "bags/friction_backlash", "--out", str(out), "--force",
+               *quick])
+    captured = capsys.readouterr()
+    assert rc == 0 and "FORCED" in captured.out
+    assert out.read_text(encoding="utf-8").startswith("# FORCED (--force)")
+    side = json.loads(unit_files(out)["calibration"].read_text(encoding="utf-8"))
+    assert side["forced"] and side["fit"]["chi2_ratio"] > 3 or any(
+        "bound" in why for why in side["forced"])
+    EMAParameters.from_yaml(out)                            # a forced file still loads
+    healthy = tmp_path / "healthy.yaml"
+    rc = main(["calibrate", "--bag", "bags/nominal", "--out", str(healthy), *quick])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert healthy.exists() and "FORCED" not in healthy.read_text(encoding="utf-8")
+    side = json.loads(unit_files(healthy)["calibration"].read_text(encoding="utf-8"))
+    assert side["forced"] == [] and side["fit"]["chi2_ratio"] < 3

@@ -269,7 +269,8 @@ def test_model_server_stops_in_the_middle_of_a_long_request(ros_env, peer_contex
         ex.shutdown()
         node.destroy_node()
     text = "\n".join(la.procs["mfdi_model_hf"].lines)
-    assert stopped_after < STOP_WITHIN_S, f"still running {stopped_after:.1f} s after SIGINT:\n{text}"
+    assert stopped_after < STOP_WITHIN_S, \
+        f"still running {stopped_after:.1f} s after SIGINT:\n{text}"
     assert not _ended_badly(codes["mfdi_model_hf"], text), text
     # the request was answered: refused, with the reason, not left without a response
     assert fut.done() and not fut.result().success
