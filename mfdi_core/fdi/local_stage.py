@@ -130,9 +130,7 @@ class LocalStage:
     coarse_share: float = 0.5
     max_evals: int = 800
     accept_ratio: float = 1.1
-    #: one lock-step group of the batched HF kernel (``LANES`` = 8): 8 replicates cost the
-    #: wall time 6 did, and the adequacy's noise estimate gets a third more runs
-    adequacy_runs: int = 8
+    adequacy_runs: int = 6
     boundary_runs: int = 4
     screen_points: int = 48
     first_realisation: int = 1_000
