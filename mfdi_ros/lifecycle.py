@@ -166,15 +166,21 @@ class LifecycleClient:
                     f"transition from {before}, or not an mfdi node)")
         return f"{label} failed; the node is now {state}"
 
-    def list_nodes(self, wait_s: float = 2.0) -> list[str]:
-        """Full names of the nodes that offer ``get_state`` (after ``wait_s`` of discovery)."""
+    def list_nodes(self, wait_s: float = 2.0, settle_s: float = 1.0) -> list[str]:
+        """Full names of the nodes that offer ``get_state``: discovery goes on until ``settle_s``
+        after the first one is seen (the others of a graph are seen within it), or ``wait_s``
+        when none is."""
         deadline = time.monotonic() + wait_s
+        first_seen: float | None = None
         found: set[str] = set()
         while True:
             for name, types in self.node.get_service_names_and_types():
                 if name.endswith("/get_state") and "lifecycle_msgs/srv/GetState" in types:
                     found.add(name[:-len("/get_state")])
-            if time.monotonic() >= deadline:
+            now = time.monotonic()
+            if found and first_seen is None:
+                first_seen = now
+            if now >= deadline or (first_seen is not None and now - first_seen >= settle_s):
                 return sorted(found)
             time.sleep(0.1)
 
@@ -193,7 +199,9 @@ def run_command(action: str, node: str | None, transition: str | None,
     client = LifecycleClient(domain_id=domain_id, env=os.environ)
     try:
         if action == "list":
-            names = client.list_nodes()
+            names = client.list_nodes(wait_s=timeout_s)
+            if not names:
+                print(f"no managed nodes found within {timeout_s:g} s", file=out)
             for name in names:
                 try:
                     state = client.get_state(name, timeout_s=min(timeout_s, 5.0))
