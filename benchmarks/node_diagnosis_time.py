@@ -59,6 +59,7 @@ class EstimateProbe(GraphProbe):
     """Keeps every ``FaultEstimate`` received on the benchmark's domain."""
 
     def __init__(self, did: int) -> None:
+        import rclpy  # noqa: F401  (rclpy before its submodules: importing rclpy.qos first is circular)
         from mfdi_msgs.msg import FaultEstimate
         from rclpy.qos import DurabilityPolicy, QoSProfile
 
