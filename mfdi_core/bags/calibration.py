@@ -10,11 +10,24 @@ intake (:func:`mfdi_core.bags.manoeuvres.bag_manoeuvres`); the command line
 
 A calibration can say no (:func:`refusals`). A unit file hides whatever its parameters absorb
 in every later diagnosis, so a calibration is refused — nothing written, the reasons returned —
-when its own adequacy fails (χ²/ν at the estimate above ``max_chi2_ratio``: the parameters do
-not explain the runs, as when they are not healthy), or when a calibrated parameter ends at a
-bound of its deviation (±50 % of the design: the fit pushed it as far as it may to absorb
-something else, a fault or physics the model has not). ``force`` writes it anyway, the reasons
-first in the file's header and in the side-car (``forced``).
+
+- when it has fewer than :data:`MIN_MANOEUVRES` (2) manoeuvres: with one, the noise its
+  adequacy is judged against cannot be measured (no second manoeuvre of the same health state
+  to scatter about; the assumed noise model decides instead) and no manoeuvre is left to check
+  the calibration on. Measured: on one seeded-fault manoeuvre the sixteen free parameters
+  absorbed a backlash of 0.08 with a short circuit of 0.44, or faults up to 0.26, to within
+  χ²/ν 3 of the assumed noise (docs/calibration.md, "Refusals"). Refused before any HF run;
+- when its own adequacy fails: χ²/ν at the estimate above ``max_chi2_ratio`` (the parameters
+  do not explain the runs, as when they are not healthy);
+- when a manoeuvre is not explained by the calibration fitted without it: held-out χ²/n above
+  ``max_held_out_ratio`` (:func:`mfdi_core.fdi.calibration.held_out_adequacy`, leave-one-out;
+  2: what is left unexplained is larger than that manoeuvre's own noise);
+- or when a calibrated parameter ends at a bound of its deviation (±50 % of the design: the
+  fit pushed it as far as it may to absorb something else, a fault or physics the model has
+  not).
+
+``force`` writes it anyway, the reasons first in the file's header and in the side-car
+(``forced``).
 """
 from __future__ import annotations
 
@@ -31,6 +44,13 @@ from mfdi_core.bags.stream import CompletedManoeuvre
 #: Largest χ²/ν at the estimate a calibration may end with [A: the healthy bench unit's fit
 #: ends near 1–2 (docs/bench.md), a faulted recording's at tens].
 MAX_CHI2_RATIO = 3.0
+#: Largest held-out χ²/n of a manoeuvre against the calibration fitted without it [A: 2 = its
+#: noise plus an unexplained part as large as the noise; a healthy unit leaves 1 + (model
+#: discrepancy / noise)², ≈ 1.3 on the bench unit's I (docs/calibration.md, "Refusals")].
+MAX_HELD_OUT_RATIO = 2.0
+#: Fewest manoeuvres a calibration is accepted from: the noise is measured from their scatter
+#: and each is checked against the calibration fitted to the others.
+MIN_MANOEUVRES = 2
 #: A calibrated deviation θ this close to a bound of it is "at the bound" (relative).
 BOUND_TOLERANCE = 0.005
 
@@ -46,15 +66,40 @@ class CalibrationRefusedError(ValueError):
         self.report = report
 
 
+def too_few_manoeuvres(n: int) -> str | None:
+    """The refusal of a recording of ``n`` < :data:`MIN_MANOEUVRES` manoeuvres (module doc),
+    None when there are enough."""
+    if n >= MIN_MANOEUVRES:
+        return None
+    return (f"{n} manoeuvre{'s' if n != 1 else ''}: at least {MIN_MANOEUVRES} healthy manoeuvres "
+            "of the profile are needed, to measure the noise the fit is judged against from "
+            "their scatter and to check each against the calibration fitted to the others "
+            "(with one, a fault the parameters can absorb passes unseen: record more "
+            "manoeuvres of the healthy unit)")
+
+
 def refusals(cal: Any, max_chi2_ratio: float = MAX_CHI2_RATIO,
-             bound_tolerance: float = BOUND_TOLERANCE) -> list[str]:
+             bound_tolerance: float = BOUND_TOLERANCE,
+             max_held_out_ratio: float = MAX_HELD_OUT_RATIO) -> list[str]:
     """Why a calibration must not become a unit file (module doc); [] when it may."""
     from mfdi_core.fdi.parameter_model import deviation_bounds
 
     out = []
+    few = too_few_manoeuvres(cal.manoeuvres)
+    if few is not None:
+        out.append(few)
     if not np.isfinite(cal.chi2_ratio) or cal.chi2_ratio > max_chi2_ratio:
         out.append(f"its adequacy fails: chi2/nu {cal.chi2_ratio:.3g} > {max_chi2_ratio:g} at "
                    "the estimate (the parameters do not explain these runs: are they healthy?)")
+    held = np.asarray(getattr(cal, "held_out", []) or [], float)
+    bad = [f"{i + 1}: {v:.3g}" for i, v in enumerate(held)
+           if not np.isfinite(v) or v > max_held_out_ratio]
+    if bad:
+        out.append(f"held-out adequacy fails: chi2/n > {max_held_out_ratio:g} on manoeuvre(s) "
+                   f"{'; '.join(bad)} (of {len(held)}, in recorded order) against the "
+                   "calibration fitted to the others (all: "
+                   + ", ".join(f"{v:.3g}" for v in held)
+                   + "; that manoeuvre is not explained as the others are: is it healthy?)")
     lo, hi = deviation_bounds(cal.nominal, cal.names)
     at = [f"{n} {100 * t:+.1f} %" for n, t, a, b in zip(cal.names, cal.theta, lo, hi,
                                                           strict=True)
@@ -77,6 +122,9 @@ def _report(cal: Any, n_candidates: int) -> list[str]:
         msg.append(f"  {n:<11} {v:12.6g} ± {s:9.2g}   ({100 * t:+6.2f} % ± {100 * ts:.2f} %)")
     for n, why in cal.to_dict()["left_nominal"].items():
         msg.append(f"  {n:<11} nominal: {why}")
+    if cal.held_out:
+        msg.append("  held-out adequacy chi2/n per manoeuvre (fitted without it): "
+                   + ", ".join(f"{v:.3g}" for v in cal.held_out))
     if cal.baseline is not None:
         msg.append(f"  healthy baseline: {cal.baseline.summary()}")
     return msg
@@ -104,6 +152,7 @@ def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
                    baseline: bool = True, map_samples: int | None = 100,
                    workers: int | None = None, sources: Sequence[str] = (),
                    design: str | Path | None = None, max_chi2_ratio: float = MAX_CHI2_RATIO,
+                   max_held_out_ratio: float = MAX_HELD_OUT_RATIO,
                    force: bool = False) -> tuple[Any, list[str]]:
     """Calibrate a unit on healthy ``manoeuvres`` (one profile), starting from its ``design``
     file (nominal by default), and write its files: ``out`` (parameter YAML), its side-car
@@ -112,7 +161,8 @@ def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
     :class:`~mfdi_core.fdi.calibration.Calibration` and the report lines.
 
     Raises :class:`CalibrationRefusedError` (nothing written) when :func:`refusals` finds a
-    reason, unless ``force``."""
+    reason, unless ``force``; a recording of too few manoeuvres (:func:`too_few_manoeuvres`)
+    before any HF run."""
     from mfdi_core.compression.channels import FullSignal
     from mfdi_core.fdi.calibration import calibrate
     from mfdi_core.fdi.unit import load_design
@@ -124,6 +174,10 @@ def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
     if len(keys) != 1:
         raise ValueError(f"the manoeuvres are of several profiles ({', '.join(keys)}); "
                          "calibrate one profile at a time")
+    few = too_few_manoeuvres(len(mans))
+    if few is not None and not force:
+        raise CalibrationRefusedError([few], [f"{len(mans)} manoeuvre(s) of {keys[0]}: not "
+                                              "calibrated"])
     unit = load_design(design, candidates)
     obs = FullSignal.of(keys[0].split("@")[0], channels)
     Y = np.array([observe(obs, m) for m in mans])
@@ -132,7 +186,7 @@ def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
                     max_corr=max_corr, workers=workers, sources=list(sources))
     cal.design = None if design is None else unit.to_dict()
     n_cands = len(cal.selection.candidates)
-    reasons = refusals(cal, max_chi2_ratio)
+    reasons = refusals(cal, max_chi2_ratio, max_held_out_ratio=max_held_out_ratio)
     if reasons and not force:
         raise CalibrationRefusedError(reasons, _report(cal, n_cands))
     cal.forced = reasons

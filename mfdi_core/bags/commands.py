@@ -30,6 +30,7 @@ from pathlib import Path
 from mfdi_core.bags import bagfile
 from mfdi_core.bags.calibration import (
     MAX_CHI2_RATIO,
+    MAX_HELD_OUT_RATIO,
     CalibrationRefusedError,
     calibrate_unit,
 )
@@ -178,7 +179,8 @@ def run_calibrate(args: argparse.Namespace) -> int:
             max_corr=args.max_corr, baseline=not args.no_baseline,
             map_samples=None if args.no_map else args.map_samples, workers=args.workers,
             sources=list(dict.fromkeys(str(b) for b, _ in mans)), design=args.design,
-            max_chi2_ratio=args.max_chi2_ratio, force=args.force)
+            max_chi2_ratio=args.max_chi2_ratio, max_held_out_ratio=args.max_held_out_ratio,
+            force=args.force)
     except CalibrationRefusedError as exc:
         print("\n".join(exc.report), file=sys.stderr)
         print(f"mfdi calibrate: refused, {args.out} not written:", file=sys.stderr)
@@ -219,8 +221,10 @@ def _add_calibrate(subparsers: argparse._SubParsersAction) -> None:
         "Writes OUT (an EMAParameters YAML, header comments say what was calibrated and what "
         "stayed nominal), OUT's <stem>.calibration.json side-car, and <stem>.map.json, the "
         "encoding map built with the unit's parameters. Exit 0: written; 1: refused, nothing "
-        "written (the fit's chi2/nu above --max-chi2-ratio, or a parameter at a bound of its "
-        "deviation: the runs are not explained by a healthy unit); 2: error.")
+        "written (fewer than 2 manoeuvres; the fit's chi2/nu above --max-chi2-ratio; a "
+        "manoeuvre not explained by the calibration fitted to the others, --max-held-out-ratio; "
+        "or a parameter at a bound of its deviation: the runs are not explained by a healthy "
+        "unit); 2: error.")
     cal.add_argument("--bag", action="append", required=True, metavar="DIR",
                      help="bag of healthy manoeuvres (repeatable)")
     cal.add_argument("--out", required=True, metavar="YAML", help="unit parameter file")
@@ -247,6 +251,10 @@ def _add_calibrate(subparsers: argparse._SubParsersAction) -> None:
     cal.add_argument("--max-chi2-ratio", type=float, default=MAX_CHI2_RATIO,
                      help="refuse a calibration whose chi2/nu at the estimate is above "
                      f"({MAX_CHI2_RATIO:g})")
+    cal.add_argument("--max-held-out-ratio", type=float, default=MAX_HELD_OUT_RATIO,
+                     help="refuse a calibration when a manoeuvre's chi2/n against the "
+                     "calibration fitted without it (leave-one-out) is above "
+                     f"({MAX_HELD_OUT_RATIO:g})")
     cal.add_argument("--force", action="store_true",
                      help="write the unit even when the calibration is refused (the reasons "
                      "are recorded in its header and side-car)")

@@ -46,6 +46,14 @@ of the R-run model mean.
 4. **Adequacy** χ²/ν at θ̂ against the noise measured there (R_a runs give μ̂ and σ̂_sw,c², as
    :meth:`LocalStage.adequacy_at`), and the unit's **sensor noise** s_sensor,c² =
    max(0, s_c² − σ̂_sw,c²): what the diagnosis's noise model needs besides the switching.
+5. **Held-out adequacy** (:func:`held_out_adequacy`, M ≥ 2): each manoeuvre y_m against the
+   calibration fitted without it, θ̂₋ₘ = θ̂ + F⁻¹ Jᵀ W (ȳ₋ₘ − ȳ) (leave-one-out, linearised at
+   θ̂: one Gauss–Newton step with the J measured there; the shift is of the order of θ's sd,
+   where μ is linear), χ²/n_m = mean_j (y_mj − μ̂_j − (J Δθ_m)_j)² / (s_c² + σ̂_sw,c²/R_a).
+   A healthy unit gives 1 + (its model discrepancy / its noise)² whatever M; a manoeuvre the
+   others do not explain (a fault in one of them) stands out, where the mean's χ² dilutes it
+   by 1/M. With M = 1 there is neither a measured noise nor a manoeuvre to check on
+   (:func:`mfdi_core.bags.calibration.refusals` refuses it).
 
 Files (:meth:`Calibration.write`): ``unit.yaml`` (every ``EMAParameters`` key, read by
 :meth:`EMAParameters.from_yaml` unchanged; a comment header lists the calibrated parameters
@@ -130,6 +138,8 @@ class Calibration:
     #: why the calibration was refused (:func:`mfdi_core.bags.calibration.refusals`) when it was
     #: written anyway (``--force``); written first in the header and in the side-car
     forced: list[str] = field(default_factory=list)
+    #: held-out adequacy χ²/n of each manoeuvre (step 5; empty when M = 1)
+    held_out: list[float] = field(default_factory=list)
 
     @property
     def chi2_ratio(self) -> float:
@@ -174,7 +184,8 @@ class Calibration:
                     "chi2_ratio_nominal": self.chi2_start / max(self.dof, 1),
                     "iterations": self.iterations, "stop_reason": self.stop_reason,
                     "chi2_path": [float(v) for v in self.path],
-                    "hf_runs": self.runs, "wall_s": self.wall_s},
+                    "hf_runs": self.runs, "wall_s": self.wall_s,
+                    "held_out_chi2_ratio": [float(v) for v in self.held_out]},
             "noise": {"reference_sd": self.reference_sd, "switching_sd": self.switching_sd,
                       "sensor_sd": self.sensor_sd, "sensor_noise": self.sensor_noise},
             "manoeuvres": self.manoeuvres, "sources": list(self.sources),
@@ -205,6 +216,9 @@ class Calibration:
                      f"{self.sensor_noise:.4f} A")
         if self.baseline is not None:
             lines.append(f"# healthy baseline: {self.baseline.summary()}")
+        if self.held_out:
+            lines.append("# held-out adequacy chi2/n per manoeuvre (leave-one-out): "
+                         + ", ".join(f"{v:.3g}" for v in self.held_out))
         lines.append("# side-car: <this file's stem>.calibration.json; the unit's encoding map: "
                      "<stem>.map.json")
         return "\n".join(lines) + "\n"
@@ -268,8 +282,45 @@ def calibrate(Y: np.ndarray, observation: Any, *, base: EMAParameters | None = N
         raise ValueError("no candidate parameter is identifiable from these manoeuvres "
                          f"(relative Cramér–Rao sd: {sel.rel_sd_all})")
     fit, chi2_start, fit_runs = _fit_with_score_test(data, sel)
-    return _calibration(data, sel, fit, chi2_start=chi2_start, runs=full_runs + fit_runs,
-                        wall_s=time.perf_counter() - t0, sources=sources)
+    cal = _calibration(data, sel, fit, chi2_start=chi2_start, runs=full_runs + fit_runs,
+                       wall_s=0.0, sources=sources)
+    if M >= 2:
+        cal.held_out = held_out_adequacy(Y, fit, data, cal.switching_sd)
+    cal.wall_s = time.perf_counter() - t0
+    return cal
+
+
+def held_out_adequacy(Y: np.ndarray, fit: ParameterFit, data: CalibrationData,
+                      switching_sd: dict[str, float]) -> list[float]:
+    """Step 5: χ²/n of each manoeuvre y_m against the calibration fitted without it.
+
+    θ̂₋ₘ − θ̂ = F⁻¹ Jᵀ W (ȳ₋ₘ − ȳ), ȳ₋ₘ − ȳ = (ȳ − y_m)/(M − 1) (one Gauss–Newton step from θ̂,
+    J pooled at θ̂, F and W = Σ⁻¹ those of the fit; leave-one-out cross-validation, Stone 1974,
+    linearised: exact where μ is linear over the shift, a few sd of θ), and
+    χ²/n_m = mean_j r_mj² / (s_c² + σ̂_sw,c²/R_a), r_m = y_m − μ̂(θ̂) − J (θ̂₋ₘ − θ̂), s_c the
+    measured reference noise of one manoeuvre, R_a the replicate runs of μ̂ at θ̂."""
+    Y = np.atleast_2d(np.asarray(Y, float))
+    M = Y.shape[0]
+    if M < 2:
+        raise ValueError("a held-out check needs at least 2 manoeuvres")
+    J, runs = fit.pooled()
+    sd = data.sd_fit
+    span = np.clip(fit.c + fit.h, fit.lo, fit.hi) - np.clip(fit.c - fit.h, fit.lo, fit.hi)
+    F = fisher_information(J, sd, jacobian_noise_var(data.chans, runs, span, data.noise))
+    mu = fit.S.mean(axis=0)
+    ch = data.chans
+    var = np.array([data.ref_sd[c] ** 2 + switching_sd[c] ** 2 / fit.S.shape[0] for c in ch])
+    ybar = Y.mean(axis=0)
+    out = []
+    for y_m in Y:
+        g = J.T @ (((ybar - y_m) / (M - 1)) / sd ** 2)
+        try:
+            d = np.linalg.solve(F, g)
+        except np.linalg.LinAlgError:
+            d = np.linalg.lstsq(F, g, rcond=None)[0]
+        r = y_m - mu - J @ d
+        out.append(float(np.mean(r ** 2 / var)))
+    return out
 
 
 def _fit_with_score_test(data: CalibrationData, sel: Selection) -> tuple[ParameterFit, float, int]:
