@@ -2,10 +2,12 @@
 
 Chunks go through the manoeuvre intake (:class:`mfdi_core.bags.intake.ManoeuvreIntake`: ordered by
 ``first_sample``, duplicates ignored, malformed chunks rejected with the reason); with a calibrated
-unit (``unit_path``) its healthy baseline is subtracted from a complete manoeuvre
-(:mod:`mfdi_core.fdi.baseline`), then the ``EncodingMap`` (which refuses a manoeuvre, sample rate
-or length it was not built for) gives its values, published as one ``CompressedSignal``. A
-manoeuvre whose chunks stop coming is dropped after ``chunk_timeout_s``. Each ``CompressedSignal``
+unit (``unit_path``) and ``subtract_baseline`` its healthy baseline is subtracted from a complete
+manoeuvre (:mod:`mfdi_core.fdi.baseline`; by default it is not: the policy of ``mfdi diagnose``,
+whose ``--subtract-baseline`` the parameter mirrors, docs/bench.md §4), then the
+``EncodingMap`` (which refuses a manoeuvre, sample rate or length it was not built for) gives
+its values, published as one ``CompressedSignal``. A manoeuvre whose chunks stop coming is
+dropped after ``chunk_timeout_s``. Each ``CompressedSignal``
 states the unit it was corrected for (``parameter_hash``: of the unit's parameters, the nominal set
 without one). Every rejection or drop is logged and turns the node's ``/diagnostics`` status WARN
 for ``warn_hold_s``; good data around it is still processed.
@@ -41,8 +43,13 @@ class CompressionNode(ManagedNode):
         p.declare("map_path", "", "encoding map file ('' = the packaged default map)",
                   read_only=True)
         p.declare("unit_path", "", "the unit's parameter YAML (mfdi calibrate): its map "
-                  "<stem>.map.json unless map_path, and its healthy baseline, subtracted from "
-                  "every manoeuvre before the map ('' = none; set the same on every node)",
+                  "<stem>.map.json unless map_path, and its healthy baseline (subtracted before "
+                  "the map with subtract_baseline) ('' = none; set the same on every node)",
+                  read_only=True)
+        p.declare("subtract_baseline", False, "subtract the unit's healthy baseline (k = 0) "
+                  "from every manoeuvre before the map, as mfdi diagnose --subtract-baseline "
+                  "(default false: not subtracted, the diagnosis adds the unit's model "
+                  "discrepancy to its noise instead; set the same on the diagnosis node)",
                   read_only=True)
         p.declare("chunk_timeout_s", 2.0, "drop a manoeuvre when no chunk came for this long",
                   float_range=(0.01, 3600.0), on_change=self._set_timeout)
@@ -67,8 +74,9 @@ class CompressionNode(ManagedNode):
     def configure(self) -> None:
         p = self.params
         _, self.parameter_hash = unit_parameters(str(p.value("unit_path")))
-        self.map, self.baseline, _ = load_node_unit(p.value("map_path"), p.value("unit_path"))\
-            if self._given_map is None else (self._given_map, None, None)
+        self.map, self.baseline, _, _ = load_node_unit(
+            p.value("map_path"), p.value("unit_path"), bool(p.value("subtract_baseline"))) \
+            if self._given_map is None else (self._given_map, None, None, None)
         self.intake = ManoeuvreIntake({"map": self.map}, baseline=self.baseline,
                                       timeout_s=p.value("chunk_timeout_s"),
                                       max_pending=p.value("max_pending"))
@@ -78,9 +86,15 @@ class CompressionNode(ManagedNode):
         self.get_logger().info(f"configured: map {self.map.map_id} ({self.map.manoeuvre} at "
                                f"{self.map.sample_rate_hz:g} Hz, {len(self.map.sample_indices)} "
                                f"informative samples), unit {self.parameter_hash[:12]}"
-                               + ("" if self.baseline is None else
-                                  f"; unit {p.value('unit_path')}: healthy baseline "
-                                  f"{self.baseline.summary()}"))
+                               + f"; healthy baseline {self._baseline_note()}")
+
+    def _baseline_note(self) -> str:
+        """What the node does with the unit's healthy baseline (log line, ``/diagnostics``)."""
+        if self.baseline is not None:
+            return f"subtracted: {self.baseline.summary()}"
+        p = self.params
+        return ("not subtracted (subtract_baseline false)" if p.value("unit_path")
+                and not p.value("subtract_baseline") else "none")
 
     def activate(self) -> None:
         self.while_active(self.create_subscription(self._in_type, STATOR_CURRENTS,
@@ -163,6 +177,7 @@ class CompressionNode(ManagedNode):
         st.add("parameter_hash", self.parameter_hash)
         st.add("healthy_baseline", "none" if self.baseline is None else
                f"{self.baseline.manoeuvres} manoeuvres, {self.baseline.manoeuvre}")
+        st.add("subtract_baseline", bool(self.params.value("subtract_baseline")))
         st.add("published", self.published)
         for key, val in self.intake.stats.items():
             st.add(f"chunks_{key}" if key in ("duplicates", "rejected", "late") else key, val)

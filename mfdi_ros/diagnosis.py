@@ -39,9 +39,12 @@ A calibrated unit (``unit_path``, the YAML of ``mfdi calibrate``; give every nod
 node diagnoses only signals of its unit (``CompressedSignal.parameter_hash``; another one is
 rejected with a WARN and counted in ``rejected_unit``), asks the model servers for it
 (``EvaluateModel.parameter_hash``) and states it in ``FaultEstimate``; the map is the unit's, the
-sensor noise its calibrated one, and its healthy baseline (:mod:`mfdi_core.fdi.baseline`) is
-subtracted from the raw currents (the compression node subtracts it before the map) with its
-variance in the local stage's noise model.
+sensor noise its calibrated one, and — the policy of ``mfdi diagnose`` (docs/bench.md §4) — the
+unit's model discrepancy (:class:`~mfdi_core.fdi.discrepancy.ModelDiscrepancy`, from its
+healthy baseline) is added to the local stage's noise model; with ``subtract_baseline`` (as
+``--subtract-baseline``; set it on the compression node too, which then subtracts the baseline
+before the map) the healthy baseline (:mod:`mfdi_core.fdi.baseline`) is subtracted from the raw
+currents instead, with its variance in the local stage's noise model.
 
 
 Threading (docs/platform.md §4.4): the subscriptions, the service clients and the timers are in
@@ -122,6 +125,7 @@ class DiagnosisNode(ManagedNode):
         self.jobs = DiagnosisJobs(int(p.value("queue_depth")), int(p.value("fuse_manoeuvres")),
                                   float(p.value("skip_log_period_s")), log=self.get_logger())
         self.map: Any = None
+        self.discrepancy: Any = None   # the unit's model discrepancy (configure)
         self.parameter_hash = ""
         self.local_fallbacks, self.last_local_observation = 0, ""
         self.rejected_unit = self.finished_after_deactivate = 0
@@ -136,9 +140,10 @@ class DiagnosisNode(ManagedNode):
     def configure(self) -> None:
         p = self.params
         _, self.parameter_hash = unit_parameters(str(p.value("unit_path")))
-        self.map, self.baseline, self.unit_sensor_sd = \
-            load_node_unit(p.value("map_path"), p.value("unit_path")) \
-            if self._given_map is None else (self._given_map, None, None)
+        self.map, self.baseline, self.unit_sensor_sd, self.discrepancy = \
+            load_node_unit(p.value("map_path"), p.value("unit_path"),
+                           bool(p.value("subtract_baseline"))) \
+            if self._given_map is None else (self._given_map, None, None, None)
         self._connect_models()
         self.raw = RawCurrents(self.full_observation, self.baseline, log=self.get_logger())
         self._pub = self.create_publisher(self._estimate_type, FAULT_ESTIMATE,
@@ -355,6 +360,7 @@ class DiagnosisNode(ManagedNode):
         """The :class:`~mfdi_core.fdi.local_stage.LocalStage` of the next diagnosis (None for
         ``local_stage: none``): on the map's values, or (``full``) on every sample of I and
         the phase currents; the HF service pool; the noise model."""
+        from mfdi_core.fdi.diagnoser import value_channel_names
         from mfdi_core.fdi.identifiability import NoiseModel
         from mfdi_core.fdi.local_stage import LocalStage
 
@@ -366,8 +372,12 @@ class DiagnosisNode(ManagedNode):
         sensor = float(p.value("sensor_noise")) if self.unit_sensor_sd is None \
             else self.unit_sensor_sd
         share = 0.0 if self.baseline is None else self.baseline.share
-        return LocalStage(model=model, observation=self.full_observation if full else self.map,
-                          noise=NoiseModel(sensor_sd=sensor, baseline_share=share),
+        observation = self.full_observation if full else self.map
+        noise = NoiseModel(sensor_sd=sensor, baseline_share=share)
+        if self.discrepancy is not None:   # as in_process_local_stage (mfdi diagnose)
+            noise = self.discrepancy.noise(noise, list(dict.fromkeys(
+                value_channel_names(observation))))
+        return LocalStage(model=model, observation=observation, noise=noise,
                           max_evals=int(p.value("local_budget")))
 
     def _local_for(self, manoeuvre_id: int, rows: tuple[int, ...]

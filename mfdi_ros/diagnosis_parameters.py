@@ -110,9 +110,14 @@ def _declare_inference(p: Params) -> None:
               "(the local stage's noise model adds the switching noise; with unit_path the "
               "unit's calibrated one replaces it)", float_range=(0.0, 10.0))
     p.declare("unit_path", "", "the unit's parameter YAML (mfdi calibrate): its map unless "
-              "map_path, its calibrated sensor noise and its healthy baseline (subtracted "
-              "from the raw currents, its variance added to the local stage's noise; set "
-              "the same on the compression node) ('' = none)", read_only=True)
+              "map_path, its calibrated sensor noise and its model discrepancy (added to the "
+              "local stage's noise) or, with subtract_baseline, its healthy baseline "
+              "(subtracted from the raw currents, its variance added to the local stage's "
+              "noise) ('' = none)", read_only=True)
+    p.declare("subtract_baseline", False, "subtract the unit's healthy baseline (k = 0) from "
+              "the raw currents instead of adding its model discrepancy to the noise, as mfdi "
+              "diagnose --subtract-baseline (default false; set the same on the compression "
+              "node)", read_only=True)
 
 
 def _declare_services(p: Params, on_timeouts: Callable[[Any], None]) -> None:

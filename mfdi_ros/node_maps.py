@@ -3,8 +3,10 @@
 The compression, diagnosis and model-server nodes name their encoding map by a file path
 (``map_path``, ``""`` = the packaged default map) and, for a calibrated unit, its parameter YAML
 (``unit_path``, written by ``mfdi calibrate``). :func:`load_node_map` reads the first,
-:func:`load_node_unit` both: the unit's map (``<stem>.map.json`` unless ``map_path``), its healthy
-baseline and its calibrated sensor noise; :func:`unit_parameters` the unit's parameter set and its
+:func:`load_node_unit` both: the unit's map (``<stem>.map.json`` unless ``map_path``), its
+calibrated sensor noise and, by the graph's baseline policy (``subtract_baseline``, as ``mfdi
+diagnose``'s flag), either its healthy baseline to subtract or its model discrepancy to add to
+the noise; :func:`unit_parameters` the unit's parameter set and its
 hash, the unit's identity across the graph. Reading a map file of either kind without the node
 defaults is :func:`mfdi_core.compression.load_map`.
 """
@@ -20,18 +22,25 @@ def load_node_map(map_path: str) -> Any:
     return EncodingMap.load(map_path) if map_path else load_default_map()
 
 
-def load_node_unit(map_path: str, unit_path: str) -> tuple[Any, Any, float | None]:
-    """(encoding map, the unit's healthy baseline or None, its calibrated sensor noise or None)
-    of a node's ``map_path`` and ``unit_path``: without a unit, :func:`load_node_map`; with one
-    (``mfdi calibrate``'s YAML), its map unless ``map_path``, the parameter check of
-    :func:`mfdi_core.fdi.unit.load_unit` and its baseline when the calibration found it
-    significant."""
+def load_node_unit(map_path: str, unit_path: str, subtract_baseline: bool = False
+                   ) -> tuple[Any, Any, float | None, Any]:
+    """(encoding map, the healthy baseline to subtract or None, the calibrated sensor noise or
+    None, the model discrepancy to add to the noise or None) of a node's ``map_path``,
+    ``unit_path`` and ``subtract_baseline``: without a unit, :func:`load_node_map`; with one
+    (``mfdi calibrate``'s YAML), its map unless ``map_path`` and the parameter check of
+    :func:`mfdi_core.fdi.unit.load_unit`. When the calibration found a significant healthy
+    baseline, the policy of ``mfdi diagnose`` (docs/bench.md §4): by default it is *not*
+    subtracted and its size, the unit's model discrepancy
+    (:class:`~mfdi_core.fdi.discrepancy.ModelDiscrepancy`), is added to the local stage's
+    noise; ``subtract_baseline`` subtracts it instead (and adds no discrepancy)."""
     if not unit_path:
-        return load_node_map(map_path), None, None
+        return load_node_map(map_path), None, None, None
     from mfdi_core.fdi.unit import load_unit
 
     unit = load_unit(unit_path, map_path or None)
-    return unit.encoding_map, unit.baseline, unit.sensor_sd
+    if subtract_baseline:
+        return unit.encoding_map, unit.baseline, unit.sensor_sd, None
+    return unit.encoding_map, None, unit.sensor_sd, unit.discrepancy
 
 
 def unit_parameters(unit_path: str) -> tuple[Any, str]:

@@ -22,6 +22,10 @@ in every later diagnosis, so a calibration is refused — nothing written, the r
 - when a manoeuvre is not explained by the calibration fitted without it: held-out χ²/n above
   ``max_held_out_ratio`` (:func:`mfdi_core.fdi.calibration.held_out_adequacy`, leave-one-out;
   2: what is left unexplained is larger than that manoeuvre's own noise);
+- when the model at the estimate scatters more than the manoeuvres do: its switching noise
+  σ̂_sw,c (the replicate HF runs at θ̂) above the measured scatter s_c of the manoeuvres about
+  their mean (which is switching *plus* sensor noise) by more than
+  :data:`MAX_SWITCHING_EXCESS`: the calibrated model switches unlike the unit recorded;
 - or when a calibrated parameter ends at a bound of its deviation (±50 % of the design: the
   fit pushed it as far as it may to absorb something else, a fault or physics the model has
   not).
@@ -48,6 +52,10 @@ MAX_CHI2_RATIO = 3.0
 #: noise plus an unexplained part as large as the noise; a healthy unit leaves 1 + (model
 #: discrepancy / noise)², ≈ 1.3 on the bench unit's I (docs/calibration.md, "Refusals")].
 MAX_HELD_OUT_RATIO = 2.0
+#: Largest relative excess of the model's switching sd at the estimate over the measured scatter
+#: of the manoeuvres [A: 10 %, several times the estimation error of either sd, each from
+#: thousands of values].
+MAX_SWITCHING_EXCESS = 0.10
 #: Fewest manoeuvres a calibration is accepted from: the noise is measured from their scatter
 #: and each is checked against the calibration fitted to the others.
 MIN_MANOEUVRES = 2
@@ -91,15 +99,27 @@ def refusals(cal: Any, max_chi2_ratio: float = MAX_CHI2_RATIO,
     if not np.isfinite(cal.chi2_ratio) or cal.chi2_ratio > max_chi2_ratio:
         out.append(f"its adequacy fails: chi2/nu {cal.chi2_ratio:.3g} > {max_chi2_ratio:g} at "
                    "the estimate (the parameters do not explain these runs: are they healthy?)")
+    if cal.manoeuvres >= MIN_MANOEUVRES:
+        over = [f"{c}: model {cal.switching_sd[c]:.3g} A against measured {ref:.3g} A"
+                for c, ref in cal.reference_sd.items()
+                if cal.switching_sd.get(c, 0.0) > (1.0 + MAX_SWITCHING_EXCESS) * ref]
+        if over:
+            out.append("the model at the estimate scatters more than the manoeuvres do (its "
+                       "switching noise alone above their measured scatter, which is switching "
+                       f"plus sensor noise, by more than {100 * MAX_SWITCHING_EXCESS:.0f} %: "
+                       f"{'; '.join(over)}): the calibrated model does not switch as the unit "
+                       "recorded")
     held = np.asarray(getattr(cal, "held_out", []) or [], float)
     bad = [f"{i + 1}: {v:.3g}" for i, v in enumerate(held)
            if not np.isfinite(v) or v > max_held_out_ratio]
     if bad:
+        what = ("no manoeuvre is explained by the parameters the others give: is the unit "
+                "healthy?" if len(bad) == len(held) else "these are not explained as the "
+                "others are: are they healthy, and recorded under the same conditions?")
         out.append(f"held-out adequacy fails: chi2/n > {max_held_out_ratio:g} on manoeuvre(s) "
                    f"{'; '.join(bad)} (of {len(held)}, in recorded order) against the "
                    "calibration fitted to the others (all: "
-                   + ", ".join(f"{v:.3g}" for v in held)
-                   + "; that manoeuvre is not explained as the others are: is it healthy?)")
+                   + ", ".join(f"{v:.3g}" for v in held) + f"; {what})")
     lo, hi = deviation_bounds(cal.nominal, cal.names)
     at = [f"{n} {100 * t:+.1f} %" for n, t, a, b in zip(cal.names, cal.theta, lo, hi,
                                                           strict=True)
