@@ -28,6 +28,9 @@ mfdi_compression:
     unit_path: ""                         # the unit's calibrated YAML (mfdi calibrate): its map
                                           # and healthy baseline; "" = nominal (give every node
                                           # the same: signals of another unit are refused)
+    subtract_baseline: false              # true: subtract the unit's healthy baseline before
+                                          # the map (as mfdi diagnose --subtract-baseline); set
+                                          # the same on mfdi_diagnosis
     chunk_timeout_s: 2.0                  # drop a manoeuvre with missing chunks after this
     max_pending: 8
     warn_hold_s: 10.0
@@ -85,8 +88,12 @@ mfdi_diagnosis:
                                           # short circuits and eccentricity 3-14x worse:
                                           # docs/identification.md, "What sets the wall time")
     sensor_noise: 0.02                    # A, current-sensor noise of the actuator
-    unit_path: ""                         # the unit's calibrated YAML: its map, sensor noise and
-                                          # healthy baseline (replace sensor_noise); "" = nominal
+    unit_path: ""                         # the unit's calibrated YAML: its map, sensor noise
+                                          # (replaces sensor_noise) and model discrepancy (added
+                                          # to the local stage's noise); "" = nominal
+    subtract_baseline: false              # true: subtract its healthy baseline from the raw
+                                          # currents instead (as mfdi diagnose
+                                          # --subtract-baseline; set the same on mfdi_compression)
     fuse_manoeuvres: 1                    # diagnose the latest M manoeuvres together (1 = alone)
     queue_depth: 1                        # complete manoeuvres waiting for the diagnosis; a full
                                           # queue skips its oldest waiting one (counted in

@@ -7,6 +7,9 @@ import json
 import numpy as np
 import pytest
 
+from mfdi_core.bags import bagfile
+from mfdi_core.bags.calibration import MAX_HELD_OUT_RATIO, refusals
+from mfdi_core.bags.stream import chunk_signal
 from mfdi_core.cli import main
 from mfdi_core.compression import load_map
 from mfdi_core.compression.channels import FullSignal
@@ -25,6 +28,18 @@ NOM = default_parameters()
 UNIT = dataclasses.replace(NOM, ke0=NOM.ke0 * 0.97, hinge_hq=NOM.hinge_hq * 1.04,
                            r0=NOM.r0 * 1.05)
 CANDIDATES = ("r0", "ke0", "jm", "efficiency", "hinge_hq")
+T0 = 1_735_689_600 * 10**9
+
+
+def _bag(path, faults, params=NOM):
+    """A bag of one simulated HF manoeuvre per fault vector (ids 1, 2, …; own realisations)."""
+    chunks = []
+    for i, k in enumerate(faults):
+        sim = simulate(np.asarray(k, float), params=params, realisation=300 + i,
+                       noise_std=0.02, seed=400 + i)
+        chunks += chunk_signal(sim, 50, manoeuvre_id=i + 1, start_ns=T0 + i * 10**9)
+    bagfile.write_chunks(path, chunks)
+    return path
 
 
 def test_selection_drops_the_weak_and_the_confounded():
@@ -177,10 +192,66 @@ def test_calibration_says_no_to_a_faulted_recording(tmp_path, capsys):
     assert side["forced"] and side["fit"]["chi2_ratio"] > 3 or any(
         "bound" in why for why in side["forced"])
     EMAParameters.from_yaml(out)                            # a forced file still loads
+    assert any("1 manoeuvre" in why for why in side["forced"])
+    # three healthy manoeuvres of the same profile: accepted, each checked held out
+    bag = _bag(tmp_path / "healthy_bag", [np.zeros(7)] * 3)
     healthy = tmp_path / "healthy.yaml"
-    rc = main(["calibrate", "--bag", "bags/nominal", "--out", str(healthy), *quick])
+    rc = main(["calibrate", "--bag", str(bag), "--out", str(healthy), *quick])
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     assert healthy.exists() and "FORCED" not in healthy.read_text(encoding="utf-8")
+    assert "held-out adequacy chi2/n per manoeuvre" in healthy.read_text(encoding="utf-8")
     side = json.loads(unit_files(healthy)["calibration"].read_text(encoding="utf-8"))
     assert side["forced"] == [] and side["fit"]["chi2_ratio"] < 3
+    held = side["fit"]["held_out_chi2_ratio"]
+    assert len(held) == 3 and max(held) < MAX_HELD_OUT_RATIO
+
+
+def test_a_single_manoeuvre_is_refused_before_any_run(tmp_path, capsys):
+    """One manoeuvre cannot measure its noise nor be checked on another: refused at once, for
+    a faulted and for a healthy one alike, with what to do; nothing is written."""
+    for bag in ("bags/friction_backlash", "bags/nominal"):
+        out = tmp_path / "one.yaml"
+        rc = main(["calibrate", "--bag", bag, "--out", str(out), "--workers", "2"])
+        captured = capsys.readouterr()
+        assert rc == 1, captured.err
+        assert not out.exists() and not unit_files(out)["calibration"].exists()
+        assert not unit_files(out)["map"].exists()
+        assert "1 manoeuvre: at least 2 healthy manoeuvres" in captured.err
+        assert "record more manoeuvres" in captured.err and "--force" in captured.err
+        assert "HF runs" not in captured.err + captured.out       # refused before fitting
+
+
+def test_held_out_check_finds_the_one_faulted_manoeuvre():
+    """Three healthy manoeuvres and one with a 0.12 short circuit: the calibration's own
+    χ²/ν stays low (the faulted manoeuvre inflates the measured scatter it is judged by), the
+    held-out check names that manoeuvre; four healthy ones pass it."""
+    obs = FullSignal.of("default", ("current",))
+    short = np.array([0, 0, 0.12, 0, 0, 0, 0.0])
+    def runs(ks):
+        return np.array([observe(simulate(k, realisation=50 + i, noise_std=0.02, seed=70 + i),
+                                 obs) for i, k in enumerate(ks)])
+    quick = {"candidates": ("ke0", "hinge_hq"), "workers": 2}
+    healthy = calibrate(runs([np.zeros(7)] * 4), obs, **quick)
+    assert len(healthy.held_out) == 4 and max(healthy.held_out) < MAX_HELD_OUT_RATIO
+    assert refusals(healthy) == []
+    mixed = calibrate(runs([np.zeros(7)] * 3 + [short]), obs, **quick)
+    assert mixed.chi2_ratio < 3                              # the in-sample check passes it
+    assert mixed.held_out[3] > 2 * max(mixed.held_out[:3])
+    why = refusals(mixed)
+    assert len(why) == 1 and why[0].startswith("held-out adequacy fails")
+    assert "manoeuvre(s) 4: " in why[0] and "1: " not in why[0]
+
+
+def test_a_model_that_switches_more_than_the_unit_is_refused():
+    """A unit whose comparators have half the hysteresis band ripples less than the model;
+    calibrated without the band, the model's switching noise at the estimate exceeds the
+    manoeuvres' measured scatter (switching plus sensor noise): refused, with both numbers."""
+    obs = FullSignal.of("default", ("current",))
+    unit = dataclasses.replace(NOM, hyst_band=NOM.hyst_band * 0.5)
+    Y = np.array([observe(simulate(np.zeros(7), params=unit, realisation=50 + i,
+                                   noise_std=0.02, seed=70 + i), obs) for i in range(3)])
+    cal = calibrate(Y, obs, candidates=("ke0", "hinge_hq"), workers=2)
+    assert cal.switching_sd["current"] > 1.1 * cal.reference_sd["current"]
+    why = [w for w in refusals(cal) if "scatters more than the manoeuvres" in w]
+    assert len(why) == 1 and "current: model" in why[0] and "against measured" in why[0]

@@ -117,9 +117,13 @@ def _bench_manoeuvre(i: int = 0):
     return bag_manoeuvres("bags/bench_unit").complete[i]
 
 
-def test_compression_subtracts_the_units_healthy_baseline(ros_context, probe):
-    """unit_path on the compression node: the unit's map, its baseline subtracted before it; a
-    manoeuvre of another profile is rejected with the baseline's reason, the next one passes."""
+@pytest.mark.parametrize("subtract", [False, True])
+def test_compression_subtracts_the_units_healthy_baseline_only_when_told(ros_context, probe,
+                                                                         subtract):
+    """unit_path on the compression node: the unit's map; its healthy baseline is *not*
+    subtracted by default (as ``mfdi diagnose``), and is with ``subtract_baseline: true`` (a
+    manoeuvre of another profile then rejected with the baseline's reason); the next manoeuvre
+    passes either way; ``/diagnostics`` says which."""
     from diagnostic_msgs.msg import DiagnosticArray
     from mfdi_msgs.msg import CompressedSignal
 
@@ -131,9 +135,11 @@ def test_compression_subtracts_the_units_healthy_baseline(ros_context, probe):
     from mfdi_ros.topics import COMPRESSED, COMPRESSED_QOS, DIAGNOSTICS, DIAGNOSTICS_QOS
 
     unit = load_unit(BENCH_UNIT)
+    assert unit.baseline is not None                        # the unit has one to subtract
     node = activated(CompressionNode(context=ros_context, parameter_overrides=[
         Parameter("unit_path", value=BENCH_UNIT),
-        Parameter("diagnostic_updater.period", value=0.2)]))
+        Parameter("diagnostic_updater.period", value=0.2)]
+        + ([Parameter("subtract_baseline", value=True)] if subtract else [])))
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
     ex.add_node(probe)
@@ -146,8 +152,10 @@ def test_compression_subtracts_the_units_healthy_baseline(ros_context, probe):
                   phase_b=man.phase_currents[:, 1], phase_c=man.phase_currents[:, 2],
                   position_command=man.position_command, position=man.position)
     chirp = {k: np.resize(v, 2000) for k, v in arrays.items()}
+    status = "mfdi_compression: compression"
     try:
-        assert node.map.map_id == unit.encoding_map.map_id and node.baseline is not None
+        assert node.map.map_id == unit.encoding_map.map_id
+        assert (node.baseline is not None) is subtract
         assert spin_until(ex, lambda: pub.get_subscription_count() > 0, 5)
         for chunks in (chunk_signal(chirp, 100, manoeuvre_id=1, manoeuvre="chirp@1",
                                     sample_rate_hz=2000.0),
@@ -159,36 +167,72 @@ def test_compression_subtracts_the_units_healthy_baseline(ros_context, probe):
         assert spin_until(ex, lambda: len(out.msgs) >= 1, 10)
         assert [m.manoeuvre_id for m in out.msgs] == [2] and node.rejected_manoeuvres == 1
         sent = np.asarray(man.equivalent_current, np.float32).astype(float)  # float32 on the wire
-        want = unit.encoding_map.transform(sent - unit.baseline.discrepancy["current"])
-        np.testing.assert_allclose(np.asarray(out.msgs[0].values), want, atol=1e-9)
-        assert np.max(np.abs(want - unit.encoding_map.transform(sent))) > 0.05
-        assert spin_until(ex, lambda: "baseline is of manoeuvre 'default'" in getattr(
-            statuses(diags.msgs).get("mfdi_compression: compression"), "message", ""), 5)
+        plain = unit.encoding_map.transform(sent)
+        corrected = unit.encoding_map.transform(sent - unit.baseline.discrepancy["current"])
+        assert np.max(np.abs(corrected - plain)) > 0.05      # the two are told apart
+        np.testing.assert_allclose(np.asarray(out.msgs[0].values),
+                                   corrected if subtract else plain, atol=1e-9)
+        assert spin_until(ex, lambda: status in statuses(diags.msgs), 5)
+        values = {kv.key: kv.value for kv in statuses(diags.msgs)[status].values}
+        assert values["subtract_baseline"] == str(subtract)
+        assert (values["healthy_baseline"] == "none") is not subtract
+        if subtract:
+            assert spin_until(ex, lambda: "baseline is of manoeuvre 'default'" in getattr(
+                statuses(diags.msgs).get(status), "message", ""), 5)
     finally:
         ex.shutdown()
         node.destroy_node()
 
 
-def test_diagnosis_node_takes_the_units_map_noise_and_baseline(ros_context):
-    """unit_path on the diagnosis node: the unit's map and calibrated sensor noise, the raw
-    currents kept baseline-corrected, the baseline's variance in the local stage's noise."""
+@pytest.mark.parametrize("subtract", [False, True])
+def test_diagnosis_node_takes_the_units_map_noise_and_baseline_policy(ros_context, subtract):
+    """unit_path on the diagnosis node: the unit's map and calibrated sensor noise; by default
+    the raw currents are kept as recorded and the unit's model discrepancy is added to the
+    local stage's noise (as ``mfdi diagnose``: the same per-value sd); with
+    ``subtract_baseline: true`` they are baseline-corrected and the baseline's variance is in
+    the noise instead."""
     from mfdi_core.bags.stream import local_values
+    from mfdi_core.ema.noise_model import NoiseModel
+    from mfdi_core.fdi import in_process_local_stage
     from mfdi_core.fdi.unit import load_unit
     from mfdi_ros.diagnosis import DiagnosisNode
 
     unit = load_unit(BENCH_UNIT)
     node = activated(DiagnosisNode(context=ros_context, parameter_overrides=[
-        Parameter("unit_path", value=BENCH_UNIT)]))
+        Parameter("unit_path", value=BENCH_UNIT)]
+        + ([Parameter("subtract_baseline", value=True)] if subtract else [])))
     try:
         assert node.map.params_hash == parameter_hash(unit.params)
         noise = node.local_stage(full=True).noise
-        assert noise.sensor_sd == unit.sensor_sd and noise.baseline_share == unit.baseline.share
+        assert noise.sensor_sd == unit.sensor_sd
+        obs = node.full_observation
+        cli = in_process_local_stage(obs, params=unit.params, sensor_sd=unit.sensor_sd,
+                                     baseline_share=unit.baseline.share if subtract else 0.0,
+                                     discrepancy=None if subtract else unit.discrepancy).noise
+        chans = ["current" if c == "current" else "phase" for c in obs.channels]
+        np.testing.assert_allclose(noise.value_sd(chans), cli.value_sd(chans), rtol=1e-12)
+        if subtract:
+            assert noise.baseline_share == unit.baseline.share
+            assert not hasattr(noise, "discrepancy_var")
+        else:
+            assert noise.baseline_share == 0.0
+            assert dict(noise.discrepancy_var) == {
+                c: unit.discrepancy.variance[c] for c in obs.channels}
+            plain = NoiseModel(sensor_sd=unit.sensor_sd).value_sd(chans) ** 2
+            pooled = {k: np.mean([v for c, v in unit.discrepancy.variance.items()
+                                  if c in obs.channels and (c == "current") == (k == "current")])
+                      for k in set(chans)}
+            np.testing.assert_allclose(noise.value_sd(chans) ** 2,
+                                       plain + np.array([pooled[k] for k in chans]))
+            assert min(pooled.values()) > 0                 # the bench unit has one
         man = _bench_manoeuvre(1)
         node._keep_raw([man])
-        np.testing.assert_allclose(
-            node._raw[man.manoeuvre_id],
-            local_values(unit.baseline.correct(man), node.full_observation))
+        want = unit.baseline.correct(man) if subtract else man
+        np.testing.assert_allclose(node._raw[man.manoeuvre_id],
+                                   local_values(want, node.full_observation))
         assert not node.set_parameters([Parameter("unit_path", value="")])[0].successful
+        assert not node.set_parameters([Parameter("subtract_baseline",
+                                                  value=not subtract)])[0].successful
     finally:
         node.close()
         node.destroy_node()
