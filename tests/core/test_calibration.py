@@ -172,19 +172,20 @@ def test_calibrate_command_on_the_bench_bag_and_the_mismatch_refusal(tmp_path, c
 
 
 def test_calibration_says_no_to_a_faulted_recording(tmp_path, capsys):
-    """A faulted recording (friction 0.5, backlash 0.4) does not calibrate into a unit file:
-    exit 1, nothing written, the reasons on stderr; --force writes it, marked as forced; a
-    healthy recording of the same profile is accepted."""
+    """A faulted recording (three manoeuvres, friction 0.5, backlash 0.4) does not calibrate
+    into a unit file: exit 1, nothing written, the reasons on stderr; --force writes it, marked
+    as forced (also a single manoeuvre, whose reason is then recorded); a healthy recording of
+    the same profile is accepted."""
     quick = ["--candidates", "fd0,efficiency,ke0", "--no-map", "--no-baseline", "--workers", "2"]
+    faulted = _bag(tmp_path / "faulted_bag", [[0.5, 0.4, 0, 0, 0, 0, 0]] * 3)
     out = tmp_path / "x.yaml"
-    rc = main(["calibrate", "--bag", "bags/friction_backlash", "--out", str(out), *quick])
+    rc = main(["calibrate", "--bag", str(faulted), "--out", str(out), *quick])
     err = capsys.readouterr().err
     assert rc == 1, err
     assert not out.exists() and not unit_files(out)["calibration"].exists()
-    assert "refused" in err and "not written" in err
+    assert "refused" in err and "not written" in err and "3 healthy manoeuvres" in err
     assert "adequacy fails: chi2/nu" in err or "at a bound" in err
-    rc = main(["calibrate", "--bag", "bags/friction_backlash", "--out", str(out), "--force",
-               *quick])
+    rc = main(["calibrate", "--bag", str(faulted), "--out", str(out), "--force", *quick])
     captured = capsys.readouterr()
     assert rc == 0 and "FORCED" in captured.out
     assert out.read_text(encoding="utf-8").startswith("# FORCED (--force)")
@@ -192,7 +193,14 @@ def test_calibration_says_no_to_a_faulted_recording(tmp_path, capsys):
     assert side["forced"] and side["fit"]["chi2_ratio"] > 3 or any(
         "bound" in why for why in side["forced"])
     EMAParameters.from_yaml(out)                            # a forced file still loads
-    assert any("1 manoeuvre" in why for why in side["forced"])
+    one = tmp_path / "one.yaml"
+    rc = main(["calibrate", "--bag", "bags/friction_backlash", "--out", str(one), "--force",
+               *quick])
+    captured = capsys.readouterr()
+    assert rc == 0 and "FORCED" in captured.out
+    side = json.loads(unit_files(one)["calibration"].read_text(encoding="utf-8"))
+    assert any(why.startswith("1 manoeuvre: at least 2") for why in side["forced"])
+    assert side["fit"]["held_out_chi2_ratio"] == []         # nothing to hold out
     # three healthy manoeuvres of the same profile: accepted, each checked held out
     bag = _bag(tmp_path / "healthy_bag", [np.zeros(7)] * 3)
     healthy = tmp_path / "healthy.yaml"
