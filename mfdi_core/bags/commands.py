@@ -247,7 +247,8 @@ def _add_calibrate(subparsers: argparse._SubParsersAction) -> None:
     cal.add_argument("--max-corr", type=float, default=0.9,
                      help="... and its |correlation| with every kept one below (0.9)")
     cal.add_argument("--sensor-noise", type=float, default=0.02, metavar="A",
-                     help="sensor noise sd, used only with a single manoeuvre (else measured)")
+                     help="sensor noise sd, used only with a single manoeuvre (--force; else "
+                     "measured)")
     cal.add_argument("--max-chi2-ratio", type=float, default=MAX_CHI2_RATIO,
                      help="refuse a calibration whose chi2/nu at the estimate is above "
                      f"({MAX_CHI2_RATIO:g})")
