@@ -14,9 +14,10 @@ in every later diagnosis, so a calibration is refused — nothing written, the r
 - when it has fewer than :data:`MIN_MANOEUVRES` (2) manoeuvres: with one, the noise its
   adequacy is judged against cannot be measured (no second manoeuvre of the same health state
   to scatter about; the assumed noise model decides instead) and no manoeuvre is left to check
-  the calibration on. Measured: on one seeded-fault manoeuvre the sixteen free parameters
-  absorbed a backlash of 0.08 with a short circuit of 0.44, or faults up to 0.26, to within
-  χ²/ν 3 of the assumed noise (docs/calibration.md, "Refusals"). Refused before any HF run;
+  the calibration on. Measured on the bench unit (docs/calibration.md, "Refusals"): one
+  healthy manoeuvre calibrates to χ²/ν 2.15–2.25 against the assumed noise, one with a 0.44
+  short circuit to 2.58, one with faults up to 0.26 to 2.73 (ke0 −12 % and −8 %: the faults
+  absorbed as a unit). Refused before any HF run;
 - when its own adequacy fails: χ²/ν at the estimate above ``max_chi2_ratio`` (the parameters
   do not explain the runs, as when they are not healthy);
 - when a manoeuvre is not explained by the calibration fitted without it: held-out χ²/n above
