@@ -111,14 +111,18 @@ def refusals(cal: Any, max_chi2_ratio: float = MAX_CHI2_RATIO,
                        f"{'; '.join(over)}): the calibrated model does not switch as the unit "
                        "recorded")
     held = np.asarray(getattr(cal, "held_out", []) or [], float)
-    bad = [f"{i + 1}: {v:.3g}" for i, v in enumerate(held)
+    ids = list(getattr(cal, "manoeuvre_ids", []) or [])
+    named = len(ids) == len(held) and len(set(ids)) == len(ids)
+    labels = [f"id {i}" for i in ids] if named else [f"no. {i + 1}" for i in range(len(held))]
+    bad = [f"{lab}: {v:.3g}" for lab, v in zip(labels, held, strict=True)
            if not np.isfinite(v) or v > max_held_out_ratio]
     if bad:
         what = ("no manoeuvre is explained by the parameters the others give: is the unit "
                 "healthy?" if len(bad) == len(held) else "these are not explained as the "
                 "others are: are they healthy, and recorded under the same conditions?")
         out.append(f"held-out adequacy fails: chi2/n > {max_held_out_ratio:g} on manoeuvre(s) "
-                   f"{'; '.join(bad)} (of {len(held)}, in recorded order) against the "
+                   f"{'; '.join(bad)} (of {len(held)}{'' if named else ', in recorded order'}) "
+                   "against the "
                    "calibration fitted to the others (all: "
                    + ", ".join(f"{v:.3g}" for v in held) + f"; {what})")
     lo, hi = deviation_bounds(cal.nominal, cal.names)
@@ -206,6 +210,7 @@ def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
                     fixed=tuple(unit.fixed), sensor_sd=sensor_noise, max_rel_sd=max_rel_sd,
                     max_corr=max_corr, workers=workers, sources=list(sources))
     cal.design = None if design is None else unit.to_dict()
+    cal.manoeuvre_ids = [int(m.manoeuvre_id) for m in mans]
     n_cands = len(cal.selection.candidates)
     reasons = refusals(cal, max_chi2_ratio, max_held_out_ratio=max_held_out_ratio)
     if reasons and not force:

@@ -140,6 +140,8 @@ class Calibration:
     forced: list[str] = field(default_factory=list)
     #: held-out adequacy χ²/n of each manoeuvre (step 5; empty when M = 1)
     held_out: list[float] = field(default_factory=list)
+    #: the manoeuvres' ids, in the order of ``held_out`` (set by the caller that knows them)
+    manoeuvre_ids: list[int] = field(default_factory=list)
 
     @property
     def chi2_ratio(self) -> float:
@@ -185,7 +187,8 @@ class Calibration:
                     "iterations": self.iterations, "stop_reason": self.stop_reason,
                     "chi2_path": [float(v) for v in self.path],
                     "hf_runs": self.runs, "wall_s": self.wall_s,
-                    "held_out_chi2_ratio": [float(v) for v in self.held_out]},
+                    "held_out_chi2_ratio": [float(v) for v in self.held_out],
+                    "held_out_manoeuvre_ids": [int(i) for i in self.manoeuvre_ids]},
             "noise": {"reference_sd": self.reference_sd, "switching_sd": self.switching_sd,
                       "sensor_sd": self.sensor_sd, "sensor_noise": self.sensor_noise},
             "manoeuvres": self.manoeuvres, "sources": list(self.sources),

@@ -213,6 +213,7 @@ def test_calibration_says_no_to_a_faulted_recording(tmp_path, capsys):
     assert side["forced"] == [] and side["fit"]["chi2_ratio"] < 3
     held = side["fit"]["held_out_chi2_ratio"]
     assert len(held) == 3 and max(held) < MAX_HELD_OUT_RATIO
+    assert side["fit"]["held_out_manoeuvre_ids"] == [1, 2, 3]
 
 
 def test_a_single_manoeuvre_is_refused_before_any_run(tmp_path, capsys):
@@ -248,7 +249,7 @@ def test_held_out_check_finds_the_one_faulted_manoeuvre():
     assert mixed.held_out[3] > 2 * max(mixed.held_out[:3])
     why = refusals(mixed)
     assert len(why) == 1 and why[0].startswith("held-out adequacy fails")
-    assert "manoeuvre(s) 4: " in why[0] and "1: " not in why[0]
+    assert "manoeuvre(s) no. 4: " in why[0] and "no. 1: " not in why[0]
 
 
 def test_a_model_that_switches_more_than_the_unit_is_refused():
