@@ -54,8 +54,8 @@ MAX_CHI2_RATIO = 3.0
 #: discrepancy / noise)², ≈ 1.3 on the bench unit's I (docs/calibration.md, "Refusals")].
 MAX_HELD_OUT_RATIO = 2.0
 #: Largest relative excess of the model's switching sd at the estimate over the measured scatter
-#: of the manoeuvres [A: 10 %; measured ratio 0.67–0.85 on the healthy bench unit over four
-#: seeds of the calibration's realisations, 1.60 on a four-manoeuvre seeded-fault set].
+#: of the manoeuvres [A: 10 %; measured ratio 0.65–0.85 on the healthy bench unit over the
+#: seeds of the calibration's realisations tried, 1.60 on a four-manoeuvre seeded-fault set].
 MAX_SWITCHING_EXCESS = 0.10
 #: Fewest manoeuvres a calibration is accepted from: the noise is measured from their scatter
 #: and each is checked against the calibration fitted to the others.
