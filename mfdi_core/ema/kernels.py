@@ -1,10 +1,12 @@
 """Compiled fixed-step kernels of the HF and LF EMA models (numba ``@njit(cache=True)``).
 
 Everything compiled for one run lives in this one file on purpose: numba's on-disk cache is
-invalidated by the timestamp of the file that defines a function, not of the helpers it calls
-in other files, so keeping helpers and kernels together means an edit can never leave a stale
-cache (the batched HF kernel, :mod:`mfdi_core.ema.kernels_batch`, is self-contained for the
-same reason).
+keyed by the content of the file that defines a function, not of the helpers it calls in other
+files, so keeping helpers and kernels together means an edit can never leave a stale cache. The
+batched HF kernel (:mod:`mfdi_core.ema.kernels_batch`) compiles in some helpers of this file
+(:func:`loop_constants`, :func:`hf_constants`, :func:`eccentricity_factors`, :func:`rotate`
+and what they call) and records a digest of their source, which its import checks: editing one
+of them means updating that digest too.
 
 Both kernels integrate with explicit (forward / semi-implicit) Euler at a fixed step ``dt``,
 evaluate the controllers and the hysteresis comparators once per step (``docs/models.md`` §6:
@@ -147,6 +149,88 @@ def ku_jinv(ju: float, nr: float, eta: float) -> float:
     return ju / (nr * nr * eta)
 
 
+@njit(cache=True, inline="always")
+def loop_constants(p: np.ndarray, dt: float):  # noqa: ANN201 - numba tuple
+    """Constants of the drive, the two-mass mechanics and the position / speed loops (every kernel).
+
+    From the parameter vector ``p`` (:data:`P_FIELDS`) and the step ``dt``: (Vdc, pole pairs,
+    Imax, Cm, Kt, Ct, Cu, θmax, Kp, Ki, Kd, ωmax, Kpw, Kiw, dt/Jm, dt/Ju, 1/N, 1/(N η), 1/τD),
+    the divisions of docs/models.md §3.5–3.6 done once as reciprocals. Inlined into each kernel
+    (``inline="always"``: the same code as the unpacking written out in place).
+    """
+    nr = p[6]
+    return (p[0], p[1], p[2], p[5], p[8], p[9], p[11], p[12], p[13], p[14], p[15], p[18],
+            p[19], p[20], dt / p[4], dt / p[10], 1.0 / nr, 1.0 / (nr * p[7]), 1.0 / p[16])
+
+
+@njit(cache=True, inline="always")
+def hf_constants(p: np.ndarray, dt: float, include_hinge: bool):  # noqa: ANN201 - numba tuple
+    """Constants of the HF sensors, Hall observer, hinge load and drive as built (HF kernels).
+
+    (h/2, dead band, LVDT filter gain 1 − e^(−dt/τ_lvdt), quantum q, 1/q (0 without
+    quantisation), g_w, Hall hysteresis/2, Hq C_hα, Hq C_hδ (0 without the hinge), dt·(a11,
+    a12, b1·180/π, a21, a22, b2·180/π) of the F-16 short period, g_d, Hall filter gain (1
+    without filter), Hall speed on, 2 k_e0, J_obs = Jm + Ju/(N² η), dt/J_obs, 1/pole pairs,
+    comparator steps n_c, device drop V_f) for docs/models.md §3.1 and §3.6. Used by
+    :func:`hf_kernel` and ``kernels_batch.hf_kernel_batch`` (inlined, as
+    :func:`loop_constants`).
+    """
+    quant = p[22]
+    hq = p[25] if include_hinge else 0.0
+    j_obs = p[4] + ku_jinv(p[10], p[6], p[7])
+    return (0.5 * p[3], p[17], 1.0 - math.exp(-dt / p[21]), quant,
+            1.0 / quant if quant > 0.0 else 0.0, p[23], 0.5 * p[24], hq * p[26], hq * p[27],
+            dt * p[28], dt * p[29], dt * p[30] * RAD2DEG, dt * p[31], dt * p[32],
+            dt * p[33] * RAD2DEG, p[35], 1.0 if p[37] <= 0.0 else 1.0 - math.exp(-dt / p[37]),
+            p[38] > 0.5, 2.0 * p[36], j_obs, dt / j_obs, 1.0 / p[1],
+            comparator_steps(p[39], dt), p[40])
+
+
+@njit(cache=True, inline="always")
+def electrical_angles(th_e: float, rev: float, rev_off: float):  # noqa: ANN201 - numba tuple
+    """Phase angles x_j = (θe + ψ_j) mod 2π of docs/models.md §3.1 by a revolution counter.
+
+    ``rev`` counts whole electrical revolutions (``rev_off`` = 2π rev); θe moves by far less
+    than 2π per step, so one increment or decrement replaces ``%``. Returns (x_A, x_B, x_C,
+    rev, rev_off).
+    """
+    x0 = th_e - rev_off
+    if x0 >= TWO_PI:
+        rev += 1.0
+        rev_off = rev * TWO_PI
+        x0 = th_e - rev_off
+    elif x0 < 0.0:
+        rev -= 1.0
+        rev_off = rev * TWO_PI
+        x0 = th_e - rev_off
+    x1 = x0 + PSI_B
+    if x1 < 0.0:
+        x1 += TWO_PI
+    x2 = x0 + PSI_C
+    if x2 >= TWO_PI:
+        x2 -= TWO_PI
+    return x0, x1, x2, rev, rev_off
+
+
+@njit(cache=True, inline="always")
+def eccentricity_factors(ca: float, sn: float, zeta: float, zc1: float, zs1: float, zc2: float,
+                         zs2: float):  # noqa: ANN201 - numba tuple
+    """ε_j = 1 + ζ cos(θm − φ + ψ_j) (docs/models.md §3.3, E2) from cos and sin of θm − φ.
+
+    cos(a + ψ) = cos a cos ψ − sin a sin ψ, with ``zc_j`` = ζ cos ψ_j, ``zs_j`` = ζ sin ψ_j.
+    """
+    return 1.0 + zeta * ca, 1.0 + (ca * zc1 - sn * zs1), 1.0 + (ca * zc2 - sn * zs2)
+
+
+@njit(cache=True, inline="always")
+def rotate(ca: float, sn: float, d_th: float):  # noqa: ANN201 - numba tuple
+    """(cos, sin) of θm − φ advanced by dθm: cos dθ to dθ⁴, sin dθ to dθ³ (see hf_kernel)."""
+    d2 = d_th * d_th
+    cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0))
+    sd = d_th * (1.0 - d2 * (1.0 / 6.0))
+    return ca * cd - sn * sd, sn * cd + ca * sd
+
+
 @njit(cache=True, error_model="numpy")
 def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int,
               n_out: int, include_hinge: bool, init: np.ndarray,
@@ -196,50 +280,11 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     at every output sample; the Hall observer runs only when it is the speed feedback; the
     three phases are scalars.
     """
-    vdc = p[0]
-    pp = p[1]
-    imax = p[2]
-    hh = 0.5 * p[3]
-    jm = p[4]
-    cm = p[5]
-    nr = p[6]
-    eta = p[7]
-    kt = p[8]
-    ct = p[9]
-    ju = p[10]
-    cu = p[11]
-    thmax = p[12]
-    kp = p[13]
-    ki = p[14]
-    kd = p[15]
-    tau_d = p[16]
-    db = p[17]
-    wmax = p[18]
-    kpw = p[19]
-    kiw = p[20]
-    a_lvdt = 1.0 - math.exp(-dt / p[21])
-    quant = p[22]
-    inv_quant = 1.0 / quant if quant > 0.0 else 0.0
-    g_w = p[23]
-    hall_h = 0.5 * p[24]
-    hq = p[25] if include_hinge else 0.0
-    hq_a = hq * p[26]
-    hq_d = hq * p[27]
-    dt_a11 = dt * p[28]
-    dt_a12 = dt * p[29]
-    dt_b1 = dt * p[30] * RAD2DEG
-    dt_a21 = dt * p[31]
-    dt_a22 = dt * p[32]
-    dt_b2 = dt * p[33] * RAD2DEG
-    g_d = p[35]
-    a_hall = 1.0 if p[37] <= 0.0 else 1.0 - math.exp(-dt / p[37])
-    use_hall = p[38] > 0.5
-    kt_obs = 2.0 * p[36]                      # controller's nominal kt_eq = 2 k_e0
-    j_obs = jm + ku_jinv(p[10], nr, eta)
-    dt_jobs = dt / j_obs
-    inv_pp = 1.0 / pp
-    n_cmp = comparator_steps(p[39], dt)
-    v_f = p[40]
+    (vdc, pp, imax, cm, kt, ct, cu, thmax, kp, ki, kd, wmax, kpw, kiw, dt_jm, dt_ju, inv_nr,
+     inv_nr_eta, inv_tau_d) = loop_constants(p, dt)
+    (hh, db, a_lvdt, quant, inv_quant, g_w, hall_h, hq_a, hq_d, dt_a11, dt_a12, dt_b1, dt_a21,
+     dt_a22, dt_b2, g_d, a_hall, use_hall, kt_obs, j_obs, dt_jobs, inv_pp, n_cmp,
+     v_f) = hf_constants(p, dt, include_hinge)
     has_drop = v_f != 0.0
 
     r0, r1, r2 = f[0], f[1], f[2]
@@ -253,11 +298,6 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     inv_sum_il = 1.0 / (il0 + il1 + il2)
     dtl0, dtl1, dtl2 = dt * il0, dt * il1, dt * il2
     half_v = 0.5 * vdc
-    dt_jm = dt / jm
-    dt_ju = dt / ju
-    inv_nr = 1.0 / nr
-    inv_nr_eta = 1.0 / (nr * eta)
-    inv_tau_d = 1.0 / tau_d
     inv_sps = 1.0 / sps
     zc1, zs1 = zeta * COS_PSI[1], zeta * SIN_PSI[1]
     zc2, zs2 = zeta * COS_PSI[2], zeta * SIN_PSI[2]
@@ -327,25 +367,9 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
         for s in range(sps):
             n = k_out * sps + s
             th_e = pp * th_m
-            x0 = th_e - rev_off
-            if x0 >= TWO_PI:
-                rev += 1.0
-                rev_off = rev * TWO_PI
-                x0 = th_e - rev_off
-            elif x0 < 0.0:
-                rev -= 1.0
-                rev_off = rev * TWO_PI
-                x0 = th_e - rev_off
-            x1 = x0 + PSI_B
-            if x1 < 0.0:
-                x1 += TWO_PI
-            x2 = x0 + PSI_C
-            if x2 >= TWO_PI:
-                x2 -= TWO_PI
+            x0, x1, x2, rev, rev_off = electrical_angles(th_e, rev, rev_off)
             if has_ecc:
-                e0 = 1.0 + zeta * ca
-                e1 = 1.0 + (ca * zc1 - sn * zs1)
-                e2 = 1.0 + (ca * zc2 - sn * zs2)
+                e0, e1, e2 = eccentricity_factors(ca, sn, zeta, zc1, zs1, zc2, zs2)
             kc0 = ke0 * trapezoid(x0) * e0
             kc1 = ke1 * trapezoid(x1) * e1
             kc2 = ke2 * trapezoid(x2) * e2
@@ -504,10 +528,7 @@ def hf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
             d_th = dt * w_m
             th_m += d_th
             if has_ecc:                        # rotate (cos, sin) of θm − φ by dθm
-                d2 = d_th * d_th
-                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0))
-                sd = d_th * (1.0 - d2 * (1.0 / 6.0))
-                ca, sn = ca * cd - sn * sd, sn * cd + ca * sd
+                ca, sn = rotate(ca, sn, d_th)
             if want_diag:
                 peak_w = max(peak_w, abs(w_m))
             alpha_new = alpha + (dt_a11 * alpha + dt_a12 * q + dt_b1 * th_u)
@@ -564,25 +585,8 @@ def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     Implementation as :func:`hf_kernel` (revolution counter, reciprocals, rotated
     eccentricity, diagnostics only when ``want_diag``).
     """
-    vdc = p[0]
-    pp = p[1]
-    imax = p[2]
-    jm = p[4]
-    cm = p[5]
-    nr = p[6]
-    eta = p[7]
-    kt = p[8]
-    ct = p[9]
-    ju = p[10]
-    cu = p[11]
-    thmax = p[12]
-    kp = p[13]
-    ki = p[14]
-    kd = p[15]
-    tau_d = p[16]
-    wmax = p[18]
-    kpw = p[19]
-    kiw = p[20]
+    (vdc, pp, imax, cm, kt, ct, cu, thmax, kp, ki, kd, wmax, kpw, kiw, dt_jm, dt_ju, inv_nr,
+     inv_nr_eta, inv_tau_d) = loop_constants(p, dt)
     k_load = p[34]
 
     r0, r1, r2 = f[0], f[1], f[2]
@@ -596,11 +600,6 @@ def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
     zc1, zs1 = zeta * COS_PSI[1], zeta * SIN_PSI[1]
     zc2, zs2 = zeta * COS_PSI[2], zeta * SIN_PSI[2]
     has_ecc = zeta != 0.0
-    dt_jm = dt / jm
-    dt_ju = dt / ju
-    inv_nr = 1.0 / nr
-    inv_nr_eta = 1.0 / (nr * eta)
-    inv_tau_d = 1.0 / tau_d
     inv_sps = 1.0 / sps
 
     out_i = np.zeros(n_out)
@@ -643,28 +642,12 @@ def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
         for s in range(sps):
             n = k_out * sps + s
             th_e = pp * th_m
-            x0 = th_e - rev_off
-            if x0 >= TWO_PI:
-                rev += 1.0
-                rev_off = rev * TWO_PI
-                x0 = th_e - rev_off
-            elif x0 < 0.0:
-                rev -= 1.0
-                rev_off = rev * TWO_PI
-                x0 = th_e - rev_off
-            x1 = x0 + PSI_B
-            if x1 < 0.0:
-                x1 += TWO_PI
-            x2 = x0 + PSI_C
-            if x2 >= TWO_PI:
-                x2 -= TWO_PI
+            x0, x1, x2, rev, rev_off = electrical_angles(th_e, rev, rev_off)
             f0 = commutation(x0)
             f1 = commutation(x1)
             f2 = commutation(x2)
             if has_ecc:
-                e0 = 1.0 + zeta * ca
-                e1 = 1.0 + (ca * zc1 - sn * zs1)
-                e2 = 1.0 + (ca * zc2 - sn * zs2)
+                e0, e1, e2 = eccentricity_factors(ca, sn, zeta, zc1, zs1, zc2, zs2)
             a0 = abs(f0)
             a1 = abs(f1)
             a2 = abs(f2)
@@ -721,10 +704,7 @@ def lf_kernel(p: np.ndarray, f: np.ndarray, cmd: np.ndarray, dt: float, sps: int
             d_th = dt * w_m
             th_m += d_th
             if has_ecc:
-                d2 = d_th * d_th
-                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0))
-                sd = d_th * (1.0 - d2 * (1.0 / 6.0))
-                ca, sn = ca * cd - sn * sd, sn * cd + ca * sd
+                ca, sn = rotate(ca, sn, d_th)
             if want_diag:
                 peak_w = max(peak_w, abs(w_m))
 

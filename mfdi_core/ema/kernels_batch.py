@@ -13,15 +13,62 @@ Same equations, same arithmetic, same order of operations as the scalar kernel, 
 equals the scalar run of its k and realisation (docs/models.md §3 and Appendix A; the
 equations and their provenance are on :func:`mfdi_core.ema.kernels.hf_kernel`).
 
-Self-contained on purpose (its own constants and helpers): numba's cache of a function is
-invalidated by its own file's timestamp only.
+The constants unpacked from ``p``, the eccentricity factors and the rotation of (cos, sin) are
+the scalar kernel's own helpers (:mod:`mfdi_core.ema.kernels`, inlined). numba's on-disk cache
+of a function is keyed by the content of its own file only, not by the helpers it compiles in
+from another file; so this file carries :data:`SHARED_HELPERS_DIGEST`, a digest of those helpers'
+source, and importing it fails while the digest is out of date: an edit of a helper then has to
+change this file as well, which recompiles this kernel instead of loading a stale cache.
 """
 from __future__ import annotations
 
+import hashlib
+import inspect
 import math
 
 import numpy as np
 from numba import njit
+
+from mfdi_core.ema.kernels import (
+    comparator_steps,
+    eccentricity_factors,
+    hf_constants,
+    ku_jinv,
+    loop_constants,
+    rotate,
+)
+
+#: The numba functions of kernels.py compiled into :func:`hf_kernel_batch`.
+SHARED_HELPERS = (loop_constants, hf_constants, ku_jinv, comparator_steps,
+                  eccentricity_factors, rotate)
+#: First 16 hex digits of the sha256 of their source (see :func:`shared_helpers_digest`).
+SHARED_HELPERS_DIGEST = "33a413be4cb1cba3"
+
+
+def shared_helpers_digest() -> str:
+    """sha256 (16 hex digits) of the source of :data:`SHARED_HELPERS`, in that order."""
+    src = "".join(inspect.getsource(fn.py_func) for fn in SHARED_HELPERS)
+    return hashlib.sha256(src.encode()).hexdigest()[:16]
+
+
+def check_shared_helpers(expected: str = SHARED_HELPERS_DIGEST) -> None:
+    """Raise RuntimeError when the shared helpers' source no longer matches ``expected``.
+
+    Without the source (a build that ships bytecode only) there is nothing to compare: no check.
+    """
+    try:
+        actual = shared_helpers_digest()
+    except OSError:
+        return
+    if actual != expected:
+        raise RuntimeError(
+            f"the numba helpers that mfdi_core/ema/kernels_batch.py compiles in from "
+            f"kernels.py changed (source digest {actual}, this file records {expected}); set "
+            f"SHARED_HELPERS_DIGEST = \"{actual}\" in kernels_batch.py so that the batched "
+            f"kernel is recompiled instead of loaded from a stale cache")
+
+
+check_shared_helpers()
 
 #: Runs per batch kernel call (8 doubles = one AVX-512 vector; more lanes add nothing).
 LANES = 8
@@ -106,54 +153,14 @@ def hf_kernel_batch(p: np.ndarray, fb: np.ndarray, cmd: np.ndarray, dt: float, s
     (n_out, LANES) and the diagnostics (N_DIAG, LANES) of ``kernels.DIAG_FIELDS``. The drive
     as built (comparator period, device drops) as in ``kernels.hf_kernel``.
     """
-    imax = p[2]
-    hh = 0.5 * p[3]
-    cm = p[5]
-    nr = p[6]
-    kt = p[8]
-    ct = p[9]
-    cu = p[11]
-    thmax = p[12]
-    kp = p[13]
-    ki = p[14]
-    kd = p[15]
-    db = p[17]
-    wmax = p[18]
-    kpw = p[19]
-    kiw = p[20]
-    a_lvdt = 1.0 - math.exp(-dt / p[21])
-    quant = p[22]
+    (vdc, pp, imax, cm, kt, ct, cu, thmax, kp, ki, kd, wmax, kpw, kiw, dt_jm, dt_ju, inv_nr,
+     inv_nr_eta, inv_tau_d) = loop_constants(p, dt)
+    (hh, db, a_lvdt, quant, inv_quant, g_w, hall_h, hq_a, hq_d, dt_a11, dt_a12, dt_b1, dt_a21,
+     dt_a22, dt_b2, g_d, a_hall, use_hall, kt_obs, j_obs, dt_jobs, inv_pp, n_cmp,
+     v_f) = hf_constants(p, dt, include_hinge)
     quantised = quant > 0.0
-    inv_quant = 1.0 / quant if quantised else 0.0
-    g_w = p[23]
-    hall_h = 0.5 * p[24]
-    hq = p[25] if include_hinge else 0.0
-    hq_a = hq * p[26]
-    hq_d = hq * p[27]
-    dt_a11 = dt * p[28]
-    dt_a12 = dt * p[29]
-    dt_b1 = dt * p[30] * RAD2DEG
-    dt_a21 = dt * p[31]
-    dt_a22 = dt * p[32]
-    dt_b2 = dt * p[33] * RAD2DEG
-    g_d = p[35]
-    a_hall = 1.0 if p[37] <= 0.0 else 1.0 - math.exp(-dt / p[37])
-    use_hall = p[38] > 0.5
-    kt_obs = 2.0 * p[36]
-    j_obs = p[4] + p[10] / (nr * nr * p[7])
-    dt_jobs = dt / j_obs
-    pp = p[1]
-    inv_pp = 1.0 / pp
-    half_v = 0.5 * p[0]
-    dt_jm = dt / p[4]
-    dt_ju = dt / p[10]
-    inv_nr = 1.0 / nr
-    inv_nr_eta = 1.0 / (nr * p[7])
-    inv_tau_d = 1.0 / p[16]
+    half_v = 0.5 * vdc
     inv_sps = 1.0 / sps
-    period = p[39]
-    n_cmp = 1 if period <= 0.0 else max(1, int(math.floor(period / dt + 0.5)))
-    v_f = p[40]
 
     st = np.zeros(N_ROWS * LANES)
     _lane_physics(st, fb, dt)
@@ -212,9 +219,8 @@ def hf_kernel_batch(p: np.ndarray, fb: np.ndarray, cmd: np.ndarray, dt: float, s
                 x2 = x2 - TWO_PI if x2 >= TWO_PI else x2
                 ca = st[_CA + b]
                 sn = st[_SN + b]
-                e0 = 1.0 + lp[_ZETA + b] * ca
-                e1 = 1.0 + (ca * lp[_ZC1 + b] - sn * lp[_ZS1 + b])
-                e2 = 1.0 + (ca * lp[_ZC2 + b] - sn * lp[_ZS2 + b])
+                e0, e1, e2 = eccentricity_factors(ca, sn, lp[_ZETA + b], lp[_ZC1 + b],
+                                                  lp[_ZS1 + b], lp[_ZC2 + b], lp[_ZS2 + b])
                 kc0 = lp[_KE0 + b] * _trapezoid(x0) * e0
                 kc1 = lp[_KE1 + b] * _trapezoid(x1) * e1
                 kc2 = lp[_KE2 + b] * _trapezoid(x2) * e2
@@ -290,9 +296,7 @@ def hf_kernel_batch(p: np.ndarray, fb: np.ndarray, cmd: np.ndarray, dt: float, s
                 th_u = thmax if hit_hi else (-thmax if hit_lo else th_u)
                 w_u = 0.0 if hit_hi | hit_lo else w_u
                 d_th = dt * w_new
-                d2 = d_th * d_th
-                cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0))
-                sd = d_th * (1.0 - d2 * (1.0 / 6.0))
+                ca_new, sn_new = rotate(ca, sn, d_th)
                 # --- store ------------------------------------------------------------
                 st[_OIA + b] = ia
                 st[_OIB + b] = ib
@@ -320,8 +324,8 @@ def hf_kernel_batch(p: np.ndarray, fb: np.ndarray, cmd: np.ndarray, dt: float, s
                 st[_IW + b] = iw
                 st[_REV + b] = rev
                 st[_REVOFF + b] = rev_off
-                st[_CA + b] = ca * cd - sn * sd
-                st[_SN + b] = sn * cd + ca * sd
+                st[_CA + b] = ca_new
+                st[_SN + b] = sn_new
                 st[_IREFP + b] = i_ref
             if want_diag:
                 _diag_lanes(st, dt, half_v, v_f)

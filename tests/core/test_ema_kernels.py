@@ -103,3 +103,12 @@ def test_batch_diagnostics_only_when_asked() -> None:
     for a, b in zip(lean, full, strict=True):
         assert a.diagnostics == {} and b.diagnostics["energy_in_j"] > 10.0
         assert np.array_equal(a.current, b.current)
+
+
+def test_batch_kernel_records_the_digest_of_the_helpers_it_compiles_in() -> None:
+    """An edit of a shared helper must change kernels_batch.py too (else its cache is stale)."""
+    from mfdi_core.ema import kernels_batch
+    assert kernels_batch.shared_helpers_digest() == kernels_batch.SHARED_HELPERS_DIGEST
+    kernels_batch.check_shared_helpers()
+    with pytest.raises(RuntimeError, match="SHARED_HELPERS_DIGEST = \"[0-9a-f]{16}\""):
+        kernels_batch.check_shared_helpers("0" * 16)
