@@ -13,7 +13,7 @@ import argparse
 
 import yaml
 
-from mfdi_core.bags import bagfile
+from mfdi_core.bags.commands import manoeuvre_option
 
 
 def add_record_arguments(p: argparse.ArgumentParser) -> None:
@@ -48,7 +48,7 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--min-subscribers", type=int, default=1, metavar="N",
                    help="... at least N subscribers (1), e.g. the graph's node and a probe: "
                    "messages published before a subscriber is matched never reach it")
-    p.add_argument("--manoeuvre", type=bagfile.manoeuvre_option, default=None, metavar="NAME",
+    p.add_argument("--manoeuvre", type=manoeuvre_option, default=None, metavar="NAME",
                    help="manoeuvre profile of published-contract StatorCurrents that name "
                    "none, unless the bag does (default: the default manoeuvre)")
 

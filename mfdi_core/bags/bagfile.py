@@ -77,18 +77,6 @@ def write_chunks(path: str | os.PathLike[str], chunks: Iterable[Any], *,
     return Path(path)
 
 
-def manoeuvre_option(text: str) -> str:
-    """``argparse`` type of ``--manoeuvre NAME``: the catalogue key of ``NAME`` (or its error)."""
-    import argparse
-
-    from mfdi_core.ema.manoeuvre import get_manoeuvre
-
-    try:
-        return get_manoeuvre(text).key
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
 def bag_profile(bag: BagReader, manoeuvre: str | None = None) -> tuple[str, str]:
     """``(key, source)``: the manoeuvre profile for chunks of ``bag`` that name none.
 

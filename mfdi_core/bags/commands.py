@@ -27,20 +27,20 @@ import json
 import sys
 from pathlib import Path
 
-from mfdi_core.bags import bagfile
-from mfdi_core.bags.calibration import (
-    MAX_CHI2_RATIO,
-    CalibrationRefusedError,
-    calibrate_unit,
-)
-from mfdi_core.bags.diagnosis import diagnose_bag, json_default, make_diagnoser, print_diagnosis
-from mfdi_core.bags.info import bag_info, print_info
-from mfdi_core.bags.manoeuvres import bag_manoeuvres
-from mfdi_core.bayes.loop import METHODS
-from mfdi_core.fdi.commands import parse_costs
-from mfdi_core.fdi.diagnoser import LOCAL_OBSERVATIONS
-from mfdi_core.fdi.parameter_model import CANDIDATES
 from mfdi_core.interfaces import STATOR_CURRENTS
+
+# Importing this module is cheap (``mfdi --help`` and the ``mfdi bag`` group import it): what
+# a command needs is imported when its parser is built in full or when it runs.
+
+
+def manoeuvre_option(text: str) -> str:
+    """``argparse`` type of ``--manoeuvre NAME``: the catalogue key of ``NAME`` (or its error)."""
+    from mfdi_core.ema.manoeuvre import get_manoeuvre
+
+    try:
+        return get_manoeuvre(text).key
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 # --------------------------------------------------------------------------------------------
 # bag info
@@ -50,13 +50,15 @@ def add_info_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``mfdi bag info``."""
     p.add_argument("bag", metavar="DIR", help="bag directory (or a bare .mcap file)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--manoeuvre", type=bagfile.manoeuvre_option, default=None, metavar="NAME",
+    p.add_argument("--manoeuvre", type=manoeuvre_option, default=None, metavar="NAME",
                    help="manoeuvre profile of chunks that name none, unless the bag does "
                    "(default: the default manoeuvre)")
 
 
 def run_info(args: argparse.Namespace) -> int:
     """``mfdi bag info``."""
+    from mfdi_core.bags.info import bag_info, print_info
+
     info = bag_info(args.bag, manoeuvre=args.manoeuvre)
     if args.json:
         print(json.dumps(info, indent=2))
@@ -97,7 +99,7 @@ def default_manoeuvre_key() -> str:
 
 def run_from_csv(args: argparse.Namespace) -> int:
     """``mfdi bag from-csv``."""
-    from mfdi_core.bags import csvimport
+    from mfdi_core.bags import bagfile, csvimport
 
     columns = csvimport.parse_columns(args.columns)
     key = args.manoeuvre or default_manoeuvre_key()
@@ -120,6 +122,12 @@ def run_from_csv(args: argparse.Namespace) -> int:
 
 def run_diagnose(args: argparse.Namespace) -> int:
     """``mfdi diagnose --bag DIR``."""
+    from mfdi_core.bags.diagnosis import (
+        diagnose_bag,
+        json_default,
+        make_diagnoser,
+        print_diagnosis,
+    )
     from mfdi_core.fdi.unit import load_unit
 
     progress = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
@@ -160,6 +168,9 @@ def run_diagnose(args: argparse.Namespace) -> int:
 
 def run_calibrate(args: argparse.Namespace) -> int:
     """``mfdi calibrate``: healthy bags -> unit YAML, side-car and the unit's map."""
+    from mfdi_core.bags.calibration import CalibrationRefusedError, calibrate_unit
+    from mfdi_core.bags.manoeuvres import bag_manoeuvres
+
     mans = []
     for bag in args.bag:
         found = bag_manoeuvres(bag, manoeuvre=args.manoeuvre)
@@ -209,6 +220,9 @@ def _ids(text: str) -> set[int]:
 
 def _add_calibrate(subparsers: argparse._SubParsersAction) -> None:
     """The ``mfdi calibrate`` command."""
+    from mfdi_core.bags.calibration import MAX_CHI2_RATIO
+    from mfdi_core.fdi.parameter_model import CANDIDATES
+
     cal = subparsers.add_parser(
         "calibrate", help="calibrate a unit's nominal parameters from healthy manoeuvres",
         description="Estimate the identifiable nominal parameters of one unit (k = 0) from the "
@@ -224,7 +238,7 @@ def _add_calibrate(subparsers: argparse._SubParsersAction) -> None:
     cal.add_argument("--bag", action="append", required=True, metavar="DIR",
                      help="bag of healthy manoeuvres (repeatable)")
     cal.add_argument("--out", required=True, metavar="YAML", help="unit parameter file")
-    cal.add_argument("--manoeuvre", type=bagfile.manoeuvre_option, default=None, metavar="NAME",
+    cal.add_argument("--manoeuvre", type=manoeuvre_option, default=None, metavar="NAME",
                      help="manoeuvre profile of chunks that name none (default: the default)")
     cal.add_argument("--ids", type=_ids, default=None, metavar="N[,N]",
                      help="calibrate on these manoeuvre ids only (default: every complete one)")
@@ -264,6 +278,10 @@ def _add_calibrate(subparsers: argparse._SubParsersAction) -> None:
 
 def _add_diagnose(subparsers: argparse._SubParsersAction) -> None:
     """The ``mfdi diagnose --bag`` command."""
+    from mfdi_core.bayes.loop import METHODS
+    from mfdi_core.fdi.commands import parse_costs
+    from mfdi_core.fdi.diagnoser import LOCAL_OBSERVATIONS
+
     p = subparsers.add_parser(
         "diagnose", help="diagnose the manoeuvres of a bag offline (no ROS nodes)",
         description="Read each manoeuvre on /ema/stator_currents of a rosbag2 MCAP bag, "
@@ -307,7 +325,7 @@ def _add_diagnose(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--fuse", action="store_true",
                    help="diagnose all manoeuvres of one manoeuvre key together (one health "
                    "state: joint likelihood, one result)")
-    p.add_argument("--manoeuvre", type=bagfile.manoeuvre_option, default=None, metavar="NAME",
+    p.add_argument("--manoeuvre", type=manoeuvre_option, default=None, metavar="NAME",
                    help="manoeuvre profile of chunks that name none, unless the bag does "
                    "(default: the default manoeuvre)")
     p.add_argument("--json", action="store_true", help="print results as JSON")
