@@ -8,6 +8,11 @@
   realisation numbers, and a pool that fails gives NaN rows (never a raise), then gives up.
 * multi-process: two ``model_server`` processes; one is SIGKILLed while still discovered (its
   participant has not expired yet), and the next batch is completed by the survivor.
+
+No result depends on how busy the machine is: every wait is for an event with a generous cap,
+the call deadlines are far above any share's time where no timeout is under test, and the
+hung server of the timeout test blocks until the test releases it (a timeout fires because the
+server never answers, not because the machine is slow).
 """
 from __future__ import annotations
 
@@ -29,6 +34,12 @@ from mfdi_ros.testing import Collector, activated, wait_until
 from mfdi_ros.topics import DIAGNOSTICS, DIAGNOSTICS_QOS
 
 NAMES = ["/mfdi/model/hf_1/evaluate", "/mfdi/model/hf_2/evaluate"]
+#: call deadline of a share, base + per row [s], where no timeout is under test
+CALM_TIMEOUT_S = (60.0, 1.0)
+#: ... and where the hung server's share must time out while the other server's is answered
+HUNG_TIMEOUT_S = (5.0, 0.5)
+#: cap on waits for events (discovery, diagnostics, a process's start)
+CAP_S = 120.0
 
 
 @pytest.fixture(scope="module")
@@ -41,17 +52,30 @@ def core():
 
 
 class _Counting:
-    """The LF model (fast), optionally slow or failing, counting the rows it evaluates."""
+    """The LF model (fast), optionally slow, failing or hung, counting the rows it evaluates.
 
-    def __init__(self, model, delay: float = 0.0, fail: bool = False) -> None:
-        self.model, self.delay, self.fail, self.rows = model, delay, fail, 0
+    ``hang``: each call blocks until ``release`` is set (the rig sets it when it closes);
+    ``entered`` is set once a call has started. ``busy_s``: the calls' own time.
+    """
+
+    def __init__(self, model, delay: float = 0.0, fail: bool = False,
+                 hang: bool = False) -> None:
+        self.model, self.delay, self.fail, self.hang, self.rows = model, delay, fail, hang, 0
+        self.entered, self.release = threading.Event(), threading.Event()
+        self.busy_s = 0.0
 
     def __call__(self, K):
+        t0 = time.perf_counter()
+        self.entered.set()
         if self.fail:
             raise RuntimeError("injected model failure")
+        if self.hang:
+            self.release.wait(CAP_S)
         time.sleep(self.delay)
         self.rows += len(K)
-        return self.model(K)
+        Y = self.model(K)
+        self.busy_s += time.perf_counter() - t0
+        return Y
 
 
 class _CountingRealisations(_Counting):
@@ -69,12 +93,13 @@ class _CountingRealisations(_Counting):
 class PoolRig:
     """Two named model servers and a client node on one MultiThreadedExecutor thread."""
 
-    def __init__(self, ctx, core, models) -> None:
+    def __init__(self, ctx, core, models, timeout_s: tuple[float, float] = CALM_TIMEOUT_S) -> None:
         import rclpy
 
         from mfdi_ros.model_server import ModelServerNode
 
         self.map, self.lf = core
+        self.models = models
         self.ex = MultiThreadedExecutor(num_threads=4, context=ctx)
         self.servers = []
         for i, (name, model) in enumerate(zip(NAMES, models, strict=True)):
@@ -89,13 +114,17 @@ class PoolRig:
         self.node = rclpy.create_node("pool_client", context=ctx)
         self.model = ServiceModel(self.node, "hf", NAMES, self.map.map_id,
                                   len(self.map.sample_indices), ReentrantCallbackGroup(),
-                                  timeout_base_s=0.5, timeout_per_k_s=0.2, discovery_s=2.0)
+                                  timeout_base_s=timeout_s[0], timeout_per_k_s=timeout_s[1],
+                                  discovery_s=2.0)
         self.ex.add_node(self.node)
         self.thread = threading.Thread(target=self.ex.spin, daemon=True)
         self.thread.start()
-        assert wait_until(lambda: len(self.model.ready_servers()) == 2, 10)
+        assert wait_until(lambda: len(self.model.ready_servers()) == 2, CAP_S)
 
     def close(self) -> None:
+        for m in self.models:
+            if isinstance(m, _Counting):
+                m.release.set()
         self.model.closing = True
         self.ex.shutdown()
         self.thread.join(timeout=5)
@@ -107,8 +136,8 @@ class PoolRig:
 def pool(ros_context, core):
     rigs = []
 
-    def make(models):
-        r = PoolRig(ros_context, core, models)
+    def make(models, timeout_s=CALM_TIMEOUT_S):
+        r = PoolRig(ros_context, core, models, timeout_s)
         rigs.append(r)
         return r
     yield make
@@ -138,35 +167,41 @@ def test_batch_split_across_two_named_servers(pool, core):
 
 def test_call_time_split_into_served_and_overhead(pool, core):
     """The servers' own time of the shares and the call's overhead add up to its latency."""
-    r = pool([_Counting(core[1], delay=0.3), _Counting(core[1], delay=0.1)])
+    slow, fast = _Counting(core[1], delay=0.3), _Counting(core[1], delay=0.1)
+    r = pool([slow, fast])
     m = r.model
     m(_batch(4))
-    served0, overhead0 = m.served_s, m.overhead_s
+    served0, overhead0, busy0 = m.served_s, m.overhead_s, slow.busy_s + fast.busy_s
     m(_batch(4, 1))
     assert m.overhead_calls == 2
-    # two concurrent shares of 0.3 and 0.1 s (and the model's own few ms each)
-    assert 0.4 <= m.served_s - served0 < 0.4 + 0.3
+    # two concurrent shares of 0.3 and 0.1 s: the servers' time of the shares holds the
+    # models' own time, and each share's server time lies within the call
+    served = m.served_s - served0
+    assert 0.4 <= slow.busy_s + fast.busy_s - busy0 <= served <= 2 * m.last_latency_s
     # the call waited for its slowest share (>= 0.3 s): the rest is transport and waiting
     assert m.last_latency_s >= 0.3
     assert 0.0 <= m.last_overhead_s <= m.last_latency_s - 0.3
     assert m.overhead_s - overhead0 == pytest.approx(m.last_overhead_s)
 
 
-@pytest.mark.parametrize("bad", [dict(delay=5.0), dict(fail=True)], ids=["hung", "refusing"])
+@pytest.mark.parametrize("bad", [dict(hang=True), dict(fail=True)], ids=["hung", "refusing"])
 def test_failed_servers_share_is_served_by_the_other(pool, core, bad):
-    good = _Counting(core[1])
-    r = pool([good, _Counting(core[1], **bad)])
+    good, failing = _Counting(core[1]), _Counting(core[1], **bad)
+    r = pool([good, failing], HUNG_TIMEOUT_S if "hang" in bad else CALM_TIMEOUT_S)
     K = _batch(4, 2)
     t0 = time.monotonic()
     Y = r.model(K)
+    waited = time.monotonic() - t0
     assert np.all(np.isfinite(Y))
     np.testing.assert_allclose(Y, core[1](K), rtol=1e-9, atol=1e-12)
     assert good.rows == 4  # its own share, then the failed server's share
     assert r.servers[0].requests == 2 and r.servers[1].requests == 1
     assert r.model.servers[1].failures == 1
     assert r.model.last_error == ""  # every row was evaluated
-    if "delay" in bad:  # bounded by the failed share's timeout (0.5 + 2 x 0.2 s), not 5 s
-        assert time.monotonic() - t0 < 3.5
+    if "hang" in bad:  # the call ended on the share's deadline, the server still blocked
+        share_timeout = HUNG_TIMEOUT_S[0] + 2 * HUNG_TIMEOUT_S[1]
+        assert failing.entered.is_set() and not failing.release.is_set() and failing.rows == 0
+        assert waited >= share_timeout and "timed out" in r.model.servers[1].last_error
 
 
 def test_all_servers_failing_raises(pool, core):
@@ -252,7 +287,7 @@ def test_diagnosis_node_pools_and_q(ros_context, core):
         assert dn.service_names("hf") == NAMES and dn.service_names("lf") == [
             "/mfdi/model/lf/evaluate"]
         assert wait_until(lambda: len(dn.models[1].ready_servers()) == 2
-                          and dn.models[0].available(), 10)
+                          and dn.models[0].available(), CAP_S)
         ref = np.asarray(emap.transform(simulate([0.3, 0, 0, 0, 0, 0, 0], fidelity="lf").current,
                                         manoeuvre=emap.manoeuvre,
                                         sample_rate_hz=emap.sample_rate_hz))
@@ -290,8 +325,8 @@ def test_sigkilled_server_share_served_by_survivor(ros_env, peer_context):
     diags = Collector()
     node.create_subscription(DiagnosticArray, DIAGNOSTICS, diags, DIAGNOSTICS_QOS)
     model = ServiceModel(node, "lf", NAMES, emap.map_id, len(emap.sample_indices),
-                         ReentrantCallbackGroup(), timeout_base_s=1.0, timeout_per_k_s=0.5,
-                         discovery_s=2.0)
+                         ReentrantCallbackGroup(), timeout_base_s=HUNG_TIMEOUT_S[0],
+                         timeout_per_k_s=HUNG_TIMEOUT_S[1], discovery_s=2.0)
     ex = MultiThreadedExecutor(num_threads=4, context=peer_context)
     ex.add_node(node)
     th = threading.Thread(target=ex.spin, daemon=True)
@@ -304,10 +339,10 @@ def test_sigkilled_server_share_served_by_survivor(ros_env, peer_context):
                     return int({kv.key: kv.value for kv in st.values}["requests"])
         return 0
     try:
-        assert wait_until(lambda: len(model.ready_servers()) == 2, 30)
+        assert wait_until(lambda: len(model.ready_servers()) == 2, CAP_S)
         Y = model(_batch(4))
         assert np.all(np.isfinite(Y))
-        assert wait_until(lambda: server_requests(0) > 0 and server_requests(1) > 0, 10)
+        assert wait_until(lambda: server_requests(0) > 0 and server_requests(1) > 0, CAP_S)
         procs[1].send_signal(signal.SIGKILL)
         procs[1].wait(10)
         # the dead participant is normally still discovered (lease not expired): its share
@@ -319,7 +354,7 @@ def test_sigkilled_server_share_served_by_survivor(ros_env, peer_context):
         if still_listed:
             assert model.servers[1].failures == 1 and "timed out" in model.servers[1].last_error
         assert model.servers[0].requests == (3 if still_listed else 2)
-        assert wait_until(lambda: server_requests(0) == model.servers[0].requests, 10)
+        assert wait_until(lambda: server_requests(0) == model.servers[0].requests, CAP_S)
         print(f"dead server still listed: {still_listed}")
     finally:
         model.closing = True

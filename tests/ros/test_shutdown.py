@@ -8,6 +8,7 @@ once); the others stop real node processes, in a graph and one by one, several t
 """
 from __future__ import annotations
 
+import os
 import queue
 import random
 import signal
@@ -16,6 +17,7 @@ import sys
 import textwrap
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -33,6 +35,8 @@ nodes:
 ROUNDS = 3
 #: cap on a stop's events (the answer, the process's end); a busy machine only makes them later
 STOP_WITHIN_S = 60.0
+#: cap on the batched kernel's first use in a server (a compilation on a cold numba cache)
+LOAD_WITHIN_S = 600.0
 
 _RACE = textwrap.dedent("""
     import sys
@@ -59,6 +63,12 @@ _RACE = textwrap.dedent("""
 
 def _ended_badly(code: int | None, text: str) -> bool:
     return code != 0 or "FATAL" in text or "Traceback" in text
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far [s] (Linux ``/proc/<pid>/stat``)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 @pytest.mark.parametrize("executor", ["SingleThreadedExecutor", "MultiThreadedExecutor"])
@@ -227,12 +237,18 @@ def test_model_server_stops_in_the_middle_of_a_long_request(ros_env, peer_contex
     abandons the batch between two runs, answers the request as refused, and exits 0 within
     seconds. The stop reaches the node as a context shutdown, not as a KeyboardInterrupt
     raised wherever the main thread happens to be (inside the model's kernel, or inside
-    rclpy's executor: the likely reason an HF server once never exited in CI)."""
+    rclpy's executor: the likely reason an HF server once never exited in CI).
+
+    Events, not delays: a first request of one lock-step group is answered before (the batched
+    kernel loaded, or compiled on a cold cache: the node's warm-up runs one row, the scalar
+    kernel), and the stop is sent once the server has spent a CPU second on the long batch (it
+    is inside it, however busy the machine)."""
     import numpy as np
     import rclpy
     from mfdi_msgs.srv import EvaluateModel
     from rclpy.executors import SingleThreadedExecutor
 
+    from mfdi_core.ema.kernels_batch import LANES
     from mfdi_ros.topics import MODEL_SERVICE, SERVICE_QOS
 
     graph = launcher.GraphSpec(nodes=[launcher.NodeSpec("mfdi_model_hf", "model_server",
@@ -245,15 +261,24 @@ def test_model_server_stops_in_the_middle_of_a_long_request(ros_env, peer_contex
     la.start()
     try:
         _up(la, {"mfdi_model_hf"})
-        assert client.wait_for_service(timeout_sec=30)
+        assert client.wait_for_service(timeout_sec=STOP_WITHIN_S)
+        group = EvaluateModel.Request()
+        group.k = np.zeros((LANES, 7)).ravel().tolist()
+        warm = client.call_async(group)
+        ex.spin_until_future_complete(warm, timeout_sec=LOAD_WITHIN_S)
+        assert warm.done() and warm.result().success, "the first group was not answered"
+        proc = la.procs["mfdi_model_hf"].popen
         req = EvaluateModel.Request()
         K = np.zeros((2400, 7))
         K[:, 0] = np.linspace(0.0, 0.5, 2400)
         req.k = K.ravel().tolist()
+        cpu0 = _cpu_s(proc.pid)
         fut = client.call_async(req)
-        ex.spin_until_future_complete(fut, timeout_sec=3.0)
+        deadline = time.monotonic() + LOAD_WITHIN_S
+        while not fut.done() and _cpu_s(proc.pid) - cpu0 < 1.0 and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        assert _cpu_s(proc.pid) - cpu0 >= 1.0, "the server did not start on the long batch"
         assert not fut.done(), "the batch ended before the stop: make it longer"
-        proc = la.procs["mfdi_model_hf"].popen
         t0 = time.monotonic()
         proc.send_signal(signal.SIGINT)
         # events with a generous cap: the answer, then the process's end (the behaviour is
