@@ -10,7 +10,6 @@
 from __future__ import annotations
 
 import signal
-import threading
 import time
 from pathlib import Path
 
@@ -18,13 +17,13 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from mfdi_msgs.msg import CompressedSignal, FaultEstimate
-from rclpy.executors import SingleThreadedExecutor
 from std_srvs.srv import Trigger
 
 from mfdi_ros import diagnostics as diag
 from mfdi_ros import launcher
 from mfdi_ros.node_common import as_array
-from mfdi_ros.testing import Collector, wait_until
+from mfdi_ros.probe import GraphProbe
+from mfdi_ros.testing import Collector, statuses, wait_until
 from mfdi_ros.topics import (
     COMPRESSED,
     COMPRESSED_QOS,
@@ -45,28 +44,23 @@ OUTCOME_WITHIN_S = 900.0
 START_WITHIN_S = 300.0
 
 
-class Probe:
-    def __init__(self, ctx):
-        import rclpy
+class Probe(GraphProbe):
+    """The test's observer of the graph (a :class:`GraphProbe`): fault estimates and
+    ``/diagnostics`` collected, a ``CompressedSignal`` publisher and the simulator's
+    ``run_manoeuvre`` client."""
 
-        self.node = rclpy.create_node("graph_probe", context=ctx)
+    def __init__(self, domain_id: int) -> None:
+        super().__init__("graph_probe", domain_id)
         self.est, self.diag = Collector(), Collector()
         self.node.create_subscription(FaultEstimate, FAULT_ESTIMATE, self.est,
                                       FAULT_ESTIMATE_QOS)
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS, self.diag, DIAGNOSTICS_QOS)
         self.pub = self.node.create_publisher(CompressedSignal, COMPRESSED, COMPRESSED_QOS)
         self.trigger = self.node.create_client(Trigger, "/mfdi_ema_simulator/run_manoeuvre")
-        self.ex = SingleThreadedExecutor(context=ctx)
-        self.ex.add_node(self.node)
-        self.thread = threading.Thread(target=self.ex.spin, daemon=True)
-        self.thread.start()
+        self.start()
 
     def status(self, name):
-        for arr in reversed(self.diag.msgs):
-            for st in arr.status:
-                if st.name == name:
-                    return st
-        return None
+        return statuses(self.diag.msgs).get(name)
 
     def level(self, name):
         st = self.status(name)
@@ -76,15 +70,11 @@ class Probe:
         st = self.status(name)
         return None if st is None else {kv.key: kv.value for kv in st.values}.get(key)
 
-    def close(self):
-        self.ex.shutdown()
-        self.thread.join(timeout=5)
-        self.node.destroy_node()
-
 
 @pytest.fixture
-def probe(peer_context):
-    p = Probe(peer_context)
+def probe(ros_domain, monkeypatch):
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # the graph's processes
+    p = Probe(ros_domain)
     yield p
     p.close()
 

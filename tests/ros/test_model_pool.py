@@ -30,7 +30,7 @@ from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
 
 from mfdi_ros.model_client import ModelUnavailableError, RealisationServiceModel, ServiceModel
-from mfdi_ros.testing import Collector, activated, wait_until
+from mfdi_ros.testing import Collector, activated, statuses, wait_until
 from mfdi_ros.topics import DIAGNOSTICS, DIAGNOSTICS_QOS
 
 NAMES = ["/mfdi/model/hf_1/evaluate", "/mfdi/model/hf_2/evaluate"]
@@ -333,11 +333,8 @@ def test_sigkilled_server_share_served_by_survivor(ros_env, peer_context):
     th.start()
 
     def server_requests(i: int) -> int:
-        for arr in reversed(diags.msgs):
-            for st in arr.status:
-                if st.name == f"pool_proc_{i}: model_lf":
-                    return int({kv.key: kv.value for kv in st.values}["requests"])
-        return 0
+        st = statuses(diags.msgs).get(f"pool_proc_{i}: model_lf")
+        return 0 if st is None else int({kv.key: kv.value for kv in st.values}["requests"])
     try:
         assert wait_until(lambda: len(model.ready_servers()) == 2, CAP_S)
         Y = model(_batch(4))
