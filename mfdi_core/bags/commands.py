@@ -23,14 +23,39 @@ or nothing diagnosable.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from mfdi_core.interfaces import STATOR_CURRENTS
 
 # Importing this module is cheap (``mfdi --help`` and the ``mfdi bag`` group import it): what
-# a command needs is imported when its parser is built in full or when it runs.
+# a command needs is imported when its parser is built in full or when it runs. The names it
+# offers from the modules that do the work stay attributes of this module, each imported on
+# first access (``bag_info``, ``diagnose_bag``, ...; ``make_diagnoser`` is looked up here when
+# ``diagnose`` runs, so that a test can replace it).
+_FROM: dict[str, str] = {
+    "bag_info": "mfdi_core.bags.info", "print_info": "mfdi_core.bags.info",
+    "bag_manoeuvres": "mfdi_core.bags.manoeuvres",
+    "diagnose_bag": "mfdi_core.bags.diagnosis", "json_default": "mfdi_core.bags.diagnosis",
+    "make_diagnoser": "mfdi_core.bags.diagnosis", "print_diagnosis": "mfdi_core.bags.diagnosis",
+    "calibrate_unit": "mfdi_core.bags.calibration",
+    "CalibrationRefusedError": "mfdi_core.bags.calibration",
+    "MAX_CHI2_RATIO": "mfdi_core.bags.calibration",
+    "METHODS": "mfdi_core.bayes.loop", "parse_costs": "mfdi_core.fdi.commands",
+    "LOCAL_OBSERVATIONS": "mfdi_core.fdi.diagnoser", "CANDIDATES": "mfdi_core.fdi.parameter_model",
+}
+
+
+def __getattr__(name: str) -> Any:
+    """PEP 562: the names of ``_FROM``, imported on first access and kept."""
+    if name not in _FROM:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(_FROM[name]), name)
+    globals()[name] = value
+    return value
 
 
 def manoeuvre_option(text: str) -> str:
@@ -122,12 +147,7 @@ def run_from_csv(args: argparse.Namespace) -> int:
 
 def run_diagnose(args: argparse.Namespace) -> int:
     """``mfdi diagnose --bag DIR``."""
-    from mfdi_core.bags.diagnosis import (
-        diagnose_bag,
-        json_default,
-        make_diagnoser,
-        print_diagnosis,
-    )
+    from mfdi_core.bags.diagnosis import diagnose_bag, json_default, print_diagnosis
     from mfdi_core.fdi.unit import load_unit
 
     progress = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
@@ -135,8 +155,9 @@ def run_diagnose(args: argparse.Namespace) -> int:
     sensor = args.sensor_noise
     if sensor is None:
         sensor = unit.sensor_sd if unit.sensor_sd is not None else 0.02
+    factory = sys.modules[__name__].make_diagnoser  # this module's: a test may replace it
     diag = diagnose_bag(args.bag, method=args.method, budget=args.budget, seed=args.seed,
-                        diagnoser_factory=make_diagnoser, progress=progress,
+                        diagnoser_factory=factory, progress=progress,
                         history=args.history, costs=args.costs,
                         local=args.local, local_budget=args.local_budget,
                         sensor_noise=sensor, fuse=args.fuse,
