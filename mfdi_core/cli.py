@@ -47,11 +47,6 @@ def _core_modules() -> list[str]:
     return list(dict.fromkeys(module for module, _ in CORE_COMMANDS.values()))
 
 
-def _command_modules() -> list:
-    modules = [importlib.import_module(name) for name in _core_modules()]
-    return modules + _entry_point_modules()
-
-
 def _entry_point_modules() -> list:
     return [ep.load() for ep in sorted(entry_points(group=ENTRY_POINT_GROUP),
                                        key=lambda e: e.name)]
