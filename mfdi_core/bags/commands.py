@@ -23,25 +23,50 @@ or nothing diagnosable.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
-from mfdi_core.bags import bagfile
-from mfdi_core.bags.calibration import (
-    MAX_CHI2_RATIO,
-    MAX_HELD_OUT_RATIO,
-    CalibrationRefusedError,
-    calibrate_unit,
-)
-from mfdi_core.bags.diagnosis import diagnose_bag, json_default, make_diagnoser, print_diagnosis
-from mfdi_core.bags.info import bag_info, print_info
-from mfdi_core.bags.manoeuvres import bag_manoeuvres
-from mfdi_core.bayes.loop import METHODS
-from mfdi_core.fdi.commands import parse_costs
-from mfdi_core.fdi.diagnoser import LOCAL_OBSERVATIONS
-from mfdi_core.fdi.parameter_model import CANDIDATES
 from mfdi_core.interfaces import STATOR_CURRENTS
+
+# Importing this module is cheap (``mfdi --help`` and the ``mfdi bag`` group import it): what
+# a command needs is imported when its parser is built in full or when it runs. The names it
+# offers from the modules that do the work stay attributes of this module, each imported on
+# first access (``bag_info``, ``diagnose_bag``, ...; ``make_diagnoser`` is looked up here when
+# ``diagnose`` runs, so that a test can replace it).
+_FROM: dict[str, str] = {
+    "bag_info": "mfdi_core.bags.info", "print_info": "mfdi_core.bags.info",
+    "bag_manoeuvres": "mfdi_core.bags.manoeuvres",
+    "diagnose_bag": "mfdi_core.bags.diagnosis", "json_default": "mfdi_core.bags.diagnosis",
+    "make_diagnoser": "mfdi_core.bags.diagnosis", "print_diagnosis": "mfdi_core.bags.diagnosis",
+    "calibrate_unit": "mfdi_core.bags.calibration",
+    "CalibrationRefusedError": "mfdi_core.bags.calibration",
+    "MAX_CHI2_RATIO": "mfdi_core.bags.calibration",
+    "MAX_HELD_OUT_RATIO": "mfdi_core.bags.calibration",
+    "METHODS": "mfdi_core.bayes.loop", "parse_costs": "mfdi_core.fdi.commands",
+    "LOCAL_OBSERVATIONS": "mfdi_core.fdi.diagnoser", "CANDIDATES": "mfdi_core.fdi.parameter_model",
+}
+
+
+def __getattr__(name: str) -> Any:
+    """PEP 562: the names of ``_FROM``, imported on first access and kept."""
+    if name not in _FROM:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(_FROM[name]), name)
+    globals()[name] = value
+    return value
+
+
+def manoeuvre_option(text: str) -> str:
+    """``argparse`` type of ``--manoeuvre NAME``: the catalogue key of ``NAME`` (or its error)."""
+    from mfdi_core.ema.manoeuvre import get_manoeuvre
+
+    try:
+        return get_manoeuvre(text).key
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 # --------------------------------------------------------------------------------------------
 # bag info
@@ -51,13 +76,15 @@ def add_info_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``mfdi bag info``."""
     p.add_argument("bag", metavar="DIR", help="bag directory (or a bare .mcap file)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--manoeuvre", type=bagfile.manoeuvre_option, default=None, metavar="NAME",
+    p.add_argument("--manoeuvre", type=manoeuvre_option, default=None, metavar="NAME",
                    help="manoeuvre profile of chunks that name none, unless the bag does "
                    "(default: the default manoeuvre)")
 
 
 def run_info(args: argparse.Namespace) -> int:
     """``mfdi bag info``."""
+    from mfdi_core.bags.info import bag_info, print_info
+
     info = bag_info(args.bag, manoeuvre=args.manoeuvre)
     if args.json:
         print(json.dumps(info, indent=2))
@@ -98,7 +125,7 @@ def default_manoeuvre_key() -> str:
 
 def run_from_csv(args: argparse.Namespace) -> int:
     """``mfdi bag from-csv``."""
-    from mfdi_core.bags import csvimport
+    from mfdi_core.bags import bagfile, csvimport
 
     columns = csvimport.parse_columns(args.columns)
     key = args.manoeuvre or default_manoeuvre_key()
@@ -121,6 +148,7 @@ def run_from_csv(args: argparse.Namespace) -> int:
 
 def run_diagnose(args: argparse.Namespace) -> int:
     """``mfdi diagnose --bag DIR``."""
+    from mfdi_core.bags.diagnosis import diagnose_bag, json_default, print_diagnosis
     from mfdi_core.fdi.unit import load_unit
 
     progress = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
@@ -128,8 +156,9 @@ def run_diagnose(args: argparse.Namespace) -> int:
     sensor = args.sensor_noise
     if sensor is None:
         sensor = unit.sensor_sd if unit.sensor_sd is not None else 0.02
+    factory = sys.modules[__name__].make_diagnoser  # this module's: a test may replace it
     diag = diagnose_bag(args.bag, method=args.method, budget=args.budget, seed=args.seed,
-                        diagnoser_factory=make_diagnoser, progress=progress,
+                        diagnoser_factory=factory, progress=progress,
                         history=args.history, costs=args.costs,
                         local=args.local, local_budget=args.local_budget,
                         sensor_noise=sensor, fuse=args.fuse,
@@ -161,6 +190,9 @@ def run_diagnose(args: argparse.Namespace) -> int:
 
 def run_calibrate(args: argparse.Namespace) -> int:
     """``mfdi calibrate``: healthy bags -> unit YAML, side-car and the unit's map."""
+    from mfdi_core.bags.calibration import CalibrationRefusedError, calibrate_unit
+    from mfdi_core.bags.manoeuvres import bag_manoeuvres
+
     mans = []
     for bag in args.bag:
         found = bag_manoeuvres(bag, manoeuvre=args.manoeuvre)
@@ -211,6 +243,9 @@ def _ids(text: str) -> set[int]:
 
 def _add_calibrate(subparsers: argparse._SubParsersAction) -> None:
     """The ``mfdi calibrate`` command."""
+    from mfdi_core.bags.calibration import MAX_CHI2_RATIO, MAX_HELD_OUT_RATIO
+    from mfdi_core.fdi.parameter_model import CANDIDATES
+
     cal = subparsers.add_parser(
         "calibrate", help="calibrate a unit's nominal parameters from healthy manoeuvres",
         description="Estimate the identifiable nominal parameters of one unit (k = 0) from the "
@@ -228,7 +263,7 @@ def _add_calibrate(subparsers: argparse._SubParsersAction) -> None:
     cal.add_argument("--bag", action="append", required=True, metavar="DIR",
                      help="bag of healthy manoeuvres (repeatable)")
     cal.add_argument("--out", required=True, metavar="YAML", help="unit parameter file")
-    cal.add_argument("--manoeuvre", type=bagfile.manoeuvre_option, default=None, metavar="NAME",
+    cal.add_argument("--manoeuvre", type=manoeuvre_option, default=None, metavar="NAME",
                      help="manoeuvre profile of chunks that name none (default: the default)")
     cal.add_argument("--ids", type=_ids, default=None, metavar="N[,N]",
                      help="calibrate on these manoeuvre ids only (default: every complete one)")
@@ -273,6 +308,10 @@ def _add_calibrate(subparsers: argparse._SubParsersAction) -> None:
 
 def _add_diagnose(subparsers: argparse._SubParsersAction) -> None:
     """The ``mfdi diagnose --bag`` command."""
+    from mfdi_core.bayes.loop import METHODS
+    from mfdi_core.fdi.commands import parse_costs
+    from mfdi_core.fdi.diagnoser import LOCAL_OBSERVATIONS
+
     p = subparsers.add_parser(
         "diagnose", help="diagnose the manoeuvres of a bag offline (no ROS nodes)",
         description="Read each manoeuvre on /ema/stator_currents of a rosbag2 MCAP bag, "
@@ -316,7 +355,7 @@ def _add_diagnose(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--fuse", action="store_true",
                    help="diagnose all manoeuvres of one manoeuvre key together (one health "
                    "state: joint likelihood, one result)")
-    p.add_argument("--manoeuvre", type=bagfile.manoeuvre_option, default=None, metavar="NAME",
+    p.add_argument("--manoeuvre", type=manoeuvre_option, default=None, metavar="NAME",
                    help="manoeuvre profile of chunks that name none, unless the bag does "
                    "(default: the default manoeuvre)")
     p.add_argument("--json", action="store_true", help="print results as JSON")
