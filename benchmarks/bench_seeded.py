@@ -16,7 +16,8 @@ command line only (so it measures the shipped defaults and survives internal mov
    μ̂, s² the mean and variance of R HF runs (``mfdi_core.ema.simulate``) in fresh switching
    realisations with the unit's parameters, σ_s,c the unit's sensor noise (its calibration
    side-car, else 0.02 A): with the parameters only, with the healthy baseline subtracted (its
-   variance added) and with the model discrepancy σ_δ,c² the diagnosis adds to its noise
+   variance added), with the model discrepancy as a white σ_δ,c² and with it correlated
+   along the manoeuvre, χ²/n (c) = r_cᵀ (diag(s_c² (1 + 1/R) + σ_s,c²) + Toeplitz(γ_c))⁻¹ r_c / n
    (``mfdi_core.fdi.discrepancy.ModelDiscrepancy``, the default of ``diagnose --params``);
 3. ``single``, ``fused``: ``mfdi diagnose --bag B --params unit.yaml --json`` for every seeded
    bag (CLI defaults), and for a bag of several manoeuvres also ``--fuse`` (one health state);
@@ -105,6 +106,19 @@ def _sim(item: tuple) -> np.ndarray:
     return np.column_stack([s.current, s.phase_currents])
 
 
+def _correlated_chi2(r: np.ndarray, var: np.ndarray, acov: list) -> np.ndarray:
+    """χ²/n per channel of residuals ``r`` (n, c) under diag(var) + Toeplitz(γ_c)."""
+    from scipy import linalg
+
+    from mfdi_core.fdi.correlated_noise import toeplitz_block
+
+    out = []
+    for c in range(r.shape[1]):
+        S = np.diag(var[:, c]) + toeplitz_block(acov[c], r.shape[0])
+        out.append(float(r[:, c] @ linalg.cho_solve(linalg.cho_factor(S), r[:, c])) / len(r))
+    return np.array(out)
+
+
 def truth_adequacy(unit: Path, recordings: list, runs: int, workers: int) -> dict:
     """χ²/n per channel at the implanted k of each recording (module doc, step 3)."""
     from mfdi_core.ema.params import EMAParameters
@@ -116,13 +130,14 @@ def truth_adequacy(unit: Path, recordings: list, runs: int, workers: int) -> dic
     sd = (doc.get("noise") or {}).get("sensor_sd") or {}
     sens = np.array([sd.get("current", 0.02)] + [sd.get("phase", 0.02)] * 3)
     base = doc.get("baseline") if (doc.get("baseline") or {}).get("applied") else None
-    disc = None
+    disc, acov = None, None
     if base is not None:
         from mfdi_core.fdi.baseline import HealthyBaseline
         from mfdi_core.fdi.discrepancy import ModelDiscrepancy
 
         md = ModelDiscrepancy.from_baseline(HealthyBaseline.from_dict(base))
         disc = np.array([md.variance[c] for c in CHANNELS])
+        acov = [np.asarray(md.autocovariance[c], float) for c in CHANNELS]
     out = {}
     for key, k, y in recordings:
         S = np.array(map_ordered(_sim, [(k, params, 700_000 + i) for i in range(runs)],
@@ -138,6 +153,9 @@ def truth_adequacy(unit: Path, recordings: list, runs: int, workers: int) -> dic
         if disc is not None:
             chi = ((y - S.mean(0)) ** 2 / (var + disc)).mean(0)
             entry["with_discrepancy"] = dict(zip(CHANNELS, chi.round(3).tolist(), strict=True))
+        if acov is not None:
+            chi = _correlated_chi2(y - S.mean(0), var, acov)
+            entry["with_correlated"] = dict(zip(CHANNELS, chi.round(3).tolist(), strict=True))
         out[key] = entry
     return out
 
@@ -163,11 +181,14 @@ def summarise(doc: dict) -> dict:
     s["coverage_k1_k6"] = float(np.mean(cov)) if cov else None
     s["median_wall_s"] = _median([r.get("wall_s") for r in singles])
     ta = doc.get("truth_adequacy", {})
-    for kind in ("params", "with_baseline", "with_discrepancy"):
+    for kind in ("params", "with_baseline", "with_discrepancy", "with_correlated"):
         rows = [v[kind] for key, v in ta.items() if kind in v and not key.startswith("healthy")]
-        if rows:
-            for c in ("current", "phase_a", "phase_b"):
+        healthy = [v[kind] for key, v in ta.items() if kind in v and key.startswith("healthy")]
+        for c in ("current", "phase_a", "phase_b"):
+            if rows:
                 s[f"truth_{kind}_median_{c}"] = _median([r[c] for r in rows])
+            if healthy:
+                s[f"truth_{kind}_healthy_median_{c}"] = _median([r[c] for r in healthy])
     chans = [r["chi2_ratio_channels"] for r in singles if "chi2_ratio_channels" in r]
     for c in ("current", "phase_a", "phase_b"):
         s[f"median_chi2_ratio_{c}"] = _median([r[c]["chi2_ratio"] for r in chans if c in r])

@@ -63,7 +63,8 @@ def channel_kind(name: str) -> str:
 
 @dataclass(frozen=True)
 class ModelDiscrepancy:
-    """The unit's model-form discrepancy as a white variance per channel, σ_δ,c² [A²].
+    """The unit's model-form discrepancy as noise: a variance per channel, σ_δ,c² [A²], and
+    (when measured) its autocovariance along the manoeuvre γ_c(ℓ) [A²].
 
     Kennedy & O'Hagan (2001) write the data as y = η(θ̂) + δ + ε. Measured on the bench unit
     (docs/bench.md), δ estimated at k = 0 and *subtracted* does not transfer to a faulted
@@ -73,23 +74,45 @@ class ModelDiscrepancy:
         σ_j² = σ_noise,j² + σ_δ,c(j)²,    σ_δ,c² = max(0, mean_j δ̂_c,j² − Var(δ̂_c)),
 
     δ̂_c the healthy baseline of channel c (its mean residual at the calibrated parameters,
-    :mod:`mfdi_core.fdi.baseline`), Var(δ̂_c) its estimation noise. σ_δ does not shrink with
-    fused manoeuvres (it is the unit's, not a realisation's). [A: a white, stationary variance
-    per channel; the truth adequacy of the seeded runs is its check.]
+    :mod:`mfdi_core.fdi.baseline`), Var(δ̂_c) its estimation noise. With ``autocovariance``
+    the discrepancy is correlated along the manoeuvre: channel c's residual covariance gains
+    Toeplitz(γ_c) (γ_c(0) = σ_δ,c²; :mod:`mfdi_core.fdi.correlated_noise`) instead of σ_δ,c² on
+    its diagonal. σ_δ does not shrink with fused manoeuvres (it is the unit's, not a
+    realisation's). [A: stationary per channel, channels independent; the truth adequacy of the
+    seeded runs is its check.]
     """
 
     variance: dict[str, float]   #: channel -> σ_δ,c² [A²]
     source: str = ""
+    #: channel -> γ_c(0 … L_c) [A²]; None: white (only the variance)
+    autocovariance: dict[str, tuple[float, ...]] | None = None
 
     @classmethod
-    def from_baseline(cls, baseline: Any) -> ModelDiscrepancy:
-        """σ_δ,c² of every channel from a :class:`~mfdi_core.fdi.baseline.HealthyBaseline`."""
-        out = {}
+    def from_baseline(cls, baseline: Any, correlated: bool = True) -> ModelDiscrepancy:
+        """σ_δ,c² (and, ``correlated``, γ_c) of every channel from a
+        :class:`~mfdi_core.fdi.baseline.HealthyBaseline`."""
+        from mfdi_core.fdi.correlated_noise import discrepancy_autocovariance
+
+        out, acov = {}, {}
         for c in DISCREPANCY_CHANNELS:
             d = np.asarray(baseline.discrepancy[c], float)
             noise = float(baseline.variance[channel_kind(c)])
             out[c] = float(max(0.0, float(np.mean(d ** 2)) - noise))
-        return cls(variance=out, source=f"healthy baseline of {baseline.manoeuvres} manoeuvres")
+            if correlated:
+                g = discrepancy_autocovariance(d, noise)
+                acov[c] = tuple(float(x) for x in g)
+        return cls(variance=out, source=f"healthy baseline of {baseline.manoeuvres} manoeuvres",
+                   autocovariance=acov if correlated else None)
+
+    def white(self) -> ModelDiscrepancy:
+        """The same discrepancy without its correlation along the manoeuvre."""
+        return ModelDiscrepancy(variance=dict(self.variance), source=self.source)
+
+    @property
+    def correlated(self) -> bool:
+        """Whether any channel's discrepancy is correlated along the manoeuvre."""
+        return bool(self.autocovariance) and any(
+            len(g) > 1 and any(x != 0.0 for x in g[1:]) for g in self.autocovariance.values())
 
     def sd(self) -> dict[str, float]:
         """σ_δ,c per channel [A]."""
@@ -99,25 +122,45 @@ class ModelDiscrepancy:
         """``base`` (a :class:`~mfdi_core.ema.noise_model.NoiseModel`) with this discrepancy
         added, for an observation of ``channels`` (their order)."""
         fields_ = {f: getattr(base, f) for f in base.__dataclass_fields__}
+        fields_.pop("discrepancy_var", None)
+        fields_.pop("discrepancy_acov", None)
         var = tuple((c, float(self.variance.get(c, 0.0))) for c in channels)
-        return DiscrepancyNoise(**fields_, discrepancy_var=var)
+        acov: tuple[tuple[str, tuple[float, ...]], ...] = ()
+        if self.correlated:
+            acov = tuple((c, tuple(self.autocovariance.get(c, (self.variance.get(c, 0.0),))))
+                         for c in channels)
+        return DiscrepancyNoise(**fields_, discrepancy_var=var, discrepancy_acov=acov)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON (what a diagnosis applied)."""
-        return {"treatment": "white variance per channel", "sd": self.sd(),
-                "source": self.source}
+        out: dict[str, Any] = {"treatment": "white variance per channel", "sd": self.sd(),
+                               "source": self.source}
+        if self.correlated:
+            out["treatment"] = "correlated along the manoeuvre per channel (Toeplitz)"
+            out["max_lag"] = {c: len(g) - 1 for c, g in self.autocovariance.items()}
+            out["correlation"] = {c: [round(x / g[0], 3) for x in g] if g[0] > 0 else []
+                                  for c, g in self.autocovariance.items()}
+        return out
 
 
 @dataclass(frozen=True)
 class DiscrepancyNoise(NoiseModel):
     """A :class:`~mfdi_core.ema.noise_model.NoiseModel` plus the unit's model discrepancy
-    σ_δ,c² (:class:`ModelDiscrepancy`), per channel of the observation, in order."""
+    σ_δ,c² (:class:`ModelDiscrepancy`), per channel of the observation, in order, and its
+    autocovariance γ_c along the manoeuvre when it is correlated (else empty)."""
 
     discrepancy_var: tuple[tuple[str, float], ...] = ()
+    discrepancy_acov: tuple[tuple[str, tuple[float, ...]], ...] = ()
 
     def channel_var(self) -> np.ndarray:
         """σ_δ² of each channel of the observation, in order."""
         return np.array([v for _, v in self.discrepancy_var], float)
+
+    def channel_acov(self) -> list[np.ndarray] | None:
+        """γ_c of each channel of the observation, in order (None when white)."""
+        if not self.discrepancy_acov:
+            return None
+        return [np.asarray(g, float) for _, g in self.discrepancy_acov]
 
     def kind_var(self, kinds: Sequence[str]) -> np.ndarray:
         """σ_δ² per value of noise classes ``kinds`` (``current``/``phase``): the mean over
@@ -136,6 +179,8 @@ class DiscrepancyNoise(NoiseModel):
     def to_dict(self) -> dict[str, Any]:
         out = super().to_dict()
         out["discrepancy_sd"] = {c: float(np.sqrt(v)) for c, v in self.discrepancy_var}
+        if self.discrepancy_acov:
+            out["discrepancy_max_lag"] = {c: len(g) - 1 for c, g in self.discrepancy_acov}
         return out
 
 
@@ -151,3 +196,11 @@ def discrepancy_channel_var(noise: Any, n_channels: int) -> np.ndarray:
     if isinstance(noise, DiscrepancyNoise) and len(noise.discrepancy_var) == n_channels:
         return noise.channel_var()
     return np.zeros(n_channels)
+
+
+def discrepancy_channel_acov(noise: Any, n_channels: int) -> list[np.ndarray] | None:
+    """γ_c per channel of a channel-major observation when its discrepancy is correlated along
+    the manoeuvre (None otherwise: white or no discrepancy)."""
+    if isinstance(noise, DiscrepancyNoise) and len(noise.discrepancy_acov) == n_channels:
+        return noise.channel_acov()
+    return None

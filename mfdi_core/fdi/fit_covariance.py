@@ -27,8 +27,13 @@ import numpy as np
 from scipy import stats
 
 from mfdi_core.ema.faults import N_FAULTS
+from mfdi_core.fdi.correlated_noise import ManoeuvreWhitener, SampleWhitener
 from mfdi_core.fdi.design import projected_noise
-from mfdi_core.fdi.discrepancy import discrepancy_channel_var, discrepancy_value_var
+from mfdi_core.fdi.discrepancy import (
+    discrepancy_channel_acov,
+    discrepancy_channel_var,
+    discrepancy_value_var,
+)
 from mfdi_core.fdi.identifiability import NoiseModel, fisher_information
 from mfdi_core.fdi.noise_profile import NoiseProfile
 
@@ -135,10 +140,7 @@ def profile_whitener(profile: NoiseProfile, noise: NoiseModel, model_runs: int) 
     ``profile`` and the reference's shares of ``noise`` (:meth:`NoiseProfile.whitener`), with
     the unit's model discrepancy σ_δ,c² on each channel's diagonal when ``noise`` carries one
     (:class:`~mfdi_core.fdi.discrepancy.DiscrepancyNoise`): W_t = (C_t + diag σ_δ²)^{-1/2}."""
-    args = (model_runs, float(getattr(noise, "sensor_sd", 0.0)),
-            int(getattr(noise, "reference_manoeuvres", 1)),
-            bool(getattr(noise, "reference_switching", True)),
-            float(getattr(noise, "baseline_share", 0.0)))
+    args = _profile_shares(noise, model_runs)
     extra = discrepancy_channel_var(noise, profile.n_channels)
     if not np.any(extra > 0):
         return profile.whitener(*args)
@@ -146,6 +148,28 @@ def profile_whitener(profile: NoiseProfile, noise: NoiseModel, model_runs: int) 
     lam, V = np.linalg.eigh(C)
     lam = np.maximum(lam, 1e-12 * np.max(lam))
     return np.einsum("tij,tj,tkj->tik", V, 1.0 / np.sqrt(lam), V)
+
+
+def _profile_shares(noise: NoiseModel, model_runs: int) -> tuple:
+    """The arguments of :meth:`NoiseProfile.residual_cov` for ``noise`` and an R-run mean."""
+    return (model_runs, float(getattr(noise, "sensor_sd", 0.0)),
+            int(getattr(noise, "reference_manoeuvres", 1)),
+            bool(getattr(noise, "reference_switching", True)),
+            float(getattr(noise, "baseline_share", 0.0)))
+
+
+def residual_whitener(profile: NoiseProfile, noise: NoiseModel, model_runs: int
+                      ) -> SampleWhitener | ManoeuvreWhitener:
+    """The whitener of a reference minus a ``model_runs``-run mean: per sample
+    (:func:`profile_whitener`, :class:`~mfdi_core.fdi.correlated_noise.SampleWhitener`) unless
+    ``noise`` carries a model discrepancy correlated along the manoeuvre; then the Cholesky
+    factor of Σ = P + ⊕_c Toeplitz(γ_c), P the profile's per-sample residual covariance
+    (:class:`~mfdi_core.fdi.correlated_noise.ManoeuvreWhitener`, factored once)."""
+    gammas = discrepancy_channel_acov(noise, profile.n_channels)
+    if gammas is None:
+        return SampleWhitener(profile, profile_whitener(profile, noise, model_runs))
+    P = profile.residual_cov(*_profile_shares(noise, model_runs))
+    return ManoeuvreWhitener.build(P, gammas, switching_cov=profile.cov)
 
 
 def measured_adequacy(y: np.ndarray, runs: np.ndarray, channels: Sequence[str],
@@ -161,9 +185,12 @@ def measured_adequacy(y: np.ndarray, runs: np.ndarray, channels: Sequence[str],
     (b the healthy baseline's share, :meth:`NoiseModel.reference_shares`), plus the unit's
     model discrepancy σ_δ,c² when ``noise`` carries one. With a ``profile``,
     χ² = Σ_t ||W_t (y_t − μ̂_t)||², W_t its whitener for an R-run mean (the switching noise
-    along the manoeuvre, channels correlated). ``value_chi2`` holds each value's term of χ²
-    (with a profile, the squared whitened residual: W_t is the symmetric inverse square root,
-    so its components keep their channels), which :func:`channel_adequacy` sums per channel.
+    along the manoeuvre, channels correlated; with a model discrepancy correlated along the
+    manoeuvre, χ² = rᵀ Σ⁻¹ r of :func:`residual_whitener`). ``value_chi2`` holds each value's
+    term of χ² (with a profile, the squared whitened residual: W_t is the symmetric inverse
+    square root, so its components keep their channels; with the correlated discrepancy, the
+    terms of each channel's own χ² under its marginal covariance, which then need not sum to
+    the joint χ²), which :func:`channel_adequacy` sums per channel.
     """
     S = np.asarray(runs, float)
     R = len(S)
@@ -179,9 +206,12 @@ def measured_adequacy(y: np.ndarray, runs: np.ndarray, channels: Sequence[str],
         + discrepancy_value_var(noise, list(channels))
     if profile is None:
         terms = (y - mu) ** 2 / sd2
+        chi2 = float(np.sum(terms))
     else:  # the noise along the manoeuvre, channels correlated
-        terms = profile.apply(profile_whitener(profile, noise, R), y - mu) ** 2
-    chi2 = float(np.sum(terms))
+        whitener = residual_whitener(profile, noise, R)
+        terms = whitener.channel_terms(y - mu)
+        chi2 = float(np.sum(terms)) if isinstance(whitener, SampleWhitener) \
+            else whitener.chi2(y - mu)
     dof = y.size - N_FAULTS
     return {"chi2": chi2, "dof": dof, "chi2_ratio": chi2 / dof,
             "p_value": float(stats.chi2.sf(chi2, dof)),

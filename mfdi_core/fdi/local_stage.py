@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mfdi_core.ema.faults import N_FAULTS
+from mfdi_core.fdi.correlated_noise import ManoeuvreWhitener, SampleWhitener
 from mfdi_core.fdi.design import design_size
 from mfdi_core.fdi.fit_coordinates import (
     PHASE,
@@ -33,8 +34,8 @@ from mfdi_core.fdi.fit_covariance import (  # noqa: F401 - measured_covariance r
     measured_adequacy,
     measured_covariance,
     model_error_inflation,
-    profile_whitener,
     reference_noise,
+    residual_whitener,
     solver_covariance,
 )
 from mfdi_core.fdi.gauss_newton import LocalFit, local_fit
@@ -308,8 +309,8 @@ class LocalStage:
         share, draws = reference_noise(self.noise, self.model_runs, runs.shape[1])
         dev = runs - runs.mean(axis=0)
         if fine.profile is not None and fine.whitener is not None:
-            dev = fine.profile.apply(fine.whitener, dev)
-            draws = None if draws is None else fine.profile.apply(fine.whitener, draws)
+            dev = fine.whitener.apply(dev)
+            draws = None if draws is None else fine.whitener.apply(draws)
         J, jv = fit.jacobian, fit.jacobian_noise_var
         cov = measured_covariance(J, fine.sd, jv, (dev, len(runs) - 1), share, draws) \
             * inflation
@@ -357,19 +358,21 @@ class LocalStage:
     def _profile_residual(self, y: np.ndarray, k: np.ndarray, reals: Realisations
                           ) -> tuple[_Residual, int]:
         """The whitened residual of the fine stage: profile measured at k (fault coordinates)
-        by ``profile_runs`` runs, W_t = L_t⁻¹ for a ``model_runs`` mean; returns it and the
-        runs spent."""
+        by ``profile_runs`` runs, W_t = L_t⁻¹ for a ``model_runs`` mean — or, with a model
+        discrepancy correlated along the manoeuvre, L⁻¹ of the whole residual covariance
+        (:func:`~mfdi_core.fdi.fit_covariance.residual_whitener`, factored once here); returns
+        it and the runs spent."""
         R = int(self.profile_runs)
         S = np.asarray(self.model(np.repeat(np.asarray(k, float)[None], R, axis=0),
                                   reals.take(R)), float)
         profile = NoiseProfile.measure(S, len(self.observation.channels), self.profile_window)
-        W = profile_whitener(profile, self.noise, self.model_runs)
+        W = residual_whitener(profile, self.noise, self.model_runs)
 
         def whitened(K: np.ndarray, realisations: np.ndarray) -> np.ndarray:
-            return profile.apply(W, self.model(K, realisations))
+            return W.apply(self.model(K, realisations))
 
-        return _Residual(whitened, profile.apply(W, y), np.ones(y.size),
-                         profile.switching_var(W), profile, W), R
+        return _Residual(whitened, W.apply(y), np.ones(y.size), W.switching_var(), profile,
+                         W), R
 
     def _fit_model(self) -> RealisationModel:
         """The model as the fits see it (in fit coordinates, or k itself)."""
@@ -486,7 +489,7 @@ class _Residual:
     sd: np.ndarray
     switching_var: np.ndarray | None
     profile: NoiseProfile | None
-    whitener: np.ndarray | None = None
+    whitener: SampleWhitener | ManoeuvreWhitener | None = None
 
 
 def _ratio(fit: LocalFit) -> float:
