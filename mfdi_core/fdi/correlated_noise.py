@@ -164,6 +164,11 @@ class ManoeuvreWhitener:
         return np.concatenate([linalg.solve_triangular(Lc, rc, lower=True) ** 2
                                for Lc, rc in zip(self.marginal, r, strict=True)])
 
+    def project(self, B: np.ndarray) -> np.ndarray:
+        """B L⁻¹ of a map B of whitened values (rows of ``B``): the same map on raw values."""
+        return linalg.solve_triangular(self.factor, np.asarray(B, float).T, lower=True,
+                                       trans="T", check_finite=False).T
+
     def inverse(self) -> np.ndarray:
         """L⁻¹ (computed once, LAPACK ``trtri``)."""
         if self._inverse is None:
@@ -206,3 +211,24 @@ class SampleWhitener:
 
     def switching_var(self) -> np.ndarray:
         return self.profile.switching_var(self.matrix)
+
+    def project(self, B: np.ndarray) -> np.ndarray:
+        """B W of a map B of whitened values (W_t symmetric: W applied to B's rows)."""
+        return self.apply(B)
+
+
+def projected_discrepancy(G: np.ndarray, gammas: Sequence[np.ndarray]) -> np.ndarray:
+    """Cov(G δ) = Σ_c G_c T_c G_cᵀ of a discrepancy correlated along the manoeuvre per channel
+    (T_c = Toeplitz(γ_c); a single γ_c(0) is a white one), G a map of channel-major raw values
+    (rows)."""
+    G = np.asarray(G, float)
+    c = len(gammas)
+    n_t = G.shape[1] // c
+    out = np.zeros((G.shape[0], G.shape[0]))
+    for i, g in enumerate(gammas):
+        Gi = G[:, i * n_t:(i + 1) * n_t]
+        if len(g) == 1:
+            out += float(g[0]) * (Gi @ Gi.T)
+        else:
+            out += Gi @ toeplitz_block(g, n_t) @ Gi.T
+    return out

@@ -27,7 +27,11 @@ import numpy as np
 from scipy import stats
 
 from mfdi_core.ema.faults import N_FAULTS
-from mfdi_core.fdi.correlated_noise import ManoeuvreWhitener, SampleWhitener
+from mfdi_core.fdi.correlated_noise import (
+    ManoeuvreWhitener,
+    SampleWhitener,
+    projected_discrepancy,
+)
 from mfdi_core.fdi.design import projected_noise
 from mfdi_core.fdi.discrepancy import (
     discrepancy_channel_acov,
@@ -133,6 +137,39 @@ def measured_covariance(J: np.ndarray, sd: np.ndarray, jacobian_noise_var: np.nd
     if sensor_noise is not None and len(sensor_noise):
         cov = cov + projected_noise(Jw, np.asarray(sensor_noise, float) * w[None, :], None, F)
     return cov
+
+
+def discrepancy_covariance(J: np.ndarray, sd: np.ndarray,
+                           jacobian_noise_var: np.ndarray | None, noise: NoiseModel,
+                           whitener: SampleWhitener | ManoeuvreWhitener | None = None,
+                           kinds: Sequence[str] | None = None) -> np.ndarray:
+    """What the unit's model discrepancy δ passes on to k̂, which replicate HF runs cannot
+    measure (they have none):
+
+        C_δ = G Cov(δ) Gᵀ,   G = F⁻¹ J_wᵀ diag(1/sd) Σ_w^{-1/2},
+        Cov(δ) = ⊕_c Toeplitz(γ_c), or σ_δ,c² on the diagonal when white,
+
+    J_w = ``J`` / ``sd`` the fit's (whitened) J, F its corrected normal matrix, Σ_w^{-1/2} the
+    whitening of the fit's residual (``whitener``: L⁻¹ or W_t; none: the per-value ``sd``
+    alone, and ``kinds``, the noise class of each value, give σ_δ² per value). Added to
+    :func:`measured_covariance` it is the sandwich covariance of the estimator under the whole
+    residual covariance (White 1980); zero without a discrepancy.
+    """
+    channels = getattr(noise, "discrepancy_var", ())
+    if not channels or not any(v > 0 for _, v in channels):
+        return np.zeros((J.shape[1], J.shape[1]))
+    w = 1.0 / np.broadcast_to(np.asarray(sd, float), (J.shape[0],))
+    F = fisher_information(J, sd, jacobian_noise_var)
+    G = inverse_information(F) @ (J * w[:, None]).T * w[None, :]  # Δk per residual value
+    if whitener is None:
+        if kinds is None or len(kinds) != len(J):
+            raise ValueError("a discrepancy covariance without a whitener needs the noise "
+                             "class of every value")
+        var = discrepancy_value_var(noise, list(kinds))
+        return (G * var[None, :]) @ G.T
+    gammas = discrepancy_channel_acov(noise, len(channels)) \
+        or [np.array([v]) for _, v in channels]
+    return projected_discrepancy(whitener.project(G), gammas)
 
 
 def profile_whitener(profile: NoiseProfile, noise: NoiseModel, model_runs: int) -> np.ndarray:

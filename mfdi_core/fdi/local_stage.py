@@ -30,6 +30,7 @@ from mfdi_core.fdi.fit_coordinates import (
     to_fit,
 )
 from mfdi_core.fdi.fit_covariance import (  # noqa: F401 - measured_covariance re-exported
+    discrepancy_covariance,
     laplace_covariance,
     measured_adequacy,
     measured_covariance,
@@ -303,8 +304,9 @@ class LocalStage:
     def _covariance_from_runs(self, fit: LocalFit, runs: np.ndarray, fine: _Residual,
                               inflation: float) -> np.ndarray:
         """:func:`measured_covariance` of the answer from the replicate ``runs`` at it (in the
-        fine residual's whitening and the fit's coordinates, then fault coordinates), times the
-        model-error ``inflation``, plus what the measured J passes on
+        fine residual's whitening and the fit's coordinates, then fault coordinates) plus what
+        the unit's model discrepancy passes on (:func:`discrepancy_covariance`, zero without
+        one), times the model-error ``inflation``, plus what the measured J passes on
         (:func:`solver_covariance`)."""
         share, draws = reference_noise(self.noise, self.model_runs, runs.shape[1])
         dev = runs - runs.mean(axis=0)
@@ -312,8 +314,11 @@ class LocalStage:
             dev = fine.whitener.apply(dev)
             draws = None if draws is None else fine.whitener.apply(draws)
         J, jv = fit.jacobian, fit.jacobian_noise_var
-        cov = measured_covariance(J, fine.sd, jv, (dev, len(runs) - 1), share, draws) \
-            * inflation
+        # the unit's model discrepancy: in the residual, absent from the replicate runs
+        disc = discrepancy_covariance(J, fine.sd, jv, self.noise, fine.whitener,
+                                      value_channels(self.observation))
+        cov = (measured_covariance(J, fine.sd, jv, (dev, len(runs) - 1), share, draws)
+               + disc) * inflation
         cov = cov + solver_covariance(laplace_covariance(J, fine.sd, 0.0, fit.dof, jv),
                                       fine.sd, jv)
         return covariance_to_fault(self._to_fit(fit.k), cov) if self.cartesian_eccentricity \

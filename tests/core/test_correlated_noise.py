@@ -20,7 +20,13 @@ from mfdi_core.fdi.correlated_noise import (
     toeplitz_block,
 )
 from mfdi_core.fdi.discrepancy import ModelDiscrepancy
-from mfdi_core.fdi.fit_covariance import measured_adequacy, profile_whitener, residual_whitener
+from mfdi_core.fdi.fit_covariance import (
+    discrepancy_covariance,
+    measured_adequacy,
+    measured_covariance,
+    profile_whitener,
+    residual_whitener,
+)
 from mfdi_core.fdi.gauss_newton import local_fit
 from mfdi_core.fdi.identifiability import Realisations
 from mfdi_core.fdi.noise_profile import NoiseProfile
@@ -259,3 +265,38 @@ def test_a_unit_discrepancy_is_correlated_by_default_and_white_on_request():
     assert white.noise(NoiseModel(), CH).discrepancy_acov == ()
     assert md.noise(NoiseModel(), CH).discrepancy_var == white.noise(NoiseModel(), CH) \
         .discrepancy_var
+
+
+def test_the_measured_covariance_plus_the_projected_discrepancy_is_the_gls_covariance():
+    """Replicate runs carry the switching noise but no discrepancy: their sandwich covariance
+    plus G Cov(δ) Gᵀ is (JᵀΣ⁻¹J)⁻¹ of the whole residual covariance Σ = a C + Toeplitz(γ)."""
+    n_t, a, R = 100, 1.5, 4000
+    J, _, _ = _linear_problem(n_t)
+    C = _sample_cov(n_t)
+    gammas = [_ar1_gamma(0.8, 0.05 ** 2, 30), _ar1_gamma(0.5, 0.1 ** 2, 10)]
+    W = ManoeuvreWhitener.build(a * C, gammas)
+    md = ModelDiscrepancy({c: g[0] for c, g in zip(CH, gammas, strict=True)},
+                          autocovariance={c: tuple(g) for c, g in zip(CH, gammas, strict=True)})
+    noise = md.noise(NoiseModel(sensor_sd=0.0), CH)
+    L = np.linalg.cholesky(_dense_sigma(C, [np.zeros(1), np.zeros(1)]))
+    runs = (L @ np.random.default_rng(12).normal(size=(2 * n_t, R))).T
+    dev = W.apply(runs - runs.mean(axis=0))
+    Jw = W.apply(J.T).T
+    ones = np.ones(2 * n_t)
+    cov = measured_covariance(Jw, ones, None, (dev, R - 1), a, None) \
+        + discrepancy_covariance(Jw, ones, None, noise, W)
+    S = _dense_sigma(a * C, gammas)
+    want = np.linalg.inv(J.T @ np.linalg.solve(S, J))
+    np.testing.assert_allclose(np.diag(cov), np.diag(want), rtol=0.1)
+    assert np.all(np.diag(discrepancy_covariance(Jw, ones, None, noise, W)) > 0)
+    # without a discrepancy it adds nothing; the white per-value form needs each value's class
+    assert not np.any(discrepancy_covariance(Jw, ones, None, NoiseModel(), W))
+    white = md.white().noise(NoiseModel(), CH)
+    kinds = ["current"] * n_t + ["phase"] * n_t
+    sd = np.sqrt(np.repeat([gammas[0][0], gammas[1][0]], n_t) + 0.05 ** 2)
+    per_value = discrepancy_covariance(J, sd, None, white, None, kinds)
+    G = np.linalg.solve(J.T @ (J / sd[:, None] ** 2), (J / sd[:, None] ** 2).T)
+    np.testing.assert_allclose(per_value, G @ np.diag(np.repeat([gammas[0][0], gammas[1][0]],
+                                                                n_t)) @ G.T, rtol=1e-9)
+    with pytest.raises(ValueError, match="noise class"):
+        discrepancy_covariance(J, sd, None, white, None, None)
