@@ -88,7 +88,8 @@ def diagnosis_metrics(res: dict, k_true: np.ndarray) -> dict:
         with np.errstate(divide="ignore", invalid="ignore"):
             z = np.abs(d) / sd
         out.update({"k_std": sd.round(5).tolist(), "error_over_sd": z.round(3).tolist(),
-                    "covered": cov.tolist()})
+                    "covered": cov.tolist(), "k_low": lo.round(5).tolist(),
+                    "k_high": hi.round(5).tolist()})
     a = res.get("adequacy") or {}
     out["chi2_ratio"] = a.get("chi2_ratio")
     for key in ("channels", "per_channel", "chi2_ratio_channels"):
@@ -119,8 +120,11 @@ def _correlated_chi2(r: np.ndarray, var: np.ndarray, acov: list) -> np.ndarray:
     return np.array(out)
 
 
-def truth_adequacy(unit: Path, recordings: list, runs: int, workers: int) -> dict:
-    """χ²/n per channel at the implanted k of each recording (module doc, step 3)."""
+def truth_adequacy(unit: Path, recordings: list, runs: int, workers: int,
+                   max_lags: tuple[int, ...] = ()) -> dict:
+    """χ²/n per channel at the implanted k of each recording (module doc, step 2); for each
+    of ``max_lags`` also with the autocovariance truncated at that lag instead of the cutoff
+    rule (``with_correlated_lag<L>``: the sensitivity to the rule)."""
     from mfdi_core.ema.params import EMAParameters
     from mfdi_core.parallel import map_ordered
 
@@ -130,7 +134,7 @@ def truth_adequacy(unit: Path, recordings: list, runs: int, workers: int) -> dic
     sd = (doc.get("noise") or {}).get("sensor_sd") or {}
     sens = np.array([sd.get("current", 0.02)] + [sd.get("phase", 0.02)] * 3)
     base = doc.get("baseline") if (doc.get("baseline") or {}).get("applied") else None
-    disc, acov = None, None
+    disc, acov, fixed = None, None, {}
     if base is not None:
         from mfdi_core.fdi.baseline import HealthyBaseline
         from mfdi_core.fdi.discrepancy import ModelDiscrepancy
@@ -138,6 +142,12 @@ def truth_adequacy(unit: Path, recordings: list, runs: int, workers: int) -> dic
         md = ModelDiscrepancy.from_baseline(HealthyBaseline.from_dict(base))
         disc = np.array([md.variance[c] for c in CHANNELS])
         acov = [np.asarray(md.autocovariance[c], float) for c in CHANNELS]
+        from mfdi_core.fdi.correlated_noise import discrepancy_autocovariance
+
+        hb = HealthyBaseline.from_dict(base)
+        fixed = {L: [discrepancy_autocovariance(hb.discrepancy[c], hb.variance[
+            "current" if c == "current" else "phase"], max_lag=L) for c in CHANNELS]
+            for L in max_lags}
     out = {}
     for key, k, y in recordings:
         S = np.array(map_ordered(_sim, [(k, params, 700_000 + i) for i in range(runs)],
@@ -156,6 +166,10 @@ def truth_adequacy(unit: Path, recordings: list, runs: int, workers: int) -> dic
         if acov is not None:
             chi = _correlated_chi2(y - S.mean(0), var, acov)
             entry["with_correlated"] = dict(zip(CHANNELS, chi.round(3).tolist(), strict=True))
+            for L, g in fixed.items():
+                chi = _correlated_chi2(y - S.mean(0), var, g)
+                entry[f"with_correlated_lag{L}"] = dict(zip(CHANNELS, chi.round(3).tolist(),
+                                                            strict=True))
         out[key] = entry
     return out
 
@@ -181,7 +195,8 @@ def summarise(doc: dict) -> dict:
     s["coverage_k1_k6"] = float(np.mean(cov)) if cov else None
     s["median_wall_s"] = _median([r.get("wall_s") for r in singles])
     ta = doc.get("truth_adequacy", {})
-    for kind in ("params", "with_baseline", "with_discrepancy", "with_correlated"):
+    kinds = sorted({kk for v in doc.get("truth_adequacy", {}).values() for kk in v})
+    for kind in kinds:
         rows = [v[kind] for key, v in ta.items() if kind in v and not key.startswith("healthy")]
         healthy = [v[kind] for key, v in ta.items() if kind in v and key.startswith("healthy")]
         for c in ("current", "phase_a", "phase_b"):
@@ -368,6 +383,9 @@ def main() -> int:
     ap.add_argument("--calibrate-arg", action="append", default=[])
     ap.add_argument("--diagnose-arg", action="append", default=[])
     ap.add_argument("--truth-runs", type=int, default=16)
+    ap.add_argument("--truth-max-lags", default="",
+                    help="comma-separated lags: the truth adequacy also with the discrepancy's "
+                    "autocovariance truncated there (sensitivity to the cutoff rule)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--stages", default=",".join(STAGES),
                     help=f"comma-separated, of {','.join(STAGES)} (default all)")
@@ -407,7 +425,8 @@ def main() -> int:
         recs += [(f"healthy:{m.manoeuvre_id}", np.zeros(7),
                   np.column_stack([m.equivalent_current, m.phase_currents]))
                  for m in bag_manoeuvres(bench / "healthy_unit").complete]
-        doc["truth_adequacy"] = truth_adequacy(unit, recs, args.truth_runs, args.workers)
+        lags = tuple(int(x) for x in args.truth_max_lags.split(",") if x.strip())
+        doc["truth_adequacy"] = truth_adequacy(unit, recs, args.truth_runs, args.workers, lags)
         _save(path, doc)
     _diagnose(doc, path, unit, bench, truth, mans, args.diagnose_arg, log, stages)
     if "holdout" in stages:
