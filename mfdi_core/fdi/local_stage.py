@@ -314,7 +314,6 @@ class LocalStage:
             dev = fine.whitener.apply(dev)
             draws = None if draws is None else fine.whitener.apply(draws)
         J, jv = fit.jacobian, fit.jacobian_noise_var
-        # the unit's model discrepancy: in the residual, absent from the replicate runs
         disc = discrepancy_covariance(J, fine.sd, jv, self.noise, fine.whitener,
                                       value_channels(self.observation))
         cov = (measured_covariance(J, fine.sd, jv, (dev, len(runs) - 1), share, draws)
@@ -363,10 +362,8 @@ class LocalStage:
     def _profile_residual(self, y: np.ndarray, k: np.ndarray, reals: Realisations
                           ) -> tuple[_Residual, int]:
         """The whitened residual of the fine stage: profile measured at k (fault coordinates)
-        by ``profile_runs`` runs, W_t = L_t⁻¹ for a ``model_runs`` mean — or, with a model
-        discrepancy correlated along the manoeuvre, L⁻¹ of the whole residual covariance
-        (:func:`~mfdi_core.fdi.fit_covariance.residual_whitener`, factored once here); returns
-        it and the runs spent."""
+        by ``profile_runs`` runs, whitener for a ``model_runs`` mean (:func:`residual_whitener`,
+        factored once here); returns it and the runs spent."""
         R = int(self.profile_runs)
         S = np.asarray(self.model(np.repeat(np.asarray(k, float)[None], R, axis=0),
                                   reals.take(R)), float)
