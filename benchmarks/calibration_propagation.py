@@ -25,6 +25,9 @@ set to 0 stays 0). JSON beside the results (``<label>_propagation.json``).
 
     python benchmarks/calibration_propagation.py --bench DIR --unit UNIT.yaml \
         --results benchmarks/results/bench_seeded/correlated.json [--uncalibrated]
+
+With ``--projection`` it measures instead G δ̂ at each estimate: how far the unit's healthy
+baseline δ̂ (a fixed, not a random, discrepancy) moves k̂, against the diagnosis's error.
 """
 from __future__ import annotations
 
@@ -101,6 +104,13 @@ def propagate_one(bag: Path, k: np.ndarray, params, noise, side: dict, args) -> 
     sw = W.switching_var()
     out = {"manoeuvre": man.manoeuvre_id}
     runs = 8 + 2 * 7 * args.runs
+    if args.projection:   # G δ̂: what the healthy baseline moves k̂ by at this estimate
+        base = side["baseline"]["discrepancy"]
+        delta = np.concatenate([np.asarray(base[c], float) for c in obs.channels])
+        shift = W.project(B) @ delta
+        out["baseline_projection"] = shift.round(5).tolist()
+        out["hf_runs"] = runs
+        return out
     for label, names, cov_t in _theta_sets(side, args.uncalibrated):
         nominal = {n: v["nominal"] for n, v in side["calibrated"].items()}
         Jt, used = _theta_jacobian(obs, params, names, nominal, k, args.theta_step, args.runs,
@@ -142,6 +152,9 @@ def main() -> int:
     ap.add_argument("--k-step", type=float, default=0.05)
     ap.add_argument("--theta-step", type=float, default=0.03, help="relative step of θ")
     ap.add_argument("--uncalibrated", action="store_true")
+    ap.add_argument("--projection", action="store_true",
+                    help="only G δ̂: the shift of k̂ the healthy baseline δ̂ would cause at each "
+                    "estimate (<label>_projection.json)")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
     from mfdi_core.ema.noise_model import NoiseModel
@@ -154,7 +167,8 @@ def main() -> int:
                                    ["current", "phase_a", "phase_b"])
     res_path = Path(args.results)
     doc = json.loads(res_path.read_text())
-    out_path = res_path.with_name(res_path.stem + "_propagation.json")
+    out_path = res_path.with_name(res_path.stem + ("_projection.json" if args.projection
+                                                   else "_propagation.json"))
     out = json.loads(out_path.read_text()) if out_path.exists() else {"runs": {}}
     out["settings"] = {"runs": args.runs, "k_step": args.k_step,
                        "theta_step": args.theta_step, "unit": args.unit,
@@ -168,19 +182,22 @@ def main() -> int:
         t0 = time.perf_counter()
         row = propagate_one(bag, np.asarray(entry["k"], float), unit.params, noise, side, args)
         row["wall_s"] = round(time.perf_counter() - t0, 1)
+        row["error"] = (np.asarray(entry["k"], float) - np.asarray(entry["k_true"], float)
+                        ).round(5).tolist()
         for label in ("calibrated", "uncalibrated"):
             if label in row:
                 row[label]["covered"], row[label]["sd"] = coverage(
-                    entry, np.array(row[label]["added_sd"] + [0.0]))
+                    entry, np.array(row[label]["added_sd"]))
         if "uncalibrated" in row:
             both = np.hypot(row["calibrated"]["added_sd"], row["uncalibrated"]["added_sd"])
-            row["both"] = dict(zip(("covered", "sd"), coverage(entry, np.append(both, 0.0)),
+            row["both"] = dict(zip(("covered", "sd"), coverage(entry, both),
                                    strict=True))
-        row["diagnosis"] = dict(zip(("covered", "sd"), coverage(entry, np.zeros(7)),
-                                    strict=True))
-        row["diagnosis"]["reported_covered"] = entry["covered"][:6]
+        if not args.projection:
+            row["diagnosis"] = dict(zip(("covered", "sd"), coverage(entry, np.zeros(7)),
+                                        strict=True))
+            row["diagnosis"]["reported_covered"] = entry["covered"][:6]
         out["runs"][key] = row
-        out["summary"] = summary(out["runs"])
+        out["summary"] = {} if args.projection else summary(out["runs"])
         out_path.write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
         print(f"{key}: {json.dumps(out['summary'])}", file=sys.stderr, flush=True)
     print(json.dumps(out.get("summary"), indent=1))

@@ -15,8 +15,11 @@ conservative model-error rule; measured on the campaign, the Birge ratio max(1, 
 channel (:func:`channel_adequacy`) it says which signal the model fails.
 
 Instead of the noise model, the covariance can be measured from the noise itself
-(:func:`measured_covariance`, replicate runs at k̂), plus what the measured J passes on
-(:func:`solver_covariance`).
+(:func:`measured_covariance`, replicate runs at k̂), plus what the unit's model discrepancy
+passes on (:func:`discrepancy_covariance`: the replicate runs have none) and what the measured
+J passes on (:func:`solver_covariance`). With a full-signal observation Σ is the per-sample
+noise profile's, or, with a model discrepancy correlated along the manoeuvre, the whole
+residual covariance (:func:`residual_whitener`, :mod:`mfdi_core.fdi.correlated_noise`).
 """
 from __future__ import annotations
 
