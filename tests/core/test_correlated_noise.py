@@ -7,6 +7,8 @@ least-squares estimate and covariance, and the white / no-discrepancy paths as t
 """
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -124,6 +126,10 @@ def test_the_manoeuvre_whitener_is_the_cholesky_of_the_dense_covariance():
     np.testing.assert_allclose(W.switching_var(), np.diag(Li @ Csw @ Li.T), rtol=1e-8)
     with pytest.raises(ValueError, match="positive definite"):
         ManoeuvreWhitener.build(-P, [np.zeros(1), np.zeros(1)])
+    with pytest.raises(ValueError, match="1 autocovariances for 2 channels"):
+        ManoeuvreWhitener.build(P, gammas[:1])
+    with pytest.raises(ValueError, match="no switching covariance"):
+        ManoeuvreWhitener.build(P, gammas).switching_var()
 
 
 def _linear_problem(n_t: int = 200):
@@ -260,6 +266,9 @@ def test_a_unit_discrepancy_is_correlated_by_default_and_white_on_request():
     md = ModelDiscrepancy.from_baseline(base)
     assert md.correlated and len(md.autocovariance["current"]) > 2
     assert md.to_dict()["treatment"].startswith("correlated")
+    summary = json.loads(json.dumps(md.to_dict()))   # plain JSON for the diagnosis's output
+    assert summary["max_lag"]["current"] == len(md.autocovariance["current"]) - 1
+    assert summary["correlation"]["current"][0] == 1.0
     white = ModelDiscrepancy.from_baseline(base, correlated=False)
     assert white == md.white() and not white.correlated
     assert white.noise(NoiseModel(), CH).discrepancy_acov == ()
