@@ -16,7 +16,8 @@ command line only (so it measures the shipped defaults and survives internal mov
    μ̂, s² the mean and variance of R HF runs (``mfdi_core.ema.simulate``) in fresh switching
    realisations with the unit's parameters, σ_s,c the unit's sensor noise (its calibration
    side-car, else 0.02 A): with the parameters only, with the healthy baseline subtracted (its
-   variance added) and with the model discrepancy σ_δ,c² the diagnosis adds to its noise
+   variance added), with the model discrepancy as a white σ_δ,c² and with it correlated
+   along the manoeuvre, χ²/n (c) = r_cᵀ (diag(s_c² (1 + 1/R) + σ_s,c²) + Toeplitz(γ_c))⁻¹ r_c / n
    (``mfdi_core.fdi.discrepancy.ModelDiscrepancy``, the default of ``diagnose --params``);
 3. ``single``, ``fused``: ``mfdi diagnose --bag B --params unit.yaml --json`` for every seeded
    bag (CLI defaults), and for a bag of several manoeuvres also ``--fuse`` (one health state);
@@ -87,7 +88,8 @@ def diagnosis_metrics(res: dict, k_true: np.ndarray) -> dict:
         with np.errstate(divide="ignore", invalid="ignore"):
             z = np.abs(d) / sd
         out.update({"k_std": sd.round(5).tolist(), "error_over_sd": z.round(3).tolist(),
-                    "covered": cov.tolist()})
+                    "covered": cov.tolist(), "k_low": lo.round(5).tolist(),
+                    "k_high": hi.round(5).tolist()})
     a = res.get("adequacy") or {}
     out["chi2_ratio"] = a.get("chi2_ratio")
     for key in ("channels", "per_channel", "chi2_ratio_channels"):
@@ -105,8 +107,24 @@ def _sim(item: tuple) -> np.ndarray:
     return np.column_stack([s.current, s.phase_currents])
 
 
-def truth_adequacy(unit: Path, recordings: list, runs: int, workers: int) -> dict:
-    """χ²/n per channel at the implanted k of each recording (module doc, step 3)."""
+def _correlated_chi2(r: np.ndarray, var: np.ndarray, acov: list) -> np.ndarray:
+    """χ²/n per channel of residuals ``r`` (n, c) under diag(var) + Toeplitz(γ_c)."""
+    from scipy import linalg
+
+    from mfdi_core.fdi.correlated_noise import toeplitz_block
+
+    out = []
+    for c in range(r.shape[1]):
+        S = np.diag(var[:, c]) + toeplitz_block(acov[c], r.shape[0])
+        out.append(float(r[:, c] @ linalg.cho_solve(linalg.cho_factor(S), r[:, c])) / len(r))
+    return np.array(out)
+
+
+def truth_adequacy(unit: Path, recordings: list, runs: int, workers: int,
+                   max_lags: tuple[int, ...] = ()) -> dict:
+    """χ²/n per channel at the implanted k of each recording (module doc, step 2); for each
+    of ``max_lags`` also with the autocovariance truncated at that lag instead of the cutoff
+    rule (``with_correlated_lag<L>``: the sensitivity to the rule)."""
     from mfdi_core.ema.params import EMAParameters
     from mfdi_core.parallel import map_ordered
 
@@ -116,13 +134,20 @@ def truth_adequacy(unit: Path, recordings: list, runs: int, workers: int) -> dic
     sd = (doc.get("noise") or {}).get("sensor_sd") or {}
     sens = np.array([sd.get("current", 0.02)] + [sd.get("phase", 0.02)] * 3)
     base = doc.get("baseline") if (doc.get("baseline") or {}).get("applied") else None
-    disc = None
+    disc, acov, fixed = None, None, {}
     if base is not None:
         from mfdi_core.fdi.baseline import HealthyBaseline
         from mfdi_core.fdi.discrepancy import ModelDiscrepancy
 
         md = ModelDiscrepancy.from_baseline(HealthyBaseline.from_dict(base))
         disc = np.array([md.variance[c] for c in CHANNELS])
+        acov = [np.asarray(md.autocovariance[c], float) for c in CHANNELS]
+        from mfdi_core.fdi.correlated_noise import discrepancy_autocovariance
+
+        hb = HealthyBaseline.from_dict(base)
+        fixed = {L: [discrepancy_autocovariance(hb.discrepancy[c], hb.variance[
+            "current" if c == "current" else "phase"], max_lag=L) for c in CHANNELS]
+            for L in max_lags}
     out = {}
     for key, k, y in recordings:
         S = np.array(map_ordered(_sim, [(k, params, 700_000 + i) for i in range(runs)],
@@ -138,6 +163,13 @@ def truth_adequacy(unit: Path, recordings: list, runs: int, workers: int) -> dic
         if disc is not None:
             chi = ((y - S.mean(0)) ** 2 / (var + disc)).mean(0)
             entry["with_discrepancy"] = dict(zip(CHANNELS, chi.round(3).tolist(), strict=True))
+        if acov is not None:
+            chi = _correlated_chi2(y - S.mean(0), var, acov)
+            entry["with_correlated"] = dict(zip(CHANNELS, chi.round(3).tolist(), strict=True))
+            for L, g in fixed.items():
+                chi = _correlated_chi2(y - S.mean(0), var, g)
+                entry[f"with_correlated_lag{L}"] = dict(zip(CHANNELS, chi.round(3).tolist(),
+                                                            strict=True))
         out[key] = entry
     return out
 
@@ -163,11 +195,15 @@ def summarise(doc: dict) -> dict:
     s["coverage_k1_k6"] = float(np.mean(cov)) if cov else None
     s["median_wall_s"] = _median([r.get("wall_s") for r in singles])
     ta = doc.get("truth_adequacy", {})
-    for kind in ("params", "with_baseline", "with_discrepancy"):
+    kinds = sorted({kk for v in doc.get("truth_adequacy", {}).values() for kk in v})
+    for kind in kinds:
         rows = [v[kind] for key, v in ta.items() if kind in v and not key.startswith("healthy")]
-        if rows:
-            for c in ("current", "phase_a", "phase_b"):
+        healthy = [v[kind] for key, v in ta.items() if kind in v and key.startswith("healthy")]
+        for c in ("current", "phase_a", "phase_b"):
+            if rows:
                 s[f"truth_{kind}_median_{c}"] = _median([r[c] for r in rows])
+            if healthy:
+                s[f"truth_{kind}_healthy_median_{c}"] = _median([r[c] for r in healthy])
     chans = [r["chi2_ratio_channels"] for r in singles if "chi2_ratio_channels" in r]
     for c in ("current", "phase_a", "phase_b"):
         s[f"median_chi2_ratio_{c}"] = _median([r[c]["chi2_ratio"] for r in chans if c in r])
@@ -347,6 +383,9 @@ def main() -> int:
     ap.add_argument("--calibrate-arg", action="append", default=[])
     ap.add_argument("--diagnose-arg", action="append", default=[])
     ap.add_argument("--truth-runs", type=int, default=16)
+    ap.add_argument("--truth-max-lags", default="",
+                    help="comma-separated lags: the truth adequacy also with the discrepancy's "
+                    "autocovariance truncated there (sensitivity to the cutoff rule)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--stages", default=",".join(STAGES),
                     help=f"comma-separated, of {','.join(STAGES)} (default all)")
@@ -386,7 +425,8 @@ def main() -> int:
         recs += [(f"healthy:{m.manoeuvre_id}", np.zeros(7),
                   np.column_stack([m.equivalent_current, m.phase_currents]))
                  for m in bag_manoeuvres(bench / "healthy_unit").complete]
-        doc["truth_adequacy"] = truth_adequacy(unit, recs, args.truth_runs, args.workers)
+        lags = tuple(int(x) for x in args.truth_max_lags.split(",") if x.strip())
+        doc["truth_adequacy"] = truth_adequacy(unit, recs, args.truth_runs, args.workers, lags)
         _save(path, doc)
     _diagnose(doc, path, unit, bench, truth, mans, args.diagnose_arg, log, stages)
     if "holdout" in stages:
