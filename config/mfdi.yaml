@@ -61,7 +61,7 @@ mfdi_model_hf_2:                          # a second HF server on its own name: 
 mfdi_diagnosis:
   ros__parameters:
     method: nm-mfei                       # nm-mfei | mfei | ego
-    budget: 30.0                          # HF-equivalent evaluations of the global stage (the
+    budget: 40.0                          # HF-equivalent evaluations of the global stage (the
                                           # 50-fault campaign's setting: benchmarks/fdi.py)
     seed: 0
     costs: [0.0]                          # relative LF, HF cost per call; [0.0] = measured

@@ -78,7 +78,7 @@ def _threshold_checks(p: Params) -> tuple[Callable[[Any], None], Callable[[Any],
 
 def _declare_inference(p: Params) -> None:
     p.declare("method", "nm-mfei", "inference method: nm-mfei, mfei or ego", choices=METHODS)
-    p.declare("budget", 30.0, "global-stage budget in HF-equivalent evaluations (> 0)",
+    p.declare("budget", 40.0, "global-stage budget in HF-equivalent evaluations (> 0)",
               float_range=(1e-3, 1e6))
     p.declare("seed", 0, "seed of the inference (initial design, optimiser)",
               int_range=(0, 2**31 - 1))

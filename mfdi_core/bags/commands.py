@@ -323,7 +323,7 @@ def _add_diagnose(subparsers: argparse._SubParsersAction) -> None:
                    help="acquisition strategy (default nm-mfei)")
     p.add_argument("--budget", type=float, default=None,
                    help="global-stage budget in HF-equivalent evaluations (default: the "
-                   "diagnosis node's 30 with the loop's decision time charged; with --costs "
+                   "diagnosis node's 40 with the loop's decision time charged; with --costs "
                    "the Diagnoser's 60)")
     p.add_argument("--seed", type=int, default=0, help="random seed (0)")
     p.add_argument("--costs", type=parse_costs, default=None, metavar="LF,HF",

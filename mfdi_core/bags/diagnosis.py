@@ -42,7 +42,7 @@ class BagDiagnosis:
 
 #: Global-stage budget [HF-equivalent evaluations] of a diagnosis with measured costs: the
 #: diagnosis node's (``config/mfdi.yaml``), with its decision time charged.
-MEASURED_COST_BUDGET = 30.0
+MEASURED_COST_BUDGET = 40.0
 
 
 def make_diagnoser(encoding_map: Any, *, method: str = "nm-mfei", budget: float | None = None,

@@ -9,6 +9,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import yaml
 
 from mfdi_core.bags import bagfile
 from mfdi_core.bags import commands as bag_commands
@@ -17,6 +18,8 @@ from mfdi_core.bags.info import bag_info
 from mfdi_core.bags.manoeuvres import bag_manoeuvres
 from mfdi_core.bags.stream import chunk_signal
 from mfdi_core.cli import main as cli_main
+
+ROOT = Path(__file__).resolve().parents[2]
 
 BAGS = Path(__file__).resolve().parents[2] / "bags"
 SAMPLES = json.loads((BAGS / "samples.json").read_text())
@@ -222,14 +225,16 @@ def test_diagnose_sample_bag_recovers_documented_fault():
 
 
 def test_measured_costs_run_the_nodes_global_stage_and_fixed_costs_the_diagnosers():
-    """With measured costs the CLI's Diagnoser is the node's (budget 30, decisions charged);
+    """With measured costs the CLI's Diagnoser is the node's (its budget, decisions charged);
     with fixed costs the Diagnoser's own budget, nothing charged; an explicit budget wins."""
     from mfdi_core.bags.diagnosis import MEASURED_COST_BUDGET, make_diagnoser
     from mfdi_core.compression import load_default_map
 
     emap = load_default_map()
     measured = make_diagnoser(emap)
-    assert measured.budget == MEASURED_COST_BUDGET == 30.0
+    node_defaults = yaml.safe_load((ROOT / "config" / "mfdi.yaml").read_text())
+    node_budget = node_defaults["mfdi_diagnosis"]["ros__parameters"]["budget"]
+    assert measured.budget == MEASURED_COST_BUDGET == node_budget
     assert measured.options == {"charge_decisions": True} and measured.costs is None
     fixed = make_diagnoser(emap, costs=(0.01, 0.05))
     assert fixed.budget == 60.0 and fixed.options == {} and fixed.costs == [0.01, 0.05]
