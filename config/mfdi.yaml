@@ -61,8 +61,9 @@ mfdi_model_hf_2:                          # a second HF server on its own name: 
 mfdi_diagnosis:
   ros__parameters:
     method: nm-mfei                       # nm-mfei | mfei | ego
-    budget: 40.0                          # HF-equivalent evaluations of the global stage (the
-                                          # 50-fault campaign's setting: benchmarks/fdi.py)
+    budget: 40.0                          # HF-equivalent evaluations of the global stage (with
+                                          # the batched kernel 30 bought 33 iterations, 40 buys
+                                          # 47 as 30 did before: docs/speed.md, "The defaults")
     seed: 0
     costs: [0.0]                          # relative LF, HF cost per call; [0.0] = measured
     max_wall_s: 110.0                     # stop a diagnosis after this long; 0 = no limit
