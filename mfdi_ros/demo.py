@@ -167,6 +167,10 @@ def _plot(path: Path, probe: _Probe, est: Any, k_true: np.ndarray, levels: list[
 DEMO_REALISATION = 700_000_001
 
 
+#: global budget of the demo's fixed-cost diagnosis [HF-equivalent evaluations]
+DEMO_BUDGET = 30.0
+
+
 def _demo_graph(fault: np.ndarray, method: str | None, budget: float | None,
                 noise: float | None, graph_path: str | None) -> launch_mod.GraphSpec:
     """The onboard graph with the demo's fault injected and its reproducible settings."""
@@ -181,11 +185,12 @@ def _demo_graph(fault: np.ndarray, method: str | None, budget: float | None,
         graph.set_parameter(DIAG, "method", method)
     # The demo is reproducible: fixed relative model costs (LF/HF ≈ 0.08, as measured by
     # benchmarks/models.py) instead of load-dependent measured wall times, and no wall-clock cap;
-    # otherwise the node defaults (global budget 30, full-signal local stage of 800 HF runs).
+    # otherwise the node defaults (full-signal local stage of 800 HF runs). Its global budget is
+    # the one fixed costs were validated with (DEMO_BUDGET): the node's 40 is for measured costs
+    # with the decision time charged, where each evaluation costs more HF-equivalents.
     graph.set_parameter(DIAG, "costs", [0.08, 1.0])
     graph.set_parameter(DIAG, "max_wall_s", 0.0)
-    if budget is not None:
-        graph.set_parameter(DIAG, "budget", float(budget))
+    graph.set_parameter(DIAG, "budget", float(DEMO_BUDGET if budget is None else budget))
     return graph
 
 
