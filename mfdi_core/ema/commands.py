@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     k = parse_fault_vector(args.k)
     params = EMAParameters.from_yaml(args.params) if args.params else None
     res = simulate(k, fidelity=args.fidelity, manoeuvre=args.manoeuvre, params=params,
-                   dt=args.dt, noise_std=args.noise_std, seed=args.seed)
+                   dt=args.dt, noise_std=args.noise_std, seed=args.seed, diagnostics=True)
     print(f"{res.fidelity} {res.manoeuvre} k={np.array2string(res.k, precision=3)}: "
           f"{len(res.t)} samples, dt={res.dt:.3g} s, wall {res.wall_time_s:.3f} s "
           f"({res.t[-1] / max(res.wall_time_s, 1e-12):.1f}× real time), "

@@ -178,7 +178,7 @@ def _result(raw: dict, man: Manoeuvre, fidelity: str, kk: np.ndarray, step: floa
 def simulate(k: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "default",
              params: EMAParameters | None = None, dt: float | None = None,
              noise_std: float = 0.0, seed: int | None = None,
-             realisation: int = 0, diagnostics: bool = True) -> SimulationResult:
+             realisation: int = 0, diagnostics: bool = False) -> SimulationResult:
     """Simulate the EMA with fault vector ``k`` on a diagnostic manoeuvre.
 
     ``fidelity`` is ``"hf"`` (docs/models.md §3) or ``"lf"`` (§4); ``dt`` defaults to
@@ -186,9 +186,10 @@ def simulate(k: object, fidelity: str = "hf", manoeuvre: str | Manoeuvre = "defa
     measured current(s) after box averaging (``seed`` makes it reproducible), then digitises
     them with the current ADC of ``params`` (``adc_bits``, ``adc_full_scale``). ``realisation``
     selects the switching realisation (:func:`realisation_state`): 0 is the deterministic run,
-    each r ≥ 1 an independent one with the same physics. ``diagnostics`` = False skips the
-    run-wide diagnostics (``SimulationResult.diagnostics`` is then empty; the signals are the
-    same).
+    each r ≥ 1 an independent one with the same physics. ``diagnostics`` = True also computes
+    the run-wide diagnostics (energies and peaks, ``SimulationResult.diagnostics``; empty
+    otherwise): an optional output costs time in the step loop, so it is computed only when
+    asked for, and the signals are the same either way.
     """
     kk = validate_fault_vector(k)
     fidelity = _check_fidelity(fidelity)

@@ -39,11 +39,15 @@ SIGNALS = ("current", "phase_currents", "position", "motor_torque")
 
 def run_case(case: tuple) -> object:
     """Simulate one case with the ``mfdi_core`` on the path; returns the SimulationResult."""
+    import inspect
+
     from mfdi_core.ema import default_parameters, simulate
     _, fid, man, k, real, over = case
     params = dataclasses.replace(default_parameters(), **over)
+    # an older tree always computed the diagnostics; today's computes them when asked for
+    ask = {"diagnostics": True} if "diagnostics" in inspect.signature(simulate).parameters else {}
     return simulate(np.array(k, dtype=float), fidelity=fid, manoeuvre=man, params=params,
-                    realisation=real)
+                    realisation=real, **ask)
 
 
 def main(argv: list[str]) -> int:

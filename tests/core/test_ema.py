@@ -55,17 +55,17 @@ def _k(**kw: float) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def nominal_hf() -> SimulationResult:
-    return simulate(np.zeros(7), fidelity="hf")
+    return simulate(np.zeros(7), fidelity="hf", diagnostics=True)
 
 
 @pytest.fixture(scope="module")
 def nominal_lf() -> SimulationResult:
-    return simulate(np.zeros(7), fidelity="lf")
+    return simulate(np.zeros(7), fidelity="lf", diagnostics=True)
 
 
 @pytest.fixture(scope="module")
 def ecc_reference() -> SimulationResult:
-    return simulate(_k(eccentricity=0.5), fidelity="hf")
+    return simulate(_k(eccentricity=0.5), fidelity="hf", diagnostics=True)
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +75,7 @@ def single_faults() -> dict[str, SimulationResult]:
         k = _k(**{name: 0.5})
         if name == "eccentricity_phase":
             k[5] = 0.5
-        out[name] = simulate(k, fidelity="hf")
+        out[name] = simulate(k, fidelity="hf", diagnostics=True)
     return out
 
 

@@ -41,11 +41,11 @@ def test_ripple_grows_with_the_comparator_period() -> None:
     """
     p0 = default_parameters()
     slope = (p0.vdc - 2.0 * p0.r0 * p0.i_max) / (2.0 * p0.l0)
-    ideal = simulate(np.zeros(7), manoeuvre="step")
+    ideal = simulate(np.zeros(7), manoeuvre="step", diagnostics=True)
     over = {0.0: _overshoot(ideal, p0)}
     for tc in (5e-6, 1e-5, 2e-5):
         p = _with(comparator_period=tc)
-        res = simulate(np.zeros(7), manoeuvre="step", params=p)
+        res = simulate(np.zeros(7), manoeuvre="step", params=p, diagnostics=True)
         over[tc] = _overshoot(res, p)
         steps = round(tc / p.dt_hf)
         print(f"T_c = {tc * 1e6:4.0f} µs: overshoot {over[tc]:.3f} A, slope·T_c {slope * tc:.3f} A")
@@ -71,8 +71,9 @@ def test_device_drops_cost_the_expected_energy_and_the_balance_closes() -> None:
     top of the same copper losses and mechanical work; E_in = E_cu + E_mech + ΔE_mag + E_dev.
     """
     v_f = 2.0
-    ideal = simulate(np.zeros(7), realisation=1)
-    drop = simulate(np.zeros(7), params=_with(device_drop=v_f), realisation=1)
+    ideal = simulate(np.zeros(7), realisation=1, diagnostics=True)
+    drop = simulate(np.zeros(7), params=_with(device_drop=v_f), realisation=1,
+                    diagnostics=True)
     d, d0 = drop.diagnostics, ideal.diagnostics
     expected = 2.0 * v_f * float(np.sum(np.abs(drop.current))) * (drop.t[1] - drop.t[0])
     print(f"device energy {d['energy_device_j']:.3f} J, 2 V_f ∫|I| dt {expected:.3f} J; "
@@ -92,10 +93,11 @@ def test_device_drops_cost_the_expected_energy_and_the_balance_closes() -> None:
 def test_dc_link_voltage_bounds_the_motor_speed() -> None:
     """The back-EMF of the conducting pair, 2 k_e0 ωm, cannot exceed Vdc: a low DC link caps
     the slew speed, below the speed the nominal 270 V link reaches."""
-    nominal = simulate(np.zeros(7)).diagnostics["peak_motor_speed_rad_s"]
+    nominal = simulate(np.zeros(7), diagnostics=True).diagnostics["peak_motor_speed_rad_s"]
     for vdc in (150.0, 100.0):
         p = _with(vdc=vdc)
-        peak = simulate(np.zeros(7), params=p).diagnostics["peak_motor_speed_rad_s"]
+        peak = simulate(np.zeros(7), params=p, diagnostics=True).diagnostics[
+            "peak_motor_speed_rad_s"]
         cap = p.vdc / (2.0 * p.ke0)
         print(f"Vdc {vdc:.0f} V: peak motor speed {peak:.1f} rad/s (cap {cap:.1f}; "
               f"{nominal:.1f} at 270 V)")

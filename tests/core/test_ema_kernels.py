@@ -48,10 +48,10 @@ def test_scalar_kernel_equals_previous_kernel(case: tuple, reference: dict) -> N
 
 
 @pytest.mark.parametrize("fidelity", ["hf", "lf"])
-def test_diagnostics_off_keeps_the_signals(fidelity: str) -> None:
+def test_diagnostics_are_computed_only_when_asked_for_and_keep_the_signals(fidelity: str) -> None:
     k = np.array([0.1, 0.1, 0.1, 0.1, 0.1, 0.2, 0.3])
-    full = simulate(k, fidelity=fidelity, realisation=2)
-    lean = simulate(k, fidelity=fidelity, realisation=2, diagnostics=False)
+    full = simulate(k, fidelity=fidelity, realisation=2, diagnostics=True)
+    lean = simulate(k, fidelity=fidelity, realisation=2)
     assert lean.diagnostics == {} and full.diagnostics["energy_in_j"] > 10.0
     assert np.array_equal(lean.current, full.current)
     assert np.array_equal(lean.position, full.position)
@@ -84,7 +84,7 @@ def test_each_lane_equals_the_scalar_run(variant: str) -> None:
     batch = simulate_batch(K, params=params, workers=1, realisations=reals, diagnostics=True)
     worst = 0.0
     for row, r, lane in zip(K, reals, batch, strict=True):
-        one = simulate(row, params=params, realisation=r)
+        one = simulate(row, params=params, realisation=r, diagnostics=True)
         assert lane.realisation == r and np.array_equal(lane.k, one.k)
         for sig in ("current", "phase_currents", "position", "motor_torque"):
             err = float(np.max(np.abs(getattr(lane, sig) - getattr(one, sig))))
