@@ -124,6 +124,22 @@ class LifecycleClient:
                 return False
         return False
 
+    def _call_idempotent(self, client: Any, request: Any, timeout_s: float,
+                         resend_s: float = 2.0) -> Any:
+        """``_call`` for a request that may be repeated: sent again every ``resend_s`` until
+        answered or ``timeout_s``. Right after discovery a service can answer before it has
+        matched the client's reply reader (rclpy warns "failed to send response"), and that
+        answer is lost; a second request then gets through."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            wait = min(resend_s, deadline - time.monotonic())
+            try:
+                return self._call(client, request, max(wait, 0.0))
+            except TimeoutError:
+                if time.monotonic() >= deadline:
+                    raise TimeoutError(f"no answer from {client.srv_name} within "
+                                       f"{timeout_s:g} s") from None
+
     def get_state(self, node: str, timeout_s: float = 60.0) -> str:
         """The node's current state label (``unconfigured``, ``inactive``, ``active``, …)."""
         from lifecycle_msgs.srv import GetState
@@ -131,7 +147,8 @@ class LifecycleClient:
         client = self._client(node, "get_state")
         if not client.wait_for_service(timeout_sec=timeout_s):
             raise TimeoutError(f"{full_name(node)} offers no {full_name(node)}/get_state")
-        return str(self._call(client, GetState.Request(), timeout_s).current_state.label)
+        answer = self._call_idempotent(client, GetState.Request(), timeout_s)
+        return str(answer.current_state.label)
 
     def transition(self, node: str, label: str, timeout_s: float = 300.0) -> tuple[bool, str]:
         """Ask ``node`` for a transition; ``(True, new state)`` or ``(False, reason)``."""
