@@ -210,10 +210,8 @@ class ModelServerNode(ManagedNode):
         self.model = self._given_model if self._given_model is not None else make_model(
             self.map, self.fidelity, self.unit_params, self.stopping)
         if p.value("warm_up"):
-            # HF: one lock-step group, so that the batched kernel is loaded (or compiled) here
-            # and not inside the first request, where a stop could not interrupt it
             t0 = time.perf_counter()
-            self.model(np.zeros((LANES if self.fidelity == "hf" else 1, 7)))
+            self.model(np.zeros((1, 7)))
             self.get_logger().info(f"warm-up evaluation took {time.perf_counter() - t0:.2f} s")
         self.updater.add(f"model_{self.fidelity}", self._diag)
 
