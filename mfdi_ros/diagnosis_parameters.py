@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from mfdi_core.bags.diagnosis import MEASURED_COST_BUDGET
 from mfdi_core.bayes.loop import METHODS
 from mfdi_core.ema.faults import N_FAULTS
 from mfdi_core.ema.simulation import FIDELITIES
@@ -78,8 +79,8 @@ def _threshold_checks(p: Params) -> tuple[Callable[[Any], None], Callable[[Any],
 
 def _declare_inference(p: Params) -> None:
     p.declare("method", "nm-mfei", "inference method: nm-mfei, mfei or ego", choices=METHODS)
-    p.declare("budget", 40.0, "global-stage budget in HF-equivalent evaluations (> 0)",
-              float_range=(1e-3, 1e6))
+    p.declare("budget", MEASURED_COST_BUDGET,
+              "global-stage budget in HF-equivalent evaluations (> 0)", float_range=(1e-3, 1e6))
     p.declare("seed", 0, "seed of the inference (initial design, optimiser)",
               int_range=(0, 2**31 - 1))
     p.declare("map_path", "", "encoding map file ('' = the packaged default map)",
