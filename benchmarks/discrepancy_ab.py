@@ -5,13 +5,17 @@ of one bag start the local stage from different candidates and a comparison of t
 treatments mixes in the basin the search found. With fixed costs (``--costs 0.07,0.6``) the
 global stage is reproducible and each arm starts from the same candidates: this benchmark
 diagnoses every single-manoeuvre seeded bag with the unit's model discrepancy correlated along
-the manoeuvre (the default, ``ModelDiscrepancy.from_baseline``) and white
-(``ModelDiscrepancy.white()``), in process (``mfdi_core.bags.diagnosis.diagnose_bag`` with the
-CLI's defaults otherwise), and reports per run and in medians the metrics of
+the manoeuvre (the default, ``ModelDiscrepancy.from_baseline``), white
+(``ModelDiscrepancy.white()``) or correlated on I only (``correlated_current``), and with a
+``_zero`` suffix also reported against the unit's zero of the fault laws (its side-car's, as
+``mfdi diagnose --params``; the fit is the arm's without it), in process
+(``mfdi_core.bags.diagnosis.diagnose_bag`` with the CLI's defaults otherwise), and reports
+per run and in medians the metrics of
 ``bench_seeded.py``. ``--import ARM=DIR`` reads ``mfdi diagnose --json`` outputs named
 ``<arm>_<nn>.json`` instead (e.g. the same command on another revision).
 
     python benchmarks/discrepancy_ab.py --bench DIR --unit UNIT.yaml [--arms correlated,white]
+        [--out FILE]
 """
 from __future__ import annotations
 
@@ -36,11 +40,16 @@ def diagnose(bag: Path, unit_path: str, arm: str) -> dict:
     from mfdi_core.fdi.unit import load_unit
 
     unit = load_unit(unit_path)
-    disc = unit.discrepancy if arm == "correlated" else unit.discrepancy.white()
+    base, zero = arm.removesuffix("_zero"), arm.endswith("_zero")
+    if zero and unit.zero_point is None:
+        raise SystemExit(f"{unit_path}: its side-car has no zero point (arm {arm})")
+    disc = {"correlated": unit.discrepancy, "white": unit.discrepancy.white(),
+            "correlated_current": unit.discrepancy.correlated_only(("current",))}[base]
     t0 = time.perf_counter()
     diag = diagnose_bag(bag, diagnoser_factory=make_diagnoser, costs=COSTS,
                         sensor_noise=unit.sensor_sd, encoding_map=unit.encoding_map,
-                        params=unit.params, discrepancy=disc)
+                        params=unit.params, discrepancy=disc,
+                        zero_point=unit.zero_point if zero else None)
     res = json.loads(json.dumps(diag.to_dict(), default=json_default))["results"][0]
     res["wall_s"] = round(time.perf_counter() - t0, 1)
     return res

@@ -85,7 +85,7 @@ from mfdi_ros.diagnosis_parameters import DiagnoserSettings, declare_parameters,
 from mfdi_ros.managed_node import ManagedNode
 from mfdi_ros.model_client import RealisationServiceModel, ServiceModel
 from mfdi_ros.node_common import run_node
-from mfdi_ros.node_maps import load_node_unit, unit_parameters
+from mfdi_ros.node_maps import load_node_unit, load_node_zero_point, unit_parameters
 from mfdi_ros.raw_currents import RawCurrents
 from mfdi_ros.topics import (
     COMPRESSED,
@@ -126,6 +126,7 @@ class DiagnosisNode(ManagedNode):
                                   float(p.value("skip_log_period_s")), log=self.get_logger())
         self.map: Any = None
         self.discrepancy: Any = None   # the unit's model discrepancy (configure)
+        self.zero_point: Any = None    # the unit's zero of the fault laws (configure)
         self.parameter_hash = ""
         self.local_fallbacks, self.last_local_observation = 0, ""
         self.rejected_unit = self.finished_after_deactivate = 0
@@ -144,6 +145,8 @@ class DiagnosisNode(ManagedNode):
             load_node_unit(p.value("map_path"), p.value("unit_path"),
                            bool(p.value("subtract_baseline"))) \
             if self._given_map is None else (self._given_map, None, None, None)
+        self.zero_point = None if self._given_map is not None else \
+            load_node_zero_point(str(p.value("unit_path")))
         self._connect_models()
         self.raw = RawCurrents(self.full_observation, self.baseline, log=self.get_logger())
         self._pub = self.create_publisher(self._estimate_type, FAULT_ESTIMATE,
@@ -378,7 +381,7 @@ class DiagnosisNode(ManagedNode):
             noise = self.discrepancy.noise(noise, list(dict.fromkeys(
                 value_channel_names(observation))))
         return LocalStage(model=model, observation=observation, noise=noise,
-                          max_evals=int(p.value("local_budget")))
+                          max_evals=int(p.value("local_budget")), zero_point=self.zero_point)
 
     def _local_for(self, manoeuvre_id: int, rows: tuple[int, ...]
                    ) -> tuple[Any, np.ndarray | None]:

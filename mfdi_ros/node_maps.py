@@ -43,6 +43,16 @@ def load_node_unit(map_path: str, unit_path: str, subtract_baseline: bool = Fals
     return unit.encoding_map, None, unit.sensor_sd, unit.discrepancy
 
 
+def load_node_zero_point(unit_path: str) -> Any:
+    """The unit's zero of the fault laws its calibration measured (applied to the diagnosis's
+    friction and backlash, as ``mfdi diagnose --params``), or None without a unit or one."""
+    if not unit_path:
+        return None
+    from mfdi_core.fdi.unit import load_zero_point
+
+    return load_zero_point(unit_path)
+
+
 def unit_parameters(unit_path: str) -> tuple[Any, str]:
     """(the unit's ``EMAParameters`` or None for ``""``, its :func:`parameter_hash`): the
     identity a node states in ``CompressedSignal.parameter_hash`` and checks on input. Without

@@ -60,6 +60,9 @@ MAX_SWITCHING_EXCESS = 0.10
 #: Fewest manoeuvres a calibration is accepted from: the noise is measured from their scatter
 #: and each is checked against the calibration fitted to the others.
 MIN_MANOEUVRES = 2
+#: Fixed seconds per LF and HF evaluation of the zero-point diagnosis (reproducible; the
+#: values ``benchmarks/discrepancy_ab.py`` uses).
+ZERO_POINT_COSTS = (0.07, 0.6)
 #: A calibrated deviation θ this close to a bound of it is "at the bound" (relative).
 BOUND_TOLERANCE = 0.005
 
@@ -152,23 +155,54 @@ def _report(cal: Any, n_candidates: int) -> list[str]:
                    + ", ".join(f"{v:.3g}" for v in cal.held_out))
     if cal.baseline is not None:
         msg.append(f"  healthy baseline: {cal.baseline.summary()}")
+    if getattr(cal, "zero_point", None) is not None:
+        msg.append(f"  zero of the fault laws: {cal.zero_point.summary()}")
     return msg
 
 
-def _build_unit_map(profile: str, params: Any, yaml_path: Path, map_samples: int,
-                    workers: int | None) -> str:
-    """Build and save the unit's encoding map (``<stem>.map.json``); its report line."""
+def _build_unit_map(profile: str, params: Any, map_samples: int, workers: int | None
+                    ) -> tuple[Any, str]:
+    """The unit's encoding map (fitted on a database of ``map_samples`` HF runs with its
+    parameters) and its report line's start."""
     from mfdi_core.compression import DEFAULT_N_POINTS, DEFAULT_SELECTOR, EncodingMap
     from mfdi_core.compression.database import build_database
-    from mfdi_core.fdi.unit import unit_files
 
     t0 = time.perf_counter()
     db = build_database(profile, int(map_samples), 0, workers=workers, params=params)
     emap = EncodingMap(DEFAULT_SELECTOR, DEFAULT_N_POINTS).fit(db)
-    path = unit_files(yaml_path)["map"]
-    emap.save(path)
-    return (f"-> {path} (map_id {emap.map_id}, {map_samples} HF runs, "
-            f"{time.perf_counter() - t0:.1f} s)")
+    return emap, (f"(map_id {emap.map_id}, {map_samples} HF runs, "
+                  f"{time.perf_counter() - t0:.1f} s)")
+
+
+def measure_zero_point(mans: Sequence[CompletedManoeuvre], cal: Any, encoding_map: Any,
+                       workers: int | None = None) -> Any:
+    """The unit's zero of the fault laws (:mod:`mfdi_core.fdi.zero_point`): the fused
+    diagnosis of the healthy manoeuvres ``mans`` with the calibrated unit ``cal`` — its
+    parameters, map, sensor noise and model discrepancy, the local stage on I and the phases
+    as ``mfdi diagnose`` — whose friction and backlash estimates, with their sd, are where the
+    unit's k = 0 lies in the model's k. Fixed costs (:data:`ZERO_POINT_COSTS`): the same
+    calibration gives the same zero point on any machine."""
+    from mfdi_core.bags.diagnosis import make_diagnoser
+    from mfdi_core.fdi import in_process_local_stage, local_observation
+    from mfdi_core.fdi.discrepancy import ModelDiscrepancy
+    from mfdi_core.fdi.zero_point import FaultZeroPoint
+
+    base = cal.baseline
+    disc = ModelDiscrepancy.from_baseline(base) if base is not None and base.applied else None
+    obs = local_observation("full", encoding_map)
+    stage = in_process_local_stage(obs, params=cal.params, workers=workers,
+                                   sensor_sd=cal.sensor_noise, discrepancy=disc)
+    diag = make_diagnoser(encoding_map, costs=ZERO_POINT_COSTS, local_stage=stage,
+                          params=cal.params)
+    res = diag.diagnose(np.array([observe(encoding_map, m) for m in mans]),
+                        np.array([observe(obs, m) for m in mans]))
+    if res.k_std is None:
+        raise ValueError(f"the zero-point diagnosis has no local stage: {res.local_stop}")
+    ids = ", ".join(str(m.manoeuvre_id) for m in mans)
+    return FaultZeroPoint.from_estimate(
+        res.k, res.k_std, cal.params.friction_gain,
+        source=f"fused diagnosis of the calibration's {len(mans)} healthy manoeuvres ({ids})",
+        chi2_ratio=None if res.adequacy is None else float(res.adequacy["chi2_ratio"]))
 
 
 def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
@@ -178,11 +212,13 @@ def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
                    workers: int | None = None, sources: Sequence[str] = (),
                    design: str | Path | None = None, max_chi2_ratio: float = MAX_CHI2_RATIO,
                    max_held_out_ratio: float = MAX_HELD_OUT_RATIO,
-                   force: bool = False) -> tuple[Any, list[str]]:
+                   force: bool = False, zero_point: bool = True) -> tuple[Any, list[str]]:
     """Calibrate a unit on healthy ``manoeuvres`` (one profile), starting from its ``design``
     file (nominal by default), and write its files: ``out`` (parameter YAML), its side-car
     (with the healthy baseline unless ``baseline`` is False or there is one manoeuvre) and,
-    unless ``map_samples`` is None, its encoding map. Returns the
+    unless ``map_samples`` is None, its encoding map; with a map and a baseline, and unless
+    ``zero_point`` is False, the unit's zero of the fault laws (:func:`measure_zero_point`)
+    goes into the side-car. Returns the
     :class:`~mfdi_core.fdi.calibration.Calibration` and the report lines.
 
     Raises :class:`CalibrationRefusedError` (nothing written) when :func:`refusals` finds a
@@ -220,11 +256,18 @@ def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
         from mfdi_core.fdi.baseline import estimate_baseline
 
         cal.baseline = estimate_baseline(mans, cal.params, workers=workers)
+    emap, map_note = (None, "") if map_samples is None else _build_unit_map(
+        obs.manoeuvre.split("@")[0], cal.params, map_samples, workers)
+    if zero_point and emap is not None and cal.baseline is not None:
+        cal.zero_point = measure_zero_point(mans, cal, emap, workers)
     yaml_path, side = cal.write(out)
     msg = _report(cal, n_cands)
     msg += [f"FORCED: written although refused: {why}" for why in reasons]
     msg.append(f"-> {yaml_path}, {side}")
-    if map_samples is not None:
-        msg.append(_build_unit_map(obs.manoeuvre.split("@")[0], cal.params, yaml_path,
-                                   map_samples, workers))
+    if emap is not None:
+        from mfdi_core.fdi.unit import unit_files
+
+        path = unit_files(yaml_path)["map"]
+        emap.save(path)
+        msg.append(f"-> {path} {map_note}")
     return cal, msg

@@ -167,14 +167,17 @@ def run_diagnose(args: argparse.Namespace) -> int:
                         params=unit.params,
                         baseline=unit.baseline if args.subtract_baseline else None,
                         discrepancy=None if args.no_baseline or args.subtract_baseline
-                        else unit.discrepancy)
+                        else unit.discrepancy,
+                        zero_point=None if args.no_zero_point else unit.zero_point)
     base = unit.baseline_summary(applied=args.subtract_baseline)
     if not (args.subtract_baseline or args.no_baseline) and unit.baseline is not None:
         base["why"] = "the model discrepancy is added to the noise instead (--subtract-baseline)"
     diag.unit = {"params": args.params, "map": unit.map_path, "sensor_noise": sensor,
                  "baseline": base,
                  "discrepancy": unit.discrepancy_summary(
-                     applied=not (args.no_baseline or args.subtract_baseline))}
+                     applied=not (args.no_baseline or args.subtract_baseline)),
+                 "zero_point": None if unit.zero_point is None or args.no_zero_point
+                 else unit.zero_point.to_dict()}
     if args.json:
         print(json.dumps(diag.to_dict(), indent=2, default=json_default))
     else:
@@ -212,7 +215,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
             map_samples=None if args.no_map else args.map_samples, workers=args.workers,
             sources=list(dict.fromkeys(str(b) for b, _ in mans)), design=args.design,
             max_chi2_ratio=args.max_chi2_ratio, max_held_out_ratio=args.max_held_out_ratio,
-            force=args.force)
+            force=args.force, zero_point=not args.no_zero_point)
     except CalibrationRefusedError as exc:
         print("\n".join(exc.report), file=sys.stderr)
         print(f"mfdi calibrate: refused, {args.out} not written:", file=sys.stderr)
@@ -299,6 +302,10 @@ def _add_calibrate(subparsers: argparse._SubParsersAction) -> None:
                      help="do not measure the unit's healthy baseline (the discrepancy its "
                      "calibrated parameters leave on I and the phases; applied by diagnose "
                      "--params when significant)")
+    cal.add_argument("--no-zero-point", action="store_true",
+                     help="do not measure the unit's zero of the fault laws (the friction and "
+                     "backlash a fused diagnosis of the healthy manoeuvres reads; applied by "
+                     "diagnose --params)")
     cal.add_argument("--map-samples", type=int, default=100,
                      help="HF runs of the unit's map database (100, as the shipped map)")
     cal.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
@@ -350,6 +357,9 @@ def _add_diagnose(subparsers: argparse._SubParsersAction) -> None:
                    help="with --params: use neither the unit's model discrepancy nor its "
                    "healthy baseline (the "
                    "discrepancy its calibration measured), even when it is significant")
+    p.add_argument("--no-zero-point", action="store_true",
+                   help="with --params: report friction and backlash against the model's "
+                   "k = 0, not the unit's zero its calibration measured on its healthy runs")
     p.add_argument("--ids", type=_ids, default=None, metavar="N[,N]",
                    help="diagnose these manoeuvre ids only (default: every complete one)")
     p.add_argument("--fuse", action="store_true",

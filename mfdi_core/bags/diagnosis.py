@@ -125,7 +125,7 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
                  fuse: bool = False, manoeuvre: str | None = None,
                  params: Any = None, baseline: Any = None,
                  manoeuvre_ids: Collection[int] | None = None,
-                 discrepancy: Any = None) -> BagDiagnosis:
+                 discrepancy: Any = None, zero_point: Any = None) -> BagDiagnosis:
     """Diagnose every manoeuvre of a bag offline (no ROS), one result per good manoeuvre.
 
     Results are ``DiagnosisResult.to_dict()`` plus the manoeuvre's id, key, stamp and sample
@@ -142,8 +142,10 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
     baseline, subtracted from every manoeuvre before both stages (one that does not fit it is
     rejected with the reason), its own noise added to the local stage's. ``discrepancy``
     (:class:`~mfdi_core.fdi.discrepancy.ModelDiscrepancy`): the unit's model discrepancy, added
-    to the local stage's noise model. ``manoeuvre_ids``: diagnose only these (default: every
-    complete manoeuvre).
+    to the local stage's noise model; ``zero_point``
+    (:class:`~mfdi_core.fdi.zero_point.FaultZeroPoint`) the unit's zero of the fault laws,
+    applied to its answers. ``manoeuvre_ids``: diagnose only these (default: every complete
+    manoeuvre).
     """
     from mfdi_core.fdi import in_process_local_stage, local_observation
 
@@ -172,7 +174,7 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
             stage = None if observation is None else in_process_local_stage(
                 observation, params=params, sensor_sd=sensor_noise,
                 baseline_share=0.0 if baseline is None else baseline.share,
-                discrepancy=discrepancy, max_evals=int(local_budget))
+                discrepancy=discrepancy, max_evals=int(local_budget), zero_point=zero_point)
             extra_kw = {} if params is None else {"params": params}
             diagnoser = factory(encoding_map, method=method, budget=budget, seed=seed,
                                 costs=costs, local_stage=stage, **extra_kw)

@@ -142,6 +142,8 @@ class Calibration:
     held_out: list[float] = field(default_factory=list)
     #: the manoeuvres' ids, in the order of ``held_out`` (set by the caller that knows them)
     manoeuvre_ids: list[int] = field(default_factory=list)
+    #: the unit's zero of the fault laws (:mod:`mfdi_core.fdi.zero_point`), set by the caller
+    zero_point: Any = None
 
     @property
     def chi2_ratio(self) -> float:
@@ -194,6 +196,7 @@ class Calibration:
             "manoeuvres": self.manoeuvres, "sources": list(self.sources),
             "baseline": None if self.baseline is None else self.baseline.to_dict(),
             "design": self.design, "forced": list(self.forced),
+            "zero_point": None if self.zero_point is None else self.zero_point.to_dict(),
         }
 
     def header(self) -> str:
@@ -219,6 +222,8 @@ class Calibration:
                      f"{self.sensor_noise:.4f} A")
         if self.baseline is not None:
             lines.append(f"# healthy baseline: {self.baseline.summary()}")
+        if self.zero_point is not None:
+            lines.append(f"# zero of the fault laws: {self.zero_point.summary()}")
         if self.held_out:
             lines.append("# held-out adequacy chi2/n per manoeuvre (leave-one-out): "
                          + ", ".join(f"{v:.3g}" for v in self.held_out))

@@ -94,6 +94,10 @@ class DiagnosisResult:
     local_model_s: float = 0.0
     local_stop: str | None = None
     manoeuvres: int = 1
+    #: with a unit's zero of the fault laws (:mod:`mfdi_core.fdi.zero_point`): the model's k
+    #: before it was moved to the unit's zero, and the zero point applied
+    model_k: np.ndarray | None = None
+    zero_point: dict[str, Any] | None = None
 
     @property
     def discrepancy(self) -> float | None:
@@ -175,12 +179,13 @@ class DiagnosisResult:
               "model_cost_s", "elapsed_s", "converged", "stop_reason", "names", "budget",
               "spent", "costs", "iterations", "map_id", "refined_k", "refined_discrepancy",
               "refine_evaluations", "overhead", "global_k", "k_std", "k_low", "k_high",
-              "adequacy", "local_evaluations", "local_stop", "manoeuvres")
+              "adequacy", "local_evaluations", "local_stop", "manoeuvres", "model_k",
+              "zero_point")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON dictionary (arrays → lists, non-finite floats → None)."""
         d = {key: copy.deepcopy(getattr(self, key)) for key in self.FIELDS}
-        for key in ("k", "refined_k", "global_k", "k_std", "k_low", "k_high"):
+        for key in ("k", "refined_k", "global_k", "k_std", "k_low", "k_high", "model_k"):
             v = getattr(self, key)
             d[key] = None if v is None else [float(x) if np.isfinite(x) else None for x in v]
         d["names"] = list(self.names)
@@ -332,6 +337,8 @@ class Diagnoser:
             out.local_stop = f"not run: {exc}"
             return
         _apply_fit(out, fit, fits, spent, value_channel_names(stage.observation))
+        if stage.zero_point is not None:
+            stage.zero_point.apply(out)
         out.local_model_s = float(getattr(stage.model, "model_s", 0.0)) - model_s0
 
 

@@ -108,6 +108,13 @@ class ModelDiscrepancy:
         """The same discrepancy without its correlation along the manoeuvre."""
         return ModelDiscrepancy(variance=dict(self.variance), source=self.source)
 
+    def correlated_only(self, channels: Sequence[str]) -> ModelDiscrepancy:
+        """The same discrepancy, correlated along the manoeuvre only on ``channels`` (white on
+        the others)."""
+        acov = {c: g for c, g in (self.autocovariance or {}).items() if c in channels}
+        return ModelDiscrepancy(variance=dict(self.variance), source=self.source,
+                                autocovariance=acov or None)
+
     @property
     def correlated(self) -> bool:
         """Whether any channel's discrepancy is correlated along the manoeuvre."""

@@ -107,8 +107,7 @@ class LocalStage:
 
     With ``covariance_from_runs`` (default) the answer's covariance is measured from
     ``final_runs`` replicate HF runs at it (:func:`measured_covariance`, the same runs give its
-    adequacy), not taken from the noise model: the switching noise along the fault signatures
-    is several times what the per-sample model gives.
+    adequacy): the switching noise along the fault signatures is several times the model's.
 
     With ``cartesian_eccentricity`` (default) every fit iterates in the coordinates of
     :mod:`mfdi_core.fdi.fit_coordinates` (eccentricity as (k6 cos 2πk7, k6 sin 2πk7)) and its
@@ -141,6 +140,7 @@ class LocalStage:
     profile_window: int = 50
     covariance_from_runs: bool = True
     final_runs: int = 24
+    zero_point: object = None  #: :class:`~mfdi_core.fdi.zero_point.FaultZeroPoint` or None
 
     def sd(self) -> np.ndarray:
         """Per-value noise sd of reference minus a ``model_runs`` mean."""

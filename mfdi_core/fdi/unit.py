@@ -129,6 +129,9 @@ class Unit:
     #: the unit's model discrepancy as noise (:class:`~mfdi_core.fdi.discrepancy.
     #: ModelDiscrepancy`, from the same healthy baseline), what a diagnosis applies by default
     discrepancy: Any = None
+    #: the unit's zero of the fault laws (:class:`~mfdi_core.fdi.zero_point.FaultZeroPoint`,
+    #: measured by the calibration on its healthy manoeuvres), what a diagnosis applies
+    zero_point: Any = None
 
     def discrepancy_summary(self, applied: bool = True) -> dict[str, Any]:
         """What the diagnosis did with the model discrepancy (for its JSON)."""
@@ -163,7 +166,7 @@ def load_unit(params_path: str | Path | None = None, map_path: str | Path | None
     from mfdi_core.compression import default_map_path, load_map
 
     params = None if params_path is None else EMAParameters.from_yaml(params_path)
-    sensor, baseline, note = None, None, "no unit (nominal parameters)"
+    sensor, baseline, zero, note = None, None, None, "no unit (nominal parameters)"
     if params_path is not None:
         files = unit_files(params_path)
         if map_path is None:
@@ -179,6 +182,7 @@ def load_unit(params_path: str | Path | None = None, map_path: str | Path | None
             note = "the side-car describes another parameter set"
             if doc.get("parameter_hash") == parameter_hash(params):
                 sensor = float(doc["noise"]["sensor_noise"])
+                zero = _side_car_zero_point(doc)
                 try:
                     baseline, note = _side_car_baseline(doc, parameter_hash(params))
                 except ValueError as exc:
@@ -193,7 +197,27 @@ def load_unit(params_path: str | Path | None = None, map_path: str | Path | None
     return Unit(params=params, encoding_map=emap, sensor_sd=sensor, map_path=path,
                 baseline=baseline, baseline_note=note,
                 discrepancy=None if baseline is None else ModelDiscrepancy.from_baseline(
-                    baseline))
+                    baseline), zero_point=zero)
+
+
+def _side_car_zero_point(doc: dict[str, Any]) -> Any:
+    """The side-car's zero of the fault laws (None when the calibration measured none)."""
+    from mfdi_core.fdi.zero_point import FaultZeroPoint
+
+    entry = doc.get("zero_point")
+    return None if not entry else FaultZeroPoint.from_dict(entry)
+
+
+def load_zero_point(params_path: str | Path) -> Any:
+    """The unit's zero of the fault laws (:class:`~mfdi_core.fdi.zero_point.FaultZeroPoint`)
+    from its side-car, when the side-car describes this very parameter set; else None."""
+    side = unit_files(params_path)["calibration"]
+    if not side.exists():
+        return None
+    doc = json.loads(side.read_text(encoding="utf-8"))
+    if doc.get("parameter_hash") != parameter_hash(EMAParameters.from_yaml(params_path)):
+        return None
+    return _side_car_zero_point(doc)
 
 
 def _side_car_baseline(doc: dict[str, Any], params_hash: str) -> tuple[Any, str]:

@@ -126,6 +126,14 @@ def test_calibrate_command_on_the_bench_bag_and_the_mismatch_refusal(tmp_path, c
     assert base["applied"] and base["p_value"] < 1e-3 and base["chi2_ratio"]["phase"] > 10
     assert base["manoeuvres"] == 6 and len(base["discrepancy"]["phase_b"]) == 1200
     assert "healthy baseline: applied" in text
+    # the unit's zero of the fault laws: a fused diagnosis of the same healthy manoeuvres
+    zero = side["zero_point"]
+    assert set(zero["zero"]) == set(zero["sd"]) == {"friction", "backlash"}
+    assert all(0.0 <= v < 1.0 for v in zero["zero"].values())
+    assert all(0.0 < v < 0.2 for v in zero["sd"].values()), zero
+    assert "6 healthy manoeuvres" in zero["source"] and zero["chi2_ratio"] < 3
+    assert "zero of the fault laws: friction" in text
+    assert any(h.startswith("# zero of the fault laws") for h in head)
     emap = load_map(files["map"])
     assert emap.params_hash == parameter_hash(params)
     unit = load_unit(out)                                   # the map beside the YAML
@@ -147,6 +155,10 @@ def test_calibrate_command_on_the_bench_bag_and_the_mismatch_refusal(tmp_path, c
     assert doc["unit"]["baseline"]["applied"] is False
     assert doc["unit"]["discrepancy"]["applied"] is False
     assert doc["unit"]["baseline"]["why"] == "--no-baseline" and len(doc["results"]) == 6
+    assert doc["unit"]["zero_point"]["zero"] == zero["zero"]
+    assert unit.zero_point is not None and unit.zero_point.to_dict()["sd"] == zero["sd"]
+    assert main(quick + ["--no-zero-point", "--json", "--ids", "1"]) == 0
+    assert json.loads(capsys.readouterr().out)["unit"]["zero_point"] is None
     # a map of other parameters is refused, by the library and by the command line
     with pytest.raises(ValueError, match="parameter mismatch"):
         check_map_parameters(emap, None)

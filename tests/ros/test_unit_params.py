@@ -236,3 +236,34 @@ def test_diagnosis_node_takes_the_units_map_noise_and_baseline_policy(ros_contex
     finally:
         node.close()
         node.destroy_node()
+
+
+def test_diagnosis_node_reports_against_the_units_zero_point(ros_context, tmp_path):
+    """A unit whose calibration measured its zero of the fault laws: the diagnosis node's local
+    stage carries it (the Diagnoser then reports friction and backlash against it, as ``mfdi
+    diagnose --params``); a side-car without one leaves the model's zero."""
+    import json
+    import shutil
+
+    from mfdi_core.fdi.unit import unit_files
+    from mfdi_core.fdi.zero_point import FaultZeroPoint
+    from mfdi_ros.diagnosis import DiagnosisNode
+
+    src = unit_files(BENCH_UNIT)
+    dst = unit_files(tmp_path / "unit.yaml")
+    shutil.copy(BENCH_UNIT, tmp_path / "unit.yaml")
+    shutil.copy(src["map"], dst["map"])
+    side = json.loads(src["calibration"].read_text(encoding="utf-8"))
+    zero = FaultZeroPoint(zero={"friction": 0.002, "backlash": 0.027},
+                          sd={"friction": 0.009, "backlash": 0.012}, friction_gain=9.0)
+    side["zero_point"] = zero.to_dict()
+    dst["calibration"].write_text(json.dumps(side), encoding="utf-8")
+    for path, want in ((str(tmp_path / "unit.yaml"), zero), (BENCH_UNIT, None)):
+        node = activated(DiagnosisNode(context=ros_context, parameter_overrides=[
+            Parameter("unit_path", value=path)]))
+        try:
+            assert node.local_stage(full=True).zero_point == want
+            assert node.local_stage(full=False).zero_point == want
+        finally:
+            node.close()
+            node.destroy_node()
