@@ -14,20 +14,28 @@ sd of 0.001.
 
 The zero point z is what the diagnosis itself reads on the unit's healthy manoeuvres (k̂ of
 their fused diagnosis, with its sd s): the model's k = z is the unit's k = 0. The unit's fault
-vector is then the exact reparametrisation of the model's (the same FS and BL):
+vector is then a reparametrisation of the model's (the same FS and BL):
 
-    k1,unit = (k1 − z1) / (1 + a_f z1),        k2,unit = (k2 − z2) / (1 − z2),
+    friction, the unit's scale:     FS = FS0 (1 + a_f z1)(1 + a_f k1,unit),
+                                    k1,unit = (k1 − z1) / (1 + a_f z1),
+    backlash, the unit's free play plus the design's span:
+                                    BL = BL0 + z2 (BLmax − BL0) + k2,unit (BLmax − BL0),
+                                    k2,unit = k2 − z2,
 
 and the zero point's own uncertainty passes on to every estimate (first order in z, exact in k):
 
-    ∂k1,unit/∂z1 = −(1 + a_f k1) / (1 + a_f z1)²,    ∂k2,unit/∂z2 = −(1 − k2) / (1 − z2)²,
+    ∂k1,unit/∂z1 = −(1 + a_f k1) / (1 + a_f z1)²,    ∂k2,unit/∂z2 = −1,
     Var k_i,unit = (∂k_i,unit/∂k_i)² Var k̂_i + (∂k_i,unit/∂z_i)² s_i².
 
-The friction term grows with the fault (an error of the scale FS0), the backlash term is a
-constant: the intervals of those two faults can then not shrink below what the healthy runs
-know of the unit's zero, however many manoeuvres a diagnosis fuses. The short circuits and the
-eccentricity are anchored on no unit value (a healthy motor has no shorted turn), so their zero
-is not moved. [A: this project; the reparametrisation is exact, its uncertainty first order]
+The two laws were chosen by measurement on the bench unit's seeded-fault runs (docs/bench.md
+§5), as the physics reads them: a friction fault scales the unit's own friction (its errors
+were +3–7 % of k1, a scale), worn parts add free play to the unit's own (the backlash error was
++0.03 whatever k2, a shift; with the span shrunk to BLmax − BL0 − z2 (BLmax − BL0) instead, it
+would have fallen with k2). The friction term of the sd grows with the fault, the backlash term
+is a constant: the intervals of those two faults can then not shrink below what the healthy
+runs know of the unit's zero, however many manoeuvres a diagnosis fuses. The short circuits and
+the eccentricity are anchored on no unit value (a healthy motor has no shorted turn), so their
+zero is not moved. [A: this project]
 """
 from __future__ import annotations
 
@@ -82,8 +90,7 @@ class FaultZeroPoint:
             z = self.zero["friction"]
             out[0] = (out[0] - z) / (1.0 + a * z)
         if "backlash" in self.zero:
-            z = self.zero["backlash"]
-            out[1] = (out[1] - z) / (1.0 - z)
+            out[1] = out[1] - self.zero["backlash"]
         return out
 
     def unit_sd(self, k: Any, k_std: Any) -> np.ndarray:
@@ -95,8 +102,7 @@ class FaultZeroPoint:
             d = 1.0 + a * z
             s[0] = np.hypot(s[0] / d, (1.0 + a * k[0]) / d ** 2 * sz)
         if "backlash" in self.zero:
-            z, sz = self.zero["backlash"], self.sd["backlash"]
-            s[1] = np.hypot(s[1] / (1.0 - z), (1.0 - k[1]) / (1.0 - z) ** 2 * sz)
+            s[1] = np.hypot(s[1], self.sd["backlash"])
         return s
 
     def apply(self, result: Any) -> None:

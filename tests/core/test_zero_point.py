@@ -23,11 +23,13 @@ def _zero(friction=0.01, backlash=0.03, sd_f=0.004, sd_b=0.006) -> FaultZeroPoin
 
 def test_the_unit_k_is_the_same_physics_as_the_model_k():
     """The model's k with its anchors FS0, BL0 and the unit's k with the anchors moved to the
-    zero point (FS0 (1 + a_f z1), BL0 + z2 (BLmax − BL0)) give the same friction and backlash."""
+    zero point (friction scaled by 1 + a_f z1; backlash BL0 + z2 (BLmax − BL0) with the design's
+    span) give the same friction and backlash."""
     zp = _zero(friction=0.012, backlash=0.034)
+    shift = 0.034 * (P.backlash_max - P.backlash0)
     unit = replace(P, fs0=P.fs0 * (1 + P.friction_gain * 0.012),
                    fd0=P.fd0 * (1 + P.friction_gain * 0.012),
-                   backlash0=P.backlash0 + 0.034 * (P.backlash_max - P.backlash0))
+                   backlash0=P.backlash0 + shift, backlash_max=P.backlash_max + shift)
     rng = np.random.default_rng(3)
     for _ in range(20):
         k = rng.uniform(0.05, 0.95, 7)
@@ -50,7 +52,7 @@ def test_the_sd_carries_the_zero_points_uncertainty_as_a_monte_carlo_does():
     zb = zp.zero["backlash"] + zp.sd["backlash"] * rng.normal(size=n)
     a = P.friction_gain
     mc_f = (ks[:, 0] - zf) / (1 + a * zf)
-    mc_b = (ks[:, 1] - zb) / (1 - zb)
+    mc_b = ks[:, 1] - zb
     got = zp.unit_sd(k, sd)
     assert got[0] == pytest.approx(mc_f.std(), rel=0.03)
     assert got[1] == pytest.approx(mc_b.std(), rel=0.02)
@@ -58,7 +60,7 @@ def test_the_sd_carries_the_zero_points_uncertainty_as_a_monte_carlo_does():
     # the friction term grows with the fault (the scale of FS0), the backlash term does not
     small, large = zp.unit_sd([0.05, 0.1, 0, 0, 0, 0, 0], np.zeros(7)), \
         zp.unit_sd([0.9, 0.9, 0, 0, 0, 0, 0], np.zeros(7))
-    assert large[0] > 5 * small[0] and large[1] < small[1]
+    assert large[0] > 5 * small[0] and large[1] == small[1] == zp.sd["backlash"]
 
 
 def test_a_diagnosis_result_is_moved_to_the_unit_zero_and_keeps_the_model_k():
@@ -112,6 +114,6 @@ def test_a_bag_diagnosis_reports_the_unit_k_and_the_fit_is_the_models():
     want = zp.unit_k(plain["k"])
     assert moved["k"][0] == pytest.approx(want[0]) and moved["k"][1] == pytest.approx(want[1])
     assert moved["k"][0] < plain["k"][0] and moved["k"][1] < plain["k"][1]
-    assert moved["k_std"][1] >= 0.01 * (1 - plain["k"][1]) / (1 - 0.05) ** 2 - 1e-12
+    assert moved["k_std"][1] == pytest.approx(np.hypot(plain["k_std"][1], 0.01))
     assert moved["k"][2:] == plain["k"][2:] and moved["k_std"][2:] == plain["k_std"][2:]
     assert moved["zero_point"]["zero"]["backlash"] == 0.05
