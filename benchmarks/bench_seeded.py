@@ -18,7 +18,9 @@ command line only (so it measures the shipped defaults and survives internal mov
    side-car, else 0.02 A): with the parameters only, with the healthy baseline subtracted (its
    variance added), with the model discrepancy as a white σ_δ,c² and with it correlated
    along the manoeuvre, χ²/n (c) = r_cᵀ (diag(s_c² (1 + 1/R) + σ_s,c²) + Toeplitz(γ_c))⁻¹ r_c / n
-   (``mfdi_core.fdi.discrepancy.ModelDiscrepancy``, the default of ``diagnose --params``);
+   (``mfdi_core.fdi.discrepancy.ModelDiscrepancy``, the default of ``diagnose --params``); k*
+   is the unit's, so with a zero point in the side-car the runs are at its model k
+   (``FaultZeroPoint.model_k``);
 3. ``single``, ``fused``: ``mfdi diagnose --bag B --params unit.yaml --json`` for every seeded
    bag (CLI defaults), and for a bag of several manoeuvres also ``--fuse`` (one health state);
 4. ``holdout``: calibrate on healthy manoeuvres 1–3 (``--ids``), diagnose 4–6: adequacy and
@@ -148,8 +150,15 @@ def truth_adequacy(unit: Path, recordings: list, runs: int, workers: int,
         fixed = {L: [discrepancy_autocovariance(hb.discrepancy[c], hb.variance[
             "current" if c == "current" else "phase"], max_lag=L) for c in CHANNELS]
             for L in max_lags}
+    zero = None
+    if doc.get("zero_point"):
+        from mfdi_core.fdi.zero_point import FaultZeroPoint
+
+        zero = FaultZeroPoint.from_dict(doc["zero_point"])
     out = {}
     for key, k, y in recordings:
+        if zero is not None:     # the unit's k*, run where the model has it
+            k = zero.model_k(k)
         S = np.array(map_ordered(_sim, [(k, params, 700_000 + i) for i in range(runs)],
                                  workers=workers))
         var = S.var(axis=0, ddof=1) * (1 + 1 / runs) + sens ** 2

@@ -93,6 +93,17 @@ class FaultZeroPoint:
             out[1] = out[1] - self.zero["backlash"]
         return out
 
+    def model_k(self, k_unit: Any) -> np.ndarray:
+        """The model's k of the unit's ``k_unit`` (the inverse of :meth:`unit_k`), clipped to
+        [0, 1]: where the model is run for a unit state, e.g. an implanted fault."""
+        out = np.array(k_unit, float)
+        if "friction" in self.zero:
+            z = self.zero["friction"]
+            out[0] = z + out[0] * (1.0 + self.friction_gain * z)
+        if "backlash" in self.zero:
+            out[1] = out[1] + self.zero["backlash"]
+        return np.clip(out, 0.0, 1.0)
+
     def unit_sd(self, k: Any, k_std: Any) -> np.ndarray:
         """The sd of :meth:`unit_k` (module doc): the estimate's, scaled, and the zero's."""
         k, s = np.asarray(k, float), np.array(k_std, float)

@@ -39,6 +39,7 @@ def test_the_unit_k_is_the_same_physics_as_the_model_k():
         assert a.fd == pytest.approx(b.fd, rel=1e-12)
         assert a.backlash == pytest.approx(b.backlash, rel=1e-12)
         assert np.array_equal(ku[2:], k[2:])        # short circuits, eccentricity: not moved
+        np.testing.assert_allclose(zp.model_k(ku), k, rtol=0, atol=1e-12)   # the inverse
 
 
 def test_the_sd_carries_the_zero_points_uncertainty_as_a_monte_carlo_does():
