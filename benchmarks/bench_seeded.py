@@ -141,7 +141,7 @@ def truth_adequacy(unit: Path, recordings: list, runs: int, workers: int,
         from mfdi_core.fdi.baseline import HealthyBaseline
         from mfdi_core.fdi.discrepancy import ModelDiscrepancy
 
-        md = ModelDiscrepancy.from_baseline(HealthyBaseline.from_dict(base))
+        md = ModelDiscrepancy.from_baseline(HealthyBaseline.from_dict(base), correlated=True)
         disc = np.array([md.variance[c] for c in CHANNELS])
         acov = [np.asarray(md.autocovariance[c], float) for c in CHANNELS]
         from mfdi_core.fdi.correlated_noise import discrepancy_autocovariance

@@ -5,8 +5,8 @@ of one bag start the local stage from different candidates and a comparison of t
 treatments mixes in the basin the search found. With fixed costs (``--costs 0.07,0.6``) the
 global stage is reproducible and each arm starts from the same candidates: this benchmark
 diagnoses every single-manoeuvre seeded bag with the unit's model discrepancy correlated along
-the manoeuvre (the default, ``ModelDiscrepancy.from_baseline``), white
-(``ModelDiscrepancy.white()``) or correlated on I only (``correlated_current``), and with a
+the manoeuvre (``ModelDiscrepancy.from_baseline(..., correlated=True)``), white (the default,
+``ModelDiscrepancy.white()``) or correlated on I only (``correlated_current``), and with a
 ``_zero`` suffix also reported against the unit's zero of the fault laws (its side-car's, as
 ``mfdi diagnose --params``; the fit is the arm's without it), in process
 (``mfdi_core.bags.diagnosis.diagnose_bag`` with the CLI's defaults otherwise), and reports
@@ -37,14 +37,16 @@ def diagnose(bag: Path, unit_path: str, arm: str) -> dict:
     """One in-process diagnosis of ``bag`` (its result dict, with its wall time)."""
     from mfdi_core.bags.commands import make_diagnoser
     from mfdi_core.bags.diagnosis import diagnose_bag, json_default
+    from mfdi_core.fdi.discrepancy import ModelDiscrepancy
     from mfdi_core.fdi.unit import load_unit
 
     unit = load_unit(unit_path)
     base, zero = arm.removesuffix("_zero"), arm.endswith("_zero")
     if zero and unit.zero_point is None:
         raise SystemExit(f"{unit_path}: its side-car has no zero point (arm {arm})")
-    disc = {"correlated": unit.discrepancy, "white": unit.discrepancy.white(),
-            "correlated_current": unit.discrepancy.correlated_only(("current",))}[base]
+    correlated = ModelDiscrepancy.from_baseline(unit.baseline, correlated=True)
+    disc = {"correlated": correlated, "white": correlated.white(),
+            "correlated_current": correlated.correlated_only(("current",))}[base]
     t0 = time.perf_counter()
     diag = diagnose_bag(bag, diagnoser_factory=make_diagnoser, costs=COSTS,
                         sensor_noise=unit.sensor_sd, encoding_map=unit.encoding_map,

@@ -54,6 +54,14 @@ def relative_error(k_true: np.ndarray, k_est: np.ndarray) -> np.ndarray:
 
 #: The channels of a model discrepancy (the full signal's, in order).
 DISCREPANCY_CHANNELS = ("current", "phase_a", "phase_b", "phase_c")
+#: Whether a unit's discrepancy is taken as correlated along the manoeuvre by default (the
+#: treatment ``mfdi diagnose --params`` and the diagnosis node apply). Measured on the bench
+#: unit with its healthy baseline at its zero of the fault laws (docs/bench.md §4, §5): white,
+#: the seeded runs are explained at their truth to χ²/n 0.90 / 1.24 / 1.22 (I / A / B; healthy
+#: 1.10 / 1.14) and the short circuits found to 9.7 %; correlated, I is over-discounted (0.44)
+#: and the short circuits found to 14.5 %. (With the baseline at k = 0 it was the other way
+#: round on I: 1.56 white, 1.23 correlated.)
+UNIT_CORRELATED = False
 
 
 def channel_kind(name: str) -> str:
@@ -88,11 +96,13 @@ class ModelDiscrepancy:
     autocovariance: dict[str, tuple[float, ...]] | None = None
 
     @classmethod
-    def from_baseline(cls, baseline: Any, correlated: bool = True) -> ModelDiscrepancy:
+    def from_baseline(cls, baseline: Any, correlated: bool | None = None) -> ModelDiscrepancy:
         """σ_δ,c² (and, ``correlated``, γ_c) of every channel from a
-        :class:`~mfdi_core.fdi.baseline.HealthyBaseline`."""
+        :class:`~mfdi_core.fdi.baseline.HealthyBaseline` (``correlated`` None:
+        :data:`UNIT_CORRELATED`)."""
         from mfdi_core.fdi.correlated_noise import discrepancy_autocovariance
 
+        correlated = UNIT_CORRELATED if correlated is None else bool(correlated)
         out, acov = {}, {}
         for c in DISCREPANCY_CHANNELS:
             d = np.asarray(baseline.discrepancy[c], float)

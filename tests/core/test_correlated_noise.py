@@ -254,7 +254,7 @@ def test_the_adequacy_with_a_correlated_discrepancy_is_chi2_at_the_noise_level()
         assert 0.8 < part < 1.25, (i, part)
 
 
-def test_a_unit_discrepancy_is_correlated_by_default_and_white_on_request():
+def test_a_unit_discrepancy_is_white_by_default_and_correlated_on_request():
     rng = np.random.default_rng(9)
     n = 1200
     disc = {"current": _ar1(n, 0.6, 0.05 ** 2, rng) + rng.normal(size=n) * 0.03,
@@ -263,13 +263,14 @@ def test_a_unit_discrepancy_is_correlated_by_default_and_white_on_request():
     base = HealthyBaseline(manoeuvre="default", sample_rate_hz=2000.0, discrepancy=disc,
                            variance={"current": 0.03 ** 2, "phase": 0.03 ** 2}, manoeuvres=6,
                            model_runs=64, applied=True)
-    md = ModelDiscrepancy.from_baseline(base)
+    md = ModelDiscrepancy.from_baseline(base, correlated=True)
     assert md.correlated and len(md.autocovariance["current"]) > 2
     assert md.to_dict()["treatment"].startswith("correlated")
     summary = json.loads(json.dumps(md.to_dict()))   # plain JSON for the diagnosis's output
     assert summary["max_lag"]["current"] == len(md.autocovariance["current"]) - 1
     assert summary["correlation"]["current"][0] == 1.0
-    white = ModelDiscrepancy.from_baseline(base, correlated=False)
+    white = ModelDiscrepancy.from_baseline(base)
+    assert white == ModelDiscrepancy.from_baseline(base, correlated=False)
     assert white == md.white() and not white.correlated
     assert white.noise(NoiseModel(), CH).discrepancy_acov == ()
     assert md.noise(NoiseModel(), CH).discrepancy_var == white.noise(NoiseModel(), CH) \
