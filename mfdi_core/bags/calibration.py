@@ -205,20 +205,6 @@ def measure_zero_point(mans: Sequence[CompletedManoeuvre], cal: Any, encoding_ma
         chi2_ratio=None if res.adequacy is None else float(res.adequacy["chi2_ratio"]))
 
 
-def _zero_and_baseline(mans: Sequence[CompletedManoeuvre], cal: Any, encoding_map: Any,
-                       workers: int | None) -> None:
-    """The zero point read with the k = 0 baseline's discrepancy, then the healthy baseline
-    again at it (the residual of the healthy unit where the model has it: at k = 0 the
-    unit's own free play is in it, on the bench unit most of the phases' discrepancy) and the
-    zero point again with that discrepancy (docs/bench.md §4b)."""
-    from mfdi_core.fdi.baseline import estimate_baseline
-
-    first = measure_zero_point(mans, cal, encoding_map, workers)
-    cal.baseline = estimate_baseline(mans, cal.params, workers=workers,
-                                     k=first.model_k(np.zeros(7)))
-    cal.zero_point = measure_zero_point(mans, cal, encoding_map, workers)
-
-
 def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
                    channels: str = "current", candidates: Sequence[str] | None = None,
                    sensor_noise: float = 0.02, max_rel_sd: float = 0.005, max_corr: float = 0.9,
@@ -273,7 +259,7 @@ def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
     emap, map_note = (None, "") if map_samples is None else _build_unit_map(
         obs.manoeuvre.split("@")[0], cal.params, map_samples, workers)
     if zero_point and emap is not None and cal.baseline is not None:
-        _zero_and_baseline(mans, cal, emap, workers)
+        cal.zero_point = measure_zero_point(mans, cal, emap, workers)
     yaml_path, side = cal.write(out)
     msg = _report(cal, n_cands)
     msg += [f"FORCED: written although refused: {why}" for why in reasons]

@@ -66,9 +66,6 @@ class HealthyBaseline:
     dof: dict[str, int] = field(default_factory=dict)
     applied: bool = False
     parameter_hash: str = ""
-    #: the model's k the healthy unit was run at: its zero of the fault laws
-    #: (:mod:`mfdi_core.fdi.zero_point`), None for k = 0
-    at_k: list[float] | None = None
 
     @property
     def n_samples(self) -> int:
@@ -122,7 +119,7 @@ class HealthyBaseline:
                "applied": self.applied, "significance_p": SIGNIFICANCE_P,
                "p_value": self.p_value, "chi2": self.chi2, "dof": self.dof,
                "chi2_ratio": self.chi2_ratio(), "variance": self.variance,
-               "parameter_hash": self.parameter_hash, "at_k": self.at_k}
+               "parameter_hash": self.parameter_hash}
         if discrepancy:
             out["discrepancy"] = {c: np.round(v, DECIMALS).tolist()
                                   for c, v in self.discrepancy.items()}
@@ -142,20 +139,17 @@ class HealthyBaseline:
                        manoeuvres=int(d["manoeuvres"]), model_runs=int(d["model_runs"]),
                        chi2={str(k): float(v) for k, v in d["chi2"].items()},
                        dof={str(k): int(v) for k, v in d["dof"].items()},
-                       applied=bool(d["applied"]), parameter_hash=str(d["parameter_hash"]),
-                       at_k=None if d.get("at_k") is None else [float(x) for x in d["at_k"]])
+                       applied=bool(d["applied"]), parameter_hash=str(d["parameter_hash"]))
         except (KeyError, TypeError) as exc:
             raise ValueError(f"healthy baseline: missing or malformed entry {exc}") from None
 
 
 def estimate_baseline(manoeuvres: Sequence[Any], params: Any, *, model_runs: int = MODEL_RUNS,
-                      workers: int | None = None, k: Sequence[float] | None = None
-                      ) -> HealthyBaseline:
+                      workers: int | None = None) -> HealthyBaseline:
     """δ̂ of the healthy ``manoeuvres`` (``CompletedManoeuvre``s of one profile, M ≥ 2; their
     ``signal_values(observation)`` give the full-signal values) against
-    the HF model at k = 0 with ``params`` (``EMAParameters``; None = nominal) (module doc), or
-    at the model's ``k`` of the healthy unit (its zero of the fault laws); ``applied`` when
-    significant."""
+    the HF model at k = 0 with ``params`` (``EMAParameters``; None = nominal) (module doc);
+    ``applied`` when significant."""
     from mfdi_core.ema.params import default_parameters, parameter_hash
     from mfdi_core.fdi.identifiability import ObservedModel, measured_noise, value_channels
 
@@ -173,8 +167,7 @@ def estimate_baseline(manoeuvres: Sequence[Any], params: Any, *, model_runs: int
     M, R = len(mans), int(model_runs)
     chans = np.asarray(value_channels(obs))
     ref = measured_noise(Y, list(chans))
-    at = np.zeros(7) if k is None else np.asarray(k, float)
-    S = ObservedModel(obs, "hf", params, workers=workers)(np.tile(at, (R, 1)),
+    S = ObservedModel(obs, "hf", params, workers=workers)(np.zeros((R, 7)),
                                                           REALISATION_BASE + np.arange(R))
     d = Y.mean(axis=0) - S.mean(axis=0)
     var_run = S.var(axis=0, ddof=1)
@@ -189,7 +182,6 @@ def estimate_baseline(manoeuvres: Sequence[Any], params: Any, *, model_runs: int
         manoeuvre=obs.manoeuvre.split("@")[0], sample_rate_hz=float(mans[0].sample_rate_hz),
         discrepancy={ch: d[i * n:(i + 1) * n].copy() for i, ch in enumerate(CHANNELS)},
         variance=variance, manoeuvres=M, model_runs=R, chi2=chi2, dof=dof,
-        parameter_hash=parameter_hash(params),
-        at_k=None if k is None else [float(x) for x in at])
+        parameter_hash=parameter_hash(params))
     out.applied = out.p_value < SIGNIFICANCE_P
     return out
