@@ -180,15 +180,20 @@ def measure_zero_point(mans: Sequence[CompletedManoeuvre], cal: Any, encoding_ma
     diagnosis of the healthy manoeuvres ``mans`` with the calibrated unit ``cal`` — its
     parameters, map, sensor noise and model discrepancy, the local stage on I and the phases
     as ``mfdi diagnose`` — whose friction and backlash estimates, with their sd, are where the
-    unit's k = 0 lies in the model's k. Fixed costs (:data:`ZERO_POINT_COSTS`): the same
-    calibration gives the same zero point on any machine."""
+    unit's k = 0 lies in the model's k. The discrepancy is taken correlated along the
+    manoeuvre here: a systematic error along the manoeuvre projects onto the smooth friction and
+    backlash signatures, and the white form's sd of the zero (backlash ± 0.0005 on the bench
+    unit) was refuted by the seeded runs (their backlash intervals covered 0 of 3; docs/bench.md
+    §4b). Fixed costs (:data:`ZERO_POINT_COSTS`): the same calibration gives the same zero
+    point on any machine."""
     from mfdi_core.bags.diagnosis import make_diagnoser
     from mfdi_core.fdi import in_process_local_stage, local_observation
     from mfdi_core.fdi.discrepancy import ModelDiscrepancy
     from mfdi_core.fdi.zero_point import FaultZeroPoint
 
     base = cal.baseline
-    disc = ModelDiscrepancy.from_baseline(base) if base is not None and base.applied else None
+    disc = ModelDiscrepancy.from_baseline(base, correlated=True) \
+        if base is not None and base.applied else None
     obs = local_observation("full", encoding_map)
     stage = in_process_local_stage(obs, params=cal.params, workers=workers,
                                    sensor_sd=cal.sensor_noise, discrepancy=disc)

@@ -56,11 +56,12 @@ def relative_error(k_true: np.ndarray, k_est: np.ndarray) -> np.ndarray:
 DISCREPANCY_CHANNELS = ("current", "phase_a", "phase_b", "phase_c")
 #: Whether a unit's discrepancy is taken as correlated along the manoeuvre by default (the
 #: treatment ``mfdi diagnose --params`` and the diagnosis node apply). Measured on the bench
-#: unit with its healthy baseline at its zero of the fault laws (docs/bench.md §4, §5): white,
-#: the seeded runs are explained at their truth to χ²/n 0.90 / 1.24 / 1.22 (I / A / B; healthy
-#: 1.10 / 1.14) and the short circuits found to 9.7 %; correlated, I is over-discounted (0.44)
-#: and the short circuits found to 14.5 %. (With the baseline at k = 0 it was the other way
-#: round on I: 1.56 white, 1.23 correlated.)
+#: unit's seeded runs with its zero of the fault laws, from the same global stage
+#: (docs/bench.md §5): white, friction 2.3 %, backlash 0.7 %, short circuits 9.7 %, coverage
+#: 87.5 %, the truth explained to χ²/n 1.45 / 0.28 / 0.30 (I / A / B); correlated, the short
+#: circuits 24 % (their B/C split hardly determined once I's low frequencies are discounted),
+#: coverage 93.8 %, truth 1.15 / 0.31 / 0.36. (The zero point itself is read with the
+#: correlated form: :func:`mfdi_core.bags.calibration.measure_zero_point`.)
 UNIT_CORRELATED = False
 
 
