@@ -225,7 +225,35 @@ def summarise(doc: dict) -> dict:
         if single:
             med = np.median([r["k_std"] for r in single], axis=0)
             s[f"{bag}_fused_sd_over_single"] = (np.asarray(v["k_std"]) / med).round(3).tolist()
+            zero = _zero_point(doc)
+            if zero is not None:   # the fits' own sd, the unit zero's share taken out
+                fit = [_fit_sd(r, zero) for r in single]
+                s[f"{bag}_fused_fit_sd_over_single"] = (
+                    _fit_sd(v, zero) / np.median(fit, axis=0)).round(3).tolist()
     return s
+
+
+def _zero_point(doc: dict) -> object:
+    """The zero of the fault laws in the side-car of the run's unit, or None."""
+    side = Path(doc.get("unit") or "").with_suffix(".calibration.json")
+    entry = json.loads(side.read_text()).get("zero_point") if side.is_file() else None
+    if not entry:
+        return None
+    from mfdi_core.fdi.zero_point import FaultZeroPoint
+
+    return FaultZeroPoint.from_dict(entry)
+
+
+def _fit_sd(r: dict, zero: object) -> np.ndarray:
+    """A diagnosis's sd before its zero point's share (``FaultZeroPoint.unit_sd`` inverted:
+    friction sd_unit² = (sd/d)² + ((1 + a k1)/d² s1)², d = 1 + a z1; backlash sd_unit² = sd² +
+    s2²; the model's k1 from the unit's)."""
+    sd = np.array(r["k_std"], float)
+    a, z1 = zero.friction_gain, zero.zero["friction"]
+    d, k1 = 1.0 + a * z1, zero.model_k(r["k"])[0]
+    sd[0] = d * np.sqrt(max(sd[0] ** 2 - ((1 + a * k1) / d ** 2 * zero.sd["friction"]) ** 2, 0))
+    sd[1] = np.sqrt(max(sd[1] ** 2 - zero.sd["backlash"] ** 2, 0.0))
+    return sd
 
 
 def _save(path: Path, doc: dict) -> None:

@@ -94,9 +94,9 @@ class DiagnosisResult:
     local_model_s: float = 0.0
     local_stop: str | None = None
     manoeuvres: int = 1
-    #: with a unit's zero of the fault laws (:mod:`mfdi_core.fdi.zero_point`): the model's k
-    #: before it was moved to the unit's zero, and the zero point applied
+    #: the model's k and sd before the unit's zero point (mfdi_core.fdi.zero_point), and it
     model_k: np.ndarray | None = None
+    model_k_std: np.ndarray | None = None
     zero_point: dict[str, Any] | None = None
 
     @property
@@ -180,12 +180,13 @@ class DiagnosisResult:
               "spent", "costs", "iterations", "map_id", "refined_k", "refined_discrepancy",
               "refine_evaluations", "overhead", "global_k", "k_std", "k_low", "k_high",
               "adequacy", "local_evaluations", "local_stop", "manoeuvres", "model_k",
-              "zero_point")
+              "model_k_std", "zero_point")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON dictionary (arrays → lists, non-finite floats → None)."""
         d = {key: copy.deepcopy(getattr(self, key)) for key in self.FIELDS}
-        for key in ("k", "refined_k", "global_k", "k_std", "k_low", "k_high", "model_k"):
+        for key in ("k", "refined_k", "global_k", "k_std", "k_low", "k_high", "model_k",
+                    "model_k_std"):
             v = getattr(self, key)
             d[key] = None if v is None else [float(x) if np.isfinite(x) else None for x in v]
         d["names"] = list(self.names)

@@ -119,13 +119,13 @@ class FaultZeroPoint:
     def apply(self, result: Any) -> None:
         """Move a :class:`~mfdi_core.fdi.diagnoser.DiagnosisResult` with a local stage's sd to
         the unit's zero: k, sd and the 95 % interval of the anchored faults (the estimate
-        clipped to [0, 1]; a lower bound the data set at 0 stays 0); the model's own k is kept
-        in ``result.model_k``."""
+        clipped to [0, 1]; a lower bound the data set at 0 stays 0); the model's own k and sd are
+        kept in ``result.model_k``, ``result.model_k_std``."""
         if result.k is None or result.k_std is None:
             return
         k_model = np.asarray(result.k, float)
         k_unit, sd_unit = self.unit_k(k_model), self.unit_sd(k_model, result.k_std)
-        result.model_k = k_model.copy()
+        result.model_k, result.model_k_std = k_model.copy(), np.array(result.k_std, float)
         k, sd = np.array(k_model), np.array(result.k_std, float)
         low, high = np.array(result.k_low, float), np.array(result.k_high, float)
         for i in ANCHORED.values():

@@ -72,7 +72,7 @@ def test_a_diagnosis_result_is_moved_to_the_unit_zero_and_keeps_the_model_k():
     high = np.array([0.506, 0.022, 0.34, 0.04, 0.04, 0.18, 0.35])
     res = SimpleNamespace(k=k.copy(), k_std=sd.copy(), k_low=low.copy(), k_high=high.copy())
     zp.apply(res)
-    assert np.array_equal(res.model_k, k)
+    assert np.array_equal(res.model_k, k) and np.array_equal(res.model_k_std, sd)
     assert res.k[0] == pytest.approx((0.5 - 0.01) / (1 + P.friction_gain * 0.01))
     assert res.k[1] == 0.0                      # below the unit's zero: clipped to healthy
     assert res.k_low[1] == 0.0 and res.k_high[1] < 0.03
@@ -112,6 +112,7 @@ def test_a_bag_diagnosis_reports_the_unit_k_and_the_fit_is_the_models():
     moved = diagnose_bag("bags/friction_backlash", zero_point=zp, **kw).results[0]
     assert plain["model_k"] is None and plain["zero_point"] is None
     assert moved["model_k"] == pytest.approx(plain["k"], abs=1e-12)
+    assert moved["model_k_std"] == pytest.approx(plain["k_std"], abs=1e-12)
     want = zp.unit_k(plain["k"])
     assert moved["k"][0] == pytest.approx(want[0]) and moved["k"][1] == pytest.approx(want[1])
     assert moved["k"][0] < plain["k"][0] and moved["k"][1] < plain["k"][1]
