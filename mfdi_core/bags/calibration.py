@@ -182,10 +182,10 @@ def measure_zero_point(mans: Sequence[CompletedManoeuvre], cal: Any, encoding_ma
     as ``mfdi diagnose`` — whose friction and backlash estimates, with their sd, are where the
     unit's k = 0 lies in the model's k. The discrepancy is taken correlated along the
     manoeuvre here: a systematic error along the manoeuvre projects onto the smooth friction and
-    backlash signatures, and the white form's sd of the zero (backlash ± 0.0005 on the bench
-    unit) was refuted by the seeded runs (their backlash intervals covered 0 of 3; docs/bench.md
-    §4b). Fixed costs (:data:`ZERO_POINT_COSTS`): the same calibration gives the same zero
-    point on any machine."""
+    backlash signatures, which the white form does not see (on the bench unit it reads backlash
+    0.0142 ± 0.0006 where the seeded runs read +0.027 to +0.034 high; correlated 0.027 ± 0.006–
+    0.012; docs/bench.md §4b). Fixed costs (:data:`ZERO_POINT_COSTS`): the same calibration
+    gives the same zero point on any machine."""
     from mfdi_core.bags.diagnosis import make_diagnoser
     from mfdi_core.fdi import in_process_local_stage, local_observation
     from mfdi_core.fdi.discrepancy import ModelDiscrepancy

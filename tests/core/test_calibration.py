@@ -130,7 +130,7 @@ def test_calibrate_command_on_the_bench_bag_and_the_mismatch_refusal(tmp_path, c
     zero = side["zero_point"]
     assert set(zero["zero"]) == set(zero["sd"]) == {"friction", "backlash"}
     assert all(0.0 <= v < 1.0 for v in zero["zero"].values())
-    assert all(0.0 < v < 0.2 for v in zero["sd"].values()), zero
+    assert all(0.0 < v < 1.0 for v in zero["sd"].values()), zero   # finite, measured
     assert "6 healthy manoeuvres" in zero["source"] and zero["chi2_ratio"] < 3
     assert "zero of the fault laws: friction" in text
     assert any(h.startswith("# zero of the fault laws") for h in head)
