@@ -182,8 +182,8 @@ def load_unit(params_path: str | Path | None = None, map_path: str | Path | None
             note = "the side-car describes another parameter set"
             if doc.get("parameter_hash") == parameter_hash(params):
                 sensor = float(doc["noise"]["sensor_noise"])
-                zero = _side_car_zero_point(doc)
                 try:
+                    zero = _side_car_zero_point(doc)
                     baseline, note = _side_car_baseline(doc, parameter_hash(params))
                 except ValueError as exc:
                     raise ValueError(f"{files['calibration']}: {exc}") from None
@@ -205,7 +205,12 @@ def _side_car_zero_point(doc: dict[str, Any]) -> Any:
     from mfdi_core.fdi.zero_point import FaultZeroPoint
 
     entry = doc.get("zero_point")
-    return None if not entry else FaultZeroPoint.from_dict(entry)
+    if not entry:
+        return None
+    try:
+        return FaultZeroPoint.from_dict(entry)
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise ValueError(f"zero_point: missing or malformed entry {exc}") from None
 
 
 def load_zero_point(params_path: str | Path) -> Any:
@@ -217,7 +222,10 @@ def load_zero_point(params_path: str | Path) -> Any:
     doc = json.loads(side.read_text(encoding="utf-8"))
     if doc.get("parameter_hash") != parameter_hash(EMAParameters.from_yaml(params_path)):
         return None
-    return _side_car_zero_point(doc)
+    try:
+        return _side_car_zero_point(doc)
+    except ValueError as exc:
+        raise ValueError(f"{side}: {exc}") from None
 
 
 def _side_car_baseline(doc: dict[str, Any], params_hash: str) -> tuple[Any, str]:

@@ -144,6 +144,7 @@ class FaultZeroPoint:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FaultZeroPoint:
+        """Inverse of :meth:`to_dict` (``KeyError``/``ValueError`` on a malformed entry)."""
         known = {"zero", "sd", "friction_gain", "source", "chi2_ratio"}
         return cls(zero={str(k): float(v) for k, v in d["zero"].items()},
                    sd={str(k): float(v) for k, v in d["sd"].items()},

@@ -2,6 +2,7 @@
 uncertainty carried into every estimate, and what a diagnosis result reports with it."""
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 from types import SimpleNamespace
 
@@ -119,3 +120,36 @@ def test_a_bag_diagnosis_reports_the_unit_k_and_the_fit_is_the_models():
     assert moved["k_std"][1] == pytest.approx(np.hypot(plain["k_std"][1], 0.01))
     assert moved["k"][2:] == plain["k"][2:] and moved["k_std"][2:] == plain["k_std"][2:]
     assert moved["zero_point"]["zero"]["backlash"] == 0.05
+
+
+def test_a_malformed_zero_point_in_a_side_car_is_named_with_its_file(tmp_path, capsys):
+    """A side-car whose zero point is out of range or incomplete: the unit is refused with the
+    side-car's path and the reason (diagnose exits 2 with one line); nothing else breaks."""
+    import json
+    import shutil
+
+    from mfdi_core.cli import main
+    from mfdi_core.fdi.unit import load_unit, load_zero_point, unit_files
+
+    src = unit_files("config/units/bench_unit.yaml")
+    dst = unit_files(tmp_path / "unit.yaml")
+    shutil.copy("config/units/bench_unit.yaml", tmp_path / "unit.yaml")
+    shutil.copy(src["map"], dst["map"])
+    side = json.loads(src["calibration"].read_text(encoding="utf-8"))
+    for bad, why in (({"zero": {"backlash": 1.5}, "sd": {"backlash": 0.01},
+                       "friction_gain": 9.0}, "not in [0, 1)"),
+                     ({"zero": {"backlash": 0.02}}, "missing or malformed entry")):
+        side["zero_point"] = bad
+        dst["calibration"].write_text(json.dumps(side), encoding="utf-8")
+        with pytest.raises(ValueError, match=re.escape(why)) as exc:
+            load_unit(tmp_path / "unit.yaml")
+        assert str(dst["calibration"]) in str(exc.value)
+        with pytest.raises(ValueError, match=re.escape(why)):
+            load_zero_point(tmp_path / "unit.yaml")
+        rc = main(["diagnose", "--bag", "bags/nominal", "--params", str(tmp_path / "unit.yaml"),
+                   "--local", "none", "--budget", "3", "--costs", "0.01,0.1"])
+        err = capsys.readouterr().err
+        assert rc == 2 and why in err and len(err.strip().splitlines()) == 1, err
+    side["zero_point"] = _zero().to_dict()              # a good one loads
+    dst["calibration"].write_text(json.dumps(side), encoding="utf-8")
+    assert load_unit(tmp_path / "unit.yaml").zero_point == _zero()
