@@ -145,8 +145,9 @@ class DiagnosisNode(ManagedNode):
             load_node_unit(p.value("map_path"), p.value("unit_path"),
                            bool(p.value("subtract_baseline"))) \
             if self._given_map is None else (self._given_map, None, None, None)
-        self.zero_point = None if self._given_map is not None else \
-            load_node_zero_point(str(p.value("unit_path")))
+        self.zero_point = None if self._given_map is not None \
+            or bool(p.value("subtract_baseline")) \
+            else load_node_zero_point(str(p.value("unit_path")))   # as mfdi diagnose
         self._connect_models()
         self.raw = RawCurrents(self.full_observation, self.baseline, log=self.get_logger())
         self._pub = self.create_publisher(self._estimate_type, FAULT_ESTIMATE,

@@ -168,7 +168,8 @@ def run_diagnose(args: argparse.Namespace) -> int:
                         baseline=unit.baseline if args.subtract_baseline else None,
                         discrepancy=None if args.no_baseline or args.subtract_baseline
                         else unit.discrepancy,
-                        zero_point=None if args.no_zero_point else unit.zero_point)
+                        zero_point=None if args.no_zero_point or args.subtract_baseline
+                        else unit.zero_point)
     base = unit.baseline_summary(applied=args.subtract_baseline)
     if not (args.subtract_baseline or args.no_baseline) and unit.baseline is not None:
         base["why"] = "the model discrepancy is added to the noise instead (--subtract-baseline)"
@@ -177,7 +178,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
                  "discrepancy": unit.discrepancy_summary(
                      applied=not (args.no_baseline or args.subtract_baseline)),
                  "zero_point": None if unit.zero_point is None or args.no_zero_point
-                 else unit.zero_point.to_dict()}
+                 or args.subtract_baseline else unit.zero_point.to_dict()}
     if args.json:
         print(json.dumps(diag.to_dict(), indent=2, default=json_default))
     else:
@@ -359,7 +360,8 @@ def _add_diagnose(subparsers: argparse._SubParsersAction) -> None:
                    "discrepancy its calibration measured), even when it is significant")
     p.add_argument("--no-zero-point", action="store_true",
                    help="with --params: report friction and backlash against the model's "
-                   "k = 0, not the unit's zero its calibration measured on its healthy runs")
+                   "k = 0, not the unit's zero its calibration measured on its healthy runs "
+                   "(also with --subtract-baseline: the zero was read without subtraction)")
     p.add_argument("--ids", type=_ids, default=None, metavar="N[,N]",
                    help="diagnose these manoeuvre ids only (default: every complete one)")
     p.add_argument("--fuse", action="store_true",

@@ -157,8 +157,9 @@ def test_calibrate_command_on_the_bench_bag_and_the_mismatch_refusal(tmp_path, c
     assert doc["unit"]["baseline"]["why"] == "--no-baseline" and len(doc["results"]) == 6
     assert doc["unit"]["zero_point"]["zero"] == zero["zero"]
     assert unit.zero_point is not None and unit.zero_point.to_dict()["sd"] == zero["sd"]
-    assert main(quick + ["--no-zero-point", "--json", "--ids", "1"]) == 0
-    assert json.loads(capsys.readouterr().out)["unit"]["zero_point"] is None
+    for flag in ("--no-zero-point", "--subtract-baseline"):  # the zero was read unsubtracted
+        assert main(quick + [flag, "--json", "--ids", "1"]) == 0
+        assert json.loads(capsys.readouterr().out)["unit"]["zero_point"] is None
     # a map of other parameters is refused, by the library and by the command line
     with pytest.raises(ValueError, match="parameter mismatch"):
         check_map_parameters(emap, None)

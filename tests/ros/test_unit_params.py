@@ -241,7 +241,8 @@ def test_diagnosis_node_takes_the_units_map_noise_and_baseline_policy(ros_contex
 def test_diagnosis_node_reports_against_the_units_zero_point(ros_context, tmp_path):
     """A unit whose calibration measured its zero of the fault laws: the diagnosis node's local
     stage carries it (the Diagnoser then reports friction and backlash against it, as ``mfdi
-    diagnose --params``); a side-car without one leaves the model's zero."""
+    diagnose --params``); a side-car without one, or ``subtract_baseline`` (the zero was read
+    without subtraction), leaves the model's zero."""
     import json
     import shutil
 
@@ -258,9 +259,11 @@ def test_diagnosis_node_reports_against_the_units_zero_point(ros_context, tmp_pa
                           sd={"friction": 0.009, "backlash": 0.012}, friction_gain=9.0)
     side["zero_point"] = zero.to_dict()
     dst["calibration"].write_text(json.dumps(side), encoding="utf-8")
-    for path, want in ((str(tmp_path / "unit.yaml"), zero), (BENCH_UNIT, None)):
+    for path, want, subtract in ((str(tmp_path / "unit.yaml"), zero, False),
+                                 (str(tmp_path / "unit.yaml"), None, True),
+                                 (BENCH_UNIT, None, False)):
         node = activated(DiagnosisNode(context=ros_context, parameter_overrides=[
-            Parameter("unit_path", value=path)]))
+            Parameter("unit_path", value=path), Parameter("subtract_baseline", value=subtract)]))
         try:
             assert node.local_stage(full=True).zero_point == want
             assert node.local_stage(full=False).zero_point == want
