@@ -201,9 +201,14 @@ def print_diagnosis(diag: BagDiagnosis, out: TextIO | None = None) -> None:
         sd = ", ".join(f"{c} {v:.3f} A" for c, v in (disc.get("sd") or {}).items())
         noise = f"added to the noise (sd {sd})" if disc.get("applied") else \
             f"not used ({disc.get('why', 'none')})"
+        zero = diag.unit.get("zero_point")
+        zero = "; friction and backlash against the unit's zero (" + ", ".join(
+            f"{n} {zero['zero'][n]:.4f} ± {zero['sd'][n]:.4f}"
+            for n in ("friction", "backlash") if n in zero["zero"]) + ")" \
+            if zero else ""
         w(f"unit {diag.unit['params']} (map {diag.unit['map']}, sensor noise "
           f"{float(diag.unit['sensor_noise']):.4f} A); healthy baseline {what}; model "
-          f"discrepancy {noise}\n")
+          f"discrepancy {noise}{zero}\n")
     for r in diag.results:
         k = r.get("k", [])
         names = r.get("names", [])

@@ -147,6 +147,7 @@ def test_calibrate_command_on_the_bench_bag_and_the_mismatch_refusal(tmp_path, c
     assert main(quick) == 0
     text = capsys.readouterr().out
     assert "model discrepancy added to the noise (sd current" in text
+    assert "friction and backlash against the unit's zero (friction" in text
     assert "healthy baseline not subtracted" in text
     assert main(quick + ["--subtract-baseline"]) == 0
     assert "healthy baseline subtracted" in capsys.readouterr().out
