@@ -267,6 +267,11 @@ def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
         cal.zero_point = measure_zero_point(mans, cal, emap, workers)
     yaml_path, side = cal.write(out)
     msg = _report(cal, n_cands)
+    if cal.zero_point is None:
+        cause = "--no-zero-point" if not zero_point else "no map (--no-map)" if emap is None \
+            else "no healthy baseline"
+        msg.append(f"  zero of the fault laws: not measured ({cause}): friction and backlash "
+                   "are read against the model's k = 0")
     msg += [f"FORCED: written although refused: {why}" for why in reasons]
     msg.append(f"-> {yaml_path}, {side}")
     if emap is not None:

@@ -222,6 +222,7 @@ def test_calibration_says_no_to_a_faulted_recording(tmp_path, capsys):
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     assert healthy.exists() and "FORCED" not in healthy.read_text(encoding="utf-8")
+    assert "zero of the fault laws: not measured (no map (--no-map))" in captured.out
     assert "held-out adequacy chi2/n per manoeuvre" in healthy.read_text(encoding="utf-8")
     side = json.loads(unit_files(healthy)["calibration"].read_text(encoding="utf-8"))
     assert side["forced"] == [] and side["fit"]["chi2_ratio"] < 3
