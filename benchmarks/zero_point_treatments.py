@@ -14,8 +14,6 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-
 OUT = Path(__file__).resolve().parent / "results" / "bench_seeded" / \
     "zero_point_treatments.json"
 
@@ -26,29 +24,16 @@ def main() -> int:
     ap.add_argument("--unit", required=True)
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args()
-    from mfdi_core.bags.calibration import ZERO_POINT_COSTS
-    from mfdi_core.bags.diagnosis import make_diagnoser
-    from mfdi_core.bags.intake import observe
+    from mfdi_core.bags.calibration import measure_zero_point
     from mfdi_core.bags.manoeuvres import bag_manoeuvres
-    from mfdi_core.fdi import in_process_local_stage, local_observation
-    from mfdi_core.fdi.discrepancy import ModelDiscrepancy
     from mfdi_core.fdi.unit import load_unit
-    from mfdi_core.fdi.zero_point import FaultZeroPoint
 
     unit = load_unit(args.unit)
     mans = bag_manoeuvres(Path(args.bench) / "healthy_unit").complete
-    obs = local_observation("full", unit.encoding_map)
     out: dict = {"unit": args.unit, "manoeuvres": [m.manoeuvre_id for m in mans]}
     for name, correlated in (("white", False), ("correlated", True)):
-        disc = ModelDiscrepancy.from_baseline(unit.baseline, correlated=correlated)
-        stage = in_process_local_stage(obs, params=unit.params, sensor_sd=unit.sensor_sd,
-                                       discrepancy=disc)
-        diag = make_diagnoser(unit.encoding_map, costs=ZERO_POINT_COSTS, local_stage=stage,
-                              params=unit.params)
-        res = diag.diagnose(np.array([observe(unit.encoding_map, m) for m in mans]),
-                            np.array([observe(obs, m) for m in mans]))
-        out[name] = FaultZeroPoint.from_estimate(res.k, res.k_std,
-                                                 unit.params.friction_gain).to_dict()
+        out[name] = measure_zero_point(mans, unit.params, unit.sensor_sd, unit.baseline,
+                                       unit.encoding_map, correlated=correlated).to_dict()
     Path(args.out).write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
     print(json.dumps(out, indent=1))
     return 0

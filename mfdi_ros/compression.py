@@ -74,9 +74,9 @@ class CompressionNode(ManagedNode):
     def configure(self) -> None:
         p = self.params
         _, self.parameter_hash = unit_parameters(str(p.value("unit_path")))
-        self.map, self.baseline, _, _ = load_node_unit(
+        self.map, self.baseline, _, _, _ = load_node_unit(
             p.value("map_path"), p.value("unit_path"), bool(p.value("subtract_baseline"))) \
-            if self._given_map is None else (self._given_map, None, None, None)
+            if self._given_map is None else (self._given_map, None, None, None, None)
         self.intake = ManoeuvreIntake({"map": self.map}, baseline=self.baseline,
                                       timeout_s=p.value("chunk_timeout_s"),
                                       max_pending=p.value("max_pending"))

@@ -85,7 +85,7 @@ from mfdi_ros.diagnosis_parameters import DiagnoserSettings, declare_parameters,
 from mfdi_ros.managed_node import ManagedNode
 from mfdi_ros.model_client import RealisationServiceModel, ServiceModel
 from mfdi_ros.node_common import run_node
-from mfdi_ros.node_maps import load_node_unit, load_node_zero_point, unit_parameters
+from mfdi_ros.node_maps import load_node_unit, unit_parameters
 from mfdi_ros.raw_currents import RawCurrents
 from mfdi_ros.topics import (
     COMPRESSED,
@@ -141,13 +141,10 @@ class DiagnosisNode(ManagedNode):
     def configure(self) -> None:
         p = self.params
         _, self.parameter_hash = unit_parameters(str(p.value("unit_path")))
-        self.map, self.baseline, self.unit_sensor_sd, self.discrepancy = \
+        self.map, self.baseline, self.unit_sensor_sd, self.discrepancy, self.zero_point = \
             load_node_unit(p.value("map_path"), p.value("unit_path"),
                            bool(p.value("subtract_baseline"))) \
-            if self._given_map is None else (self._given_map, None, None, None)
-        self.zero_point = None if self._given_map is not None \
-            or bool(p.value("subtract_baseline")) \
-            else load_node_zero_point(str(p.value("unit_path")))   # as mfdi diagnose
+            if self._given_map is None else (self._given_map, None, None, None, None)
         self._connect_models()
         self.raw = RawCurrents(self.full_observation, self.baseline, log=self.get_logger())
         self._pub = self.create_publisher(self._estimate_type, FAULT_ESTIMATE,

@@ -23,34 +23,26 @@ def load_node_map(map_path: str) -> Any:
 
 
 def load_node_unit(map_path: str, unit_path: str, subtract_baseline: bool = False
-                   ) -> tuple[Any, Any, float | None, Any]:
+                   ) -> tuple[Any, Any, float | None, Any, Any]:
     """(encoding map, the healthy baseline to subtract or None, the calibrated sensor noise or
-    None, the model discrepancy to add to the noise or None) of a node's ``map_path``,
-    ``unit_path`` and ``subtract_baseline``: without a unit, :func:`load_node_map`; with one
-    (``mfdi calibrate``'s YAML), its map unless ``map_path`` and the parameter check of
-    :func:`mfdi_core.fdi.unit.load_unit`. When the calibration found a significant healthy
-    baseline, the policy of ``mfdi diagnose`` (docs/bench.md §4): by default it is *not*
-    subtracted and its size, the unit's model discrepancy
+    None, the model discrepancy to add to the noise or None, the unit's zero of the fault laws
+    or None) of a node's ``map_path``, ``unit_path`` and ``subtract_baseline``: without a unit,
+    :func:`load_node_map`; with one (``mfdi calibrate``'s YAML), its map unless ``map_path`` and
+    the parameter check of :func:`mfdi_core.fdi.unit.load_unit`. When the calibration found a
+    significant healthy baseline, the policy of ``mfdi diagnose`` (docs/bench.md §4): by default
+    it is *not* subtracted and its size, the unit's model discrepancy
     (:class:`~mfdi_core.fdi.discrepancy.ModelDiscrepancy`), is added to the local stage's
-    noise; ``subtract_baseline`` subtracts it instead (and adds no discrepancy)."""
+    noise, and friction and backlash are read against the unit's zero (§4b);
+    ``subtract_baseline`` subtracts it instead (and adds no discrepancy and no zero: the zero
+    was read on the manoeuvres as recorded)."""
     if not unit_path:
-        return load_node_map(map_path), None, None, None
+        return load_node_map(map_path), None, None, None, None
     from mfdi_core.fdi.unit import load_unit
 
     unit = load_unit(unit_path, map_path or None)
     if subtract_baseline:
-        return unit.encoding_map, unit.baseline, unit.sensor_sd, None
-    return unit.encoding_map, None, unit.sensor_sd, unit.discrepancy
-
-
-def load_node_zero_point(unit_path: str) -> Any:
-    """The unit's zero of the fault laws its calibration measured (applied to the diagnosis's
-    friction and backlash, as ``mfdi diagnose --params``), or None without a unit or one."""
-    if not unit_path:
-        return None
-    from mfdi_core.fdi.unit import load_zero_point
-
-    return load_zero_point(unit_path)
+        return unit.encoding_map, unit.baseline, unit.sensor_sd, None, None
+    return unit.encoding_map, None, unit.sensor_sd, unit.discrepancy, unit.zero_point
 
 
 def unit_parameters(unit_path: str) -> tuple[Any, str]:

@@ -174,15 +174,17 @@ def _build_unit_map(profile: str, params: Any, map_samples: int, workers: int | 
                   f"{time.perf_counter() - t0:.1f} s)")
 
 
-def measure_zero_point(mans: Sequence[CompletedManoeuvre], cal: Any, encoding_map: Any,
-                       workers: int | None = None) -> Any:
+def measure_zero_point(mans: Sequence[CompletedManoeuvre], params: Any, sensor_sd: float,
+                       baseline: Any, encoding_map: Any, workers: int | None = None,
+                       correlated: bool = True) -> Any:
     """The unit's zero of the fault laws (:mod:`mfdi_core.fdi.zero_point`): the fused
-    diagnosis of the healthy manoeuvres ``mans`` with the calibrated unit ``cal`` — its
-    parameters, map, sensor noise and model discrepancy, the local stage on I and the phases
-    as ``mfdi diagnose`` — whose friction and backlash estimates, with their sd, are where the
-    unit's k = 0 lies in the model's k. The discrepancy is taken correlated along the
-    manoeuvre here: a systematic error along the manoeuvre projects onto the smooth friction and
-    backlash signatures, which the white form does not see (on the bench unit it reads backlash
+    diagnosis of the healthy manoeuvres ``mans`` with the calibrated unit — its ``params``,
+    ``encoding_map``, ``sensor_sd`` and the model discrepancy of its healthy ``baseline`` (when
+    applied), the local stage on I and the phases as ``mfdi diagnose`` — whose friction and
+    backlash estimates, with their sd, are where the unit's k = 0 lies in the model's k. The
+    discrepancy is taken correlated along the manoeuvre (``correlated``, the default): a
+    systematic error along the manoeuvre projects onto the smooth friction and backlash
+    signatures, which the white form does not see (on the bench unit it reads backlash
     0.0142 ± 0.0006 where the seeded runs read +0.027 to +0.034 high; correlated 0.027 ± 0.006–
     0.012; docs/bench.md §4b). Fixed costs (:data:`ZERO_POINT_COSTS`): the same calibration
     gives the same zero point on any machine."""
@@ -191,21 +193,20 @@ def measure_zero_point(mans: Sequence[CompletedManoeuvre], cal: Any, encoding_ma
     from mfdi_core.fdi.discrepancy import ModelDiscrepancy
     from mfdi_core.fdi.zero_point import FaultZeroPoint
 
-    base = cal.baseline
-    disc = ModelDiscrepancy.from_baseline(base, correlated=True) \
-        if base is not None and base.applied else None
+    disc = ModelDiscrepancy.from_baseline(baseline, correlated=correlated) \
+        if baseline is not None and baseline.applied else None
     obs = local_observation("full", encoding_map)
-    stage = in_process_local_stage(obs, params=cal.params, workers=workers,
-                                   sensor_sd=cal.sensor_noise, discrepancy=disc)
+    stage = in_process_local_stage(obs, params=params, workers=workers,
+                                   sensor_sd=sensor_sd, discrepancy=disc)
     diag = make_diagnoser(encoding_map, costs=ZERO_POINT_COSTS, local_stage=stage,
-                          params=cal.params)
+                          params=params)
     res = diag.diagnose(np.array([observe(encoding_map, m) for m in mans]),
                         np.array([observe(obs, m) for m in mans]))
     if res.k_std is None:
         raise ValueError(f"the zero-point diagnosis has no local stage: {res.local_stop}")
     ids = ", ".join(str(m.manoeuvre_id) for m in mans)
     return FaultZeroPoint.from_estimate(
-        res.k, res.k_std, cal.params.friction_gain,
+        res.k, res.k_std, params.friction_gain,
         source=f"fused diagnosis of the calibration's {len(mans)} healthy manoeuvres ({ids})",
         chi2_ratio=None if res.adequacy is None else float(res.adequacy["chi2_ratio"]))
 
@@ -264,7 +265,8 @@ def calibrate_unit(manoeuvres: Sequence[CompletedManoeuvre], out: str | Path, *,
     emap, map_note = (None, "") if map_samples is None else _build_unit_map(
         obs.manoeuvre.split("@")[0], cal.params, map_samples, workers)
     if zero_point and emap is not None and cal.baseline is not None:
-        cal.zero_point = measure_zero_point(mans, cal, emap, workers)
+        cal.zero_point = measure_zero_point(mans, cal.params, cal.sensor_noise, cal.baseline,
+                                            emap, workers)
     yaml_path, side = cal.write(out)
     msg = _report(cal, n_cands)
     if cal.zero_point is None:

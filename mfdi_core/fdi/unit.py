@@ -213,21 +213,6 @@ def _side_car_zero_point(doc: dict[str, Any]) -> Any:
         raise ValueError(f"zero_point: missing or malformed entry {exc}") from None
 
 
-def load_zero_point(params_path: str | Path) -> Any:
-    """The unit's zero of the fault laws (:class:`~mfdi_core.fdi.zero_point.FaultZeroPoint`)
-    from its side-car, when the side-car describes this very parameter set; else None."""
-    side = unit_files(params_path)["calibration"]
-    if not side.exists():
-        return None
-    doc = json.loads(side.read_text(encoding="utf-8"))
-    if doc.get("parameter_hash") != parameter_hash(EMAParameters.from_yaml(params_path)):
-        return None
-    try:
-        return _side_car_zero_point(doc)
-    except ValueError as exc:
-        raise ValueError(f"{side}: {exc}") from None
-
-
 def _side_car_baseline(doc: dict[str, Any], params_hash: str) -> tuple[Any, str]:
     """The side-car's healthy baseline if it applies (else None) and why not."""
     from mfdi_core.fdi.baseline import HealthyBaseline

@@ -129,7 +129,7 @@ def test_a_malformed_zero_point_in_a_side_car_is_named_with_its_file(tmp_path, c
     import shutil
 
     from mfdi_core.cli import main
-    from mfdi_core.fdi.unit import load_unit, load_zero_point, unit_files
+    from mfdi_core.fdi.unit import load_unit, unit_files
 
     src = unit_files("config/units/bench_unit.yaml")
     dst = unit_files(tmp_path / "unit.yaml")
@@ -144,8 +144,6 @@ def test_a_malformed_zero_point_in_a_side_car_is_named_with_its_file(tmp_path, c
         with pytest.raises(ValueError, match=re.escape(why)) as exc:
             load_unit(tmp_path / "unit.yaml")
         assert str(dst["calibration"]) in str(exc.value)
-        with pytest.raises(ValueError, match=re.escape(why)):
-            load_zero_point(tmp_path / "unit.yaml")
         rc = main(["diagnose", "--bag", "bags/nominal", "--params", str(tmp_path / "unit.yaml"),
                    "--local", "none", "--budget", "3", "--costs", "0.01,0.1"])
         err = capsys.readouterr().err
