@@ -39,7 +39,7 @@ from rosbags.interfaces import (
 from mfdi_core import interfaces
 from mfdi_core.bags import rosbag
 from mfdi_ros.arguments import add_record_arguments
-from mfdi_ros.node_common import stop_requested
+from mfdi_ros.node_common import StopSignals, stop_requested
 from mfdi_ros.topics import message_class, qos_profile
 
 NODE_NAME = "mfdi_bag_record"
@@ -164,6 +164,7 @@ class BagRecorderNode(Node):
 
 def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
     """Record until stopped; return the exit code (0 bag written, 2 error/nothing recorded)."""
+    StopSignals().install()  # a stop shuts the context down, never raises mid-callback
     rclpy.init(args=list(ros_args) if ros_args is not None else None)
     node: BagRecorderNode | None = None
     code = 0

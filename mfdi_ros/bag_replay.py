@@ -47,7 +47,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from mfdi_core import interfaces
 from mfdi_core.bags import bagfile, rosbag
 from mfdi_ros.arguments import add_replay_arguments
-from mfdi_ros.node_common import stop_requested
+from mfdi_ros.node_common import StopSignals, stop_requested
 from mfdi_ros.topics import message_class, qos_profile
 
 NODE_NAME = "mfdi_bag_replay"
@@ -303,6 +303,7 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] | None = None) -> int:
     if not args.rate > 0:
         print(f"mfdi bag replay: error: --rate must be > 0, got {args.rate}", file=sys.stderr)
         return 2
+    StopSignals().install()  # a stop shuts the context down, never raises mid-callback
     rclpy.init(args=list(ros_args) if ros_args is not None else None)
     node: BagReplayNode | None = None
     code = 0
