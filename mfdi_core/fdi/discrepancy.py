@@ -95,6 +95,11 @@ class ModelDiscrepancy:
     source: str = ""
     #: channel -> γ_c(0 … L_c) [A²]; None: white (only the variance)
     autocovariance: dict[str, tuple[float, ...]] | None = None
+    #: channel -> γ_c measured on the healthy baseline when the fit weighs the discrepancy as
+    #: white (``autocovariance`` None): the fit keeps its white weights, the covariance of its
+    #: estimate is taken under this correlation (:func:`~mfdi_core.fdi.fit_covariance.
+    #: discrepancy_covariance`, the sandwich of a white-weighted estimator)
+    measured_autocovariance: dict[str, tuple[float, ...]] | None = None
 
     @classmethod
     def from_baseline(cls, baseline: Any, correlated: bool | None = None) -> ModelDiscrepancy:
@@ -109,14 +114,14 @@ class ModelDiscrepancy:
             d = np.asarray(baseline.discrepancy[c], float)
             noise = float(baseline.variance[channel_kind(c)])
             out[c] = float(max(0.0, float(np.mean(d ** 2)) - noise))
-            if correlated:
-                g = discrepancy_autocovariance(d, noise)
-                acov[c] = tuple(float(x) for x in g)
+            acov[c] = tuple(float(x) for x in discrepancy_autocovariance(d, noise))
         return cls(variance=out, source=f"healthy baseline of {baseline.manoeuvres} manoeuvres",
-                   autocovariance=acov if correlated else None)
+                   autocovariance=acov if correlated else None,
+                   measured_autocovariance=None if correlated else acov)
 
     def white(self) -> ModelDiscrepancy:
-        """The same discrepancy without its correlation along the manoeuvre."""
+        """The same discrepancy without its correlation along the manoeuvre (neither in the
+        fit's weights nor in the estimate's covariance)."""
         return ModelDiscrepancy(variance=dict(self.variance), source=self.source)
 
     def correlated_only(self, channels: Sequence[str]) -> ModelDiscrepancy:
@@ -143,11 +148,19 @@ class ModelDiscrepancy:
         fields_.pop("discrepancy_var", None)
         fields_.pop("discrepancy_acov", None)
         var = tuple((c, float(self.variance.get(c, 0.0))) for c in channels)
-        acov: tuple[tuple[str, tuple[float, ...]], ...] = ()
-        if self.correlated:
-            acov = tuple((c, tuple(self.autocovariance.get(c, (self.variance.get(c, 0.0),))))
-                         for c in channels)
-        return DiscrepancyNoise(**fields_, discrepancy_var=var, discrepancy_acov=acov)
+        fields_.pop("discrepancy_measured_acov", None)
+        acov = self._per_channel(self.autocovariance, channels) if self.correlated else ()
+        measured = () if self.correlated else self._per_channel(
+            self.measured_autocovariance, channels)
+        return DiscrepancyNoise(**fields_, discrepancy_var=var, discrepancy_acov=acov,
+                                discrepancy_measured_acov=measured)
+
+    def _per_channel(self, acov: dict[str, tuple[float, ...]] | None, channels: Sequence[str]
+                     ) -> tuple[tuple[str, tuple[float, ...]], ...]:
+        """γ_c of ``channels`` in order (a channel without one: white, γ_c(0) = σ_δ,c²)."""
+        if not acov:
+            return ()
+        return tuple((c, tuple(acov.get(c, (self.variance.get(c, 0.0),)))) for c in channels)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON (what a diagnosis applied)."""
@@ -158,6 +171,10 @@ class ModelDiscrepancy:
             out["max_lag"] = {c: len(g) - 1 for c, g in self.autocovariance.items()}
             out["correlation"] = {c: [round(x / g[0], 3) for x in g] if g[0] > 0 else []
                                   for c, g in self.autocovariance.items()}
+        elif self.measured_autocovariance:
+            out["covariance"] = ("the estimate's, under the discrepancy's correlation along "
+                                 "the manoeuvre measured on the healthy baseline")
+            out["max_lag"] = {c: len(g) - 1 for c, g in self.measured_autocovariance.items()}
         return out
 
 
@@ -169,6 +186,8 @@ class DiscrepancyNoise(NoiseModel):
 
     discrepancy_var: tuple[tuple[str, float], ...] = ()
     discrepancy_acov: tuple[tuple[str, tuple[float, ...]], ...] = ()
+    #: γ_c for the estimate's covariance only, the fit weighing the discrepancy white
+    discrepancy_measured_acov: tuple[tuple[str, tuple[float, ...]], ...] = ()
 
     def channel_var(self) -> np.ndarray:
         """σ_δ² of each channel of the observation, in order."""
@@ -221,4 +240,17 @@ def discrepancy_channel_acov(noise: Any, n_channels: int) -> list[np.ndarray] | 
     the manoeuvre (None otherwise: white or no discrepancy)."""
     if isinstance(noise, DiscrepancyNoise) and len(noise.discrepancy_acov) == n_channels:
         return noise.channel_acov()
+    return None
+
+
+def discrepancy_measured_acov(noise: Any, n_channels: int) -> list[np.ndarray] | None:
+    """γ_c per channel of a channel-major observation for the estimate's covariance: the
+    correlation the fit weighs by, else the one measured for a white-weighted fit (None: white
+    or no discrepancy)."""
+    weighed = discrepancy_channel_acov(noise, n_channels)
+    if weighed is not None:
+        return weighed
+    if isinstance(noise, DiscrepancyNoise) and len(noise.discrepancy_measured_acov) \
+            == n_channels:
+        return [np.asarray(g, float) for _, g in noise.discrepancy_measured_acov]
     return None

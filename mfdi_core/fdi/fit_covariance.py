@@ -39,6 +39,7 @@ from mfdi_core.fdi.design import projected_noise
 from mfdi_core.fdi.discrepancy import (
     discrepancy_channel_acov,
     discrepancy_channel_var,
+    discrepancy_measured_acov,
     discrepancy_value_var,
 )
 from mfdi_core.fdi.identifiability import NoiseModel, fisher_information
@@ -154,9 +155,14 @@ def discrepancy_covariance(J: np.ndarray, sd: np.ndarray,
 
     J_w = ``J`` / ``sd`` the fit's (whitened) J, F its corrected normal matrix, Σ_w^{-1/2} the
     whitening of the fit's residual (``whitener``: L⁻¹ or W_t; none: the per-value ``sd``
-    alone, and ``kinds``, the noise class of each value, give σ_δ² per value). Added to
-    :func:`measured_covariance` it is the sandwich covariance of the estimator under the whole
-    residual covariance (White 1980); zero without a discrepancy.
+    alone, and ``kinds``, the noise class of each value, give σ_δ² per value). γ_c is the
+    correlation the fit weighs by or, when the fit weighs the discrepancy white, the one
+    measured on the healthy baseline (``ModelDiscrepancy.measured_autocovariance``): the
+    estimate keeps the white weights and its covariance is the one under δ as measured, the
+    sandwich of a least-squares estimator whose weights ignore a correlation (White 1980;
+    Newey & West 1987 along a time series). Added to :func:`measured_covariance` it is the
+    sandwich covariance of the estimator under the whole residual covariance; zero without a
+    discrepancy.
     """
     channels = getattr(noise, "discrepancy_var", ())
     if not channels or not any(v > 0 for _, v in channels):
@@ -170,7 +176,7 @@ def discrepancy_covariance(J: np.ndarray, sd: np.ndarray,
                              "class of every value")
         var = discrepancy_value_var(noise, list(kinds))
         return (G * var[None, :]) @ G.T
-    gammas = discrepancy_channel_acov(noise, len(channels)) \
+    gammas = discrepancy_measured_acov(noise, len(channels)) \
         or [np.array([v]) for _, v in channels]
     return projected_discrepancy(whitener.project(G), gammas)
 

@@ -271,10 +271,17 @@ def test_a_unit_discrepancy_is_white_by_default_and_correlated_on_request():
     assert summary["correlation"]["current"][0] == 1.0
     white = ModelDiscrepancy.from_baseline(base)
     assert white == ModelDiscrepancy.from_baseline(base, correlated=False)
-    assert white == md.white() and not white.correlated
+    assert white.white() == md.white() and not white.correlated
     assert white.noise(NoiseModel(), CH).discrepancy_acov == ()
     assert md.noise(NoiseModel(), CH).discrepancy_var == white.noise(NoiseModel(), CH) \
         .discrepancy_var
+    # white weights, the measured correlation kept for the estimate's covariance only
+    assert white.measured_autocovariance == md.autocovariance
+    assert md.measured_autocovariance is None
+    assert dict(white.noise(NoiseModel(), CH).discrepancy_measured_acov)["current"] \
+        == md.autocovariance["current"]
+    assert md.white().noise(NoiseModel(), CH).discrepancy_measured_acov == ()
+    assert "covariance" in white.to_dict() and "covariance" not in md.white().to_dict()
 
 
 def test_the_measured_covariance_plus_the_projected_discrepancy_is_the_gls_covariance():
@@ -310,3 +317,34 @@ def test_the_measured_covariance_plus_the_projected_discrepancy_is_the_gls_covar
                                                                 n_t)) @ G.T, rtol=1e-9)
     with pytest.raises(ValueError, match="noise class"):
         discrepancy_covariance(J, sd, None, white, None, None)
+
+
+def test_a_white_weighted_fit_has_the_sandwich_covariance_under_the_measured_correlation():
+    """The fit weighs a correlated discrepancy as white; the covariance it reports is then that
+    of its estimator under the correlation as measured, G Σ_δ Gᵀ (G the white-weighted least-
+    squares map): checked against the spread of that estimator over simulated AR(1) δ. The
+    white covariance alone understates it several times for smooth signatures."""
+    n_t, draws = 100, 3000
+    J, _, _ = _linear_problem(n_t)
+    P = _sample_cov(n_t)
+    gammas = [_ar1_gamma(0.8, 0.05 ** 2, 40), _ar1_gamma(0.4, 0.1 ** 2, 12)]
+    md = ModelDiscrepancy({c: g[0] for c, g in zip(CH, gammas, strict=True)},
+                          measured_autocovariance={c: tuple(g) for c, g in
+                                                   zip(CH, gammas, strict=True)})
+    noise = md.noise(NoiseModel(sensor_sd=0.0), CH)
+    assert not md.correlated and noise.discrepancy_acov == ()
+    # the white fit's whitener: per sample, the discrepancy's variance on the diagonal
+    white_S = _dense_sigma(P, [g[:1] for g in gammas])
+    W = ManoeuvreWhitener.build(P, [g[:1] for g in gammas])
+    Jw = W.apply(J.T).T
+    ones = np.ones(2 * n_t)
+    sandwich = discrepancy_covariance(Jw, ones, None, noise, W)
+    # the estimator k̂ = (Jᵀ S⁻¹ J)⁻¹ Jᵀ S⁻¹ δ under δ drawn with the measured correlation
+    rng = np.random.default_rng(21)
+    Ld = np.linalg.cholesky(_dense_sigma(np.zeros_like(P), gammas) + 1e-12 * np.eye(2 * n_t))
+    delta = (Ld @ rng.normal(size=(2 * n_t, draws))).T
+    Gmap = np.linalg.solve(J.T @ np.linalg.solve(white_S, J), np.linalg.solve(white_S, J).T)
+    spread = np.cov((delta @ Gmap.T).T)
+    np.testing.assert_allclose(np.diag(sandwich), np.diag(spread), rtol=0.12)
+    white = discrepancy_covariance(Jw, ones, None, md.white().noise(NoiseModel(), CH), W)
+    assert np.all(np.diag(sandwich) > 2 * np.diag(white))
