@@ -6,7 +6,9 @@ treatments mixes in the basin the search found. With fixed costs (``--costs 0.07
 global stage is reproducible and each arm starts from the same candidates: this benchmark
 diagnoses every single-manoeuvre seeded bag with the unit's model discrepancy correlated along
 the manoeuvre (``ModelDiscrepancy.from_baseline(..., correlated=True)``), white (the default,
-``ModelDiscrepancy.white()``) or correlated on I only (``correlated_current``), and with a
+``ModelDiscrepancy.white()``, the default until the sandwich), white with the estimate's covariance under the measured
+correlation (``white_sandwich``, ``from_baseline(..., correlated=False)``, the default since)
+or correlated on I only (``correlated_current``), and with a
 ``_zero`` suffix also reported against the unit's zero of the fault laws (its side-car's, as
 ``mfdi diagnose --params``; the fit is the arm's without it), in process
 (``mfdi_core.bags.diagnosis.diagnose_bag`` with the CLI's defaults otherwise), and reports
@@ -46,6 +48,7 @@ def diagnose(bag: Path, unit_path: str, arm: str) -> dict:
         raise SystemExit(f"{unit_path}: its side-car has no zero point (arm {arm})")
     correlated = ModelDiscrepancy.from_baseline(unit.baseline, correlated=True)
     disc = {"correlated": correlated, "white": correlated.white(),
+            "white_sandwich": ModelDiscrepancy.from_baseline(unit.baseline, correlated=False),
             "correlated_current": correlated.correlated_only(("current",))}[base]
     t0 = time.perf_counter()
     diag = diagnose_bag(bag, diagnoser_factory=make_diagnoser, costs=COSTS,
