@@ -5,10 +5,11 @@ of one bag start the local stage from different candidates and a comparison of t
 treatments mixes in the basin the search found. With fixed costs (``--costs 0.07,0.6``) the
 global stage is reproducible and each arm starts from the same candidates: this benchmark
 diagnoses every single-manoeuvre seeded bag with the unit's model discrepancy correlated along
-the manoeuvre (``ModelDiscrepancy.from_baseline(..., correlated=True)``), white (the default,
-``ModelDiscrepancy.white()``, the default until the sandwich), white with the estimate's covariance under the measured
-correlation (``white_sandwich``, ``from_baseline(..., correlated=False)``, the default since)
-or correlated on I only (``correlated_current``), and with a
+the manoeuvre (``ModelDiscrepancy.from_baseline(..., correlated=True)``), white in the fit and
+in the estimate's covariance (``white``, ``ModelDiscrepancy.white()``), white in the fit with
+the estimate's covariance under the correlation measured on the healthy baseline
+(``white_sandwich``, ``from_baseline(..., correlated=False)``: the default) or correlated on I
+only (``correlated_current``), and with a
 ``_zero`` suffix also reported against the unit's zero of the fault laws (its side-car's, as
 ``mfdi diagnose --params``; the fit is the arm's without it), in process
 (``mfdi_core.bags.diagnosis.diagnose_bag`` with the CLI's defaults otherwise), and reports
