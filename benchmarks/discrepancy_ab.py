@@ -11,7 +11,9 @@ the estimate's covariance under the correlation measured on the healthy baseline
 (``white_sandwich``, ``from_baseline(..., correlated=False)``: the default) or correlated on I
 only (``correlated_current``), and with a
 ``_zero`` suffix also reported against the unit's zero of the fault laws (its side-car's, as
-``mfdi diagnose --params``; the fit is the arm's without it), in process
+``mfdi diagnose --params``; the fit is the arm's without it), with a further ``_cal``
+suffix with the calibration's uncertainty in the covariance (as ``mfdi diagnose --params``;
+the same fit), in process
 (``mfdi_core.bags.diagnosis.diagnose_bag`` with the CLI's defaults otherwise), and reports
 per run and in medians the metrics of
 ``bench_seeded.py``. ``--import ARM=DIR`` reads ``mfdi diagnose --json`` outputs named
@@ -44,7 +46,9 @@ def diagnose(bag: Path, unit_path: str, arm: str) -> dict:
     from mfdi_core.fdi.unit import load_unit
 
     unit = load_unit(unit_path)
-    base, zero = arm.removesuffix("_zero"), arm.endswith("_zero")
+    cal = arm.endswith("_cal")
+    base = arm.removesuffix("_cal")
+    base, zero = base.removesuffix("_zero"), base.endswith("_zero")
     if zero and unit.zero_point is None:
         raise SystemExit(f"{unit_path}: its side-car has no zero point (arm {arm})")
     correlated = ModelDiscrepancy.from_baseline(unit.baseline, correlated=True)
@@ -55,7 +59,8 @@ def diagnose(bag: Path, unit_path: str, arm: str) -> dict:
     diag = diagnose_bag(bag, diagnoser_factory=make_diagnoser, costs=COSTS,
                         sensor_noise=unit.sensor_sd, encoding_map=unit.encoding_map,
                         params=unit.params, discrepancy=disc,
-                        zero_point=unit.zero_point if zero else None)
+                        zero_point=unit.zero_point if zero else None,
+                        calibration_uncertainty=unit.calibration_uncertainty if cal else None)
     res = json.loads(json.dumps(diag.to_dict(), default=json_default))["results"][0]
     res["wall_s"] = round(time.perf_counter() - t0, 1)
     return res

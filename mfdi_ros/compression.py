@@ -23,7 +23,7 @@ from mfdi_core.bags.intake import CHUNK, DROPPED, ManoeuvreIntake, Rejection
 from mfdi_ros import diagnostics as diag
 from mfdi_ros.managed_node import ManagedNode
 from mfdi_ros.node_common import as_array, run_node
-from mfdi_ros.node_maps import load_node_unit, unit_parameters
+from mfdi_ros.node_maps import NodeUnit, load_node_unit, unit_parameters
 from mfdi_ros.topics import COMPRESSED, COMPRESSED_QOS, STATOR_CURRENTS, STATOR_CURRENTS_QOS
 
 NODE_NAME = "mfdi_compression"
@@ -74,9 +74,10 @@ class CompressionNode(ManagedNode):
     def configure(self) -> None:
         p = self.params
         _, self.parameter_hash = unit_parameters(str(p.value("unit_path")))
-        self.map, self.baseline, _, _, _ = load_node_unit(
-            p.value("map_path"), p.value("unit_path"), bool(p.value("subtract_baseline"))) \
-            if self._given_map is None else (self._given_map, None, None, None, None)
+        unit = load_node_unit(p.value("map_path"), p.value("unit_path"),
+                              bool(p.value("subtract_baseline"))) \
+            if self._given_map is None else NodeUnit(self._given_map)
+        self.map, self.baseline = unit.map, unit.baseline
         self.intake = ManoeuvreIntake({"map": self.map}, baseline=self.baseline,
                                       timeout_s=p.value("chunk_timeout_s"),
                                       max_pending=p.value("max_pending"))

@@ -85,7 +85,7 @@ from mfdi_ros.diagnosis_parameters import DiagnoserSettings, declare_parameters,
 from mfdi_ros.managed_node import ManagedNode
 from mfdi_ros.model_client import RealisationServiceModel, ServiceModel
 from mfdi_ros.node_common import run_node
-from mfdi_ros.node_maps import load_node_unit, unit_parameters
+from mfdi_ros.node_maps import NodeUnit, load_node_unit, unit_parameters
 from mfdi_ros.raw_currents import RawCurrents
 from mfdi_ros.topics import (
     COMPRESSED,
@@ -127,6 +127,7 @@ class DiagnosisNode(ManagedNode):
         self.map: Any = None
         self.discrepancy: Any = None   # the unit's model discrepancy (configure)
         self.zero_point: Any = None    # the unit's zero of the fault laws (configure)
+        self.unit = NodeUnit(None)     # what the node took from its unit_path (configure)
         self.parameter_hash = ""
         self.local_fallbacks, self.last_local_observation = 0, ""
         self.rejected_unit = self.finished_after_deactivate = 0
@@ -141,10 +142,12 @@ class DiagnosisNode(ManagedNode):
     def configure(self) -> None:
         p = self.params
         _, self.parameter_hash = unit_parameters(str(p.value("unit_path")))
-        self.map, self.baseline, self.unit_sensor_sd, self.discrepancy, self.zero_point = \
-            load_node_unit(p.value("map_path"), p.value("unit_path"),
-                           bool(p.value("subtract_baseline"))) \
-            if self._given_map is None else (self._given_map, None, None, None, None)
+        self.unit = load_node_unit(p.value("map_path"), p.value("unit_path"),
+                                   bool(p.value("subtract_baseline"))) \
+            if self._given_map is None else NodeUnit(self._given_map)
+        self.map, self.baseline, self.unit_sensor_sd = \
+            self.unit.map, self.unit.baseline, self.unit.sensor_sd
+        self.discrepancy, self.zero_point = self.unit.discrepancy, self.unit.zero_point
         self._connect_models()
         self.raw = RawCurrents(self.full_observation, self.baseline, log=self.get_logger())
         self._pub = self.create_publisher(self._estimate_type, FAULT_ESTIMATE,
@@ -379,7 +382,19 @@ class DiagnosisNode(ManagedNode):
             noise = self.discrepancy.noise(noise, list(dict.fromkeys(
                 value_channel_names(observation))))
         return LocalStage(model=model, observation=observation, noise=noise,
-                          max_evals=int(p.value("local_budget")), zero_point=self.zero_point)
+                          max_evals=int(p.value("local_budget")), zero_point=self.zero_point,
+                          calibration=self._calibration_share(observation))
+
+    def _calibration_share(self, observation: Any) -> Any:
+        """The unit calibration's share in the answers' covariance (None without a unit): its
+        runs at perturbed parameters are in-process, as a model server serves one parameter
+        set (:mod:`mfdi_core.fdi.calibration_uncertainty`)."""
+        cu = self.unit.calibration_uncertainty
+        if cu is None:
+            return None
+        from mfdi_core.fdi.calibration_uncertainty import in_process_share
+
+        return in_process_share(cu, self.unit.params, observation, workers=1)
 
     def _local_for(self, manoeuvre_id: int, rows: tuple[int, ...]
                    ) -> tuple[Any, np.ndarray | None]:

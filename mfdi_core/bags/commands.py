@@ -169,7 +169,9 @@ def run_diagnose(args: argparse.Namespace) -> int:
                         discrepancy=None if args.no_baseline or args.subtract_baseline
                         else unit.discrepancy,
                         zero_point=None if args.no_zero_point or args.subtract_baseline
-                        else unit.zero_point)
+                        else unit.zero_point,
+                        calibration_uncertainty=None if args.no_calibration_uncertainty
+                        else unit.calibration_uncertainty)
     base = unit.baseline_summary(applied=args.subtract_baseline)
     if not (args.subtract_baseline or args.no_baseline) and unit.baseline is not None:
         base["why"] = "the model discrepancy is added to the noise instead (--subtract-baseline)"
@@ -178,7 +180,10 @@ def run_diagnose(args: argparse.Namespace) -> int:
                  "discrepancy": unit.discrepancy_summary(
                      applied=not (args.no_baseline or args.subtract_baseline)),
                  "zero_point": None if unit.zero_point is None or args.no_zero_point
-                 or args.subtract_baseline else unit.zero_point.to_dict()}
+                 or args.subtract_baseline else unit.zero_point.to_dict(),
+                 "calibration_uncertainty": None if unit.calibration_uncertainty is None
+                 or args.no_calibration_uncertainty
+                 else unit.calibration_uncertainty.to_dict()}
     if args.json:
         print(json.dumps(diag.to_dict(), indent=2, default=json_default))
     else:
@@ -362,6 +367,11 @@ def _add_diagnose(subparsers: argparse._SubParsersAction) -> None:
                    help="with --params: report friction and backlash against the model's "
                    "k = 0, not the unit's zero its calibration measured on its healthy runs "
                    "(also with --subtract-baseline: the zero was read without subtraction)")
+    p.add_argument("--no-calibration-uncertainty", action="store_true",
+                   help="with --params: leave the uncertainty of the unit's calibration out of "
+                   "the sd (by default its calibrated parameters' covariance and the "
+                   "Cramér–Rao sd of the candidates it left at design pass on to k; 204 HF "
+                   "runs a manoeuvre)")
     p.add_argument("--ids", type=_ids, default=None, metavar="N[,N]",
                    help="diagnose these manoeuvre ids only (default: every complete one)")
     p.add_argument("--fuse", action="store_true",

@@ -125,7 +125,8 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
                  fuse: bool = False, manoeuvre: str | None = None,
                  params: Any = None, baseline: Any = None,
                  manoeuvre_ids: Collection[int] | None = None,
-                 discrepancy: Any = None, zero_point: Any = None) -> BagDiagnosis:
+                 discrepancy: Any = None, zero_point: Any = None,
+                 calibration_uncertainty: Any = None) -> BagDiagnosis:
     """Diagnose every manoeuvre of a bag offline (no ROS), one result per good manoeuvre.
 
     Results are ``DiagnosisResult.to_dict()`` plus the manoeuvre's id, key, stamp and sample
@@ -144,7 +145,9 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
     (:class:`~mfdi_core.fdi.discrepancy.ModelDiscrepancy`): the unit's model discrepancy, added
     to the local stage's noise model; ``zero_point``
     (:class:`~mfdi_core.fdi.zero_point.FaultZeroPoint`) the unit's zero of the fault laws,
-    applied to its answers. ``manoeuvre_ids``: diagnose only these (default: every complete
+    applied to its answers; ``calibration_uncertainty`` (:class:`~mfdi_core.fdi.
+    calibration_uncertainty.CalibrationUncertainty`) the unit calibration's, added to each
+    answer's covariance. ``manoeuvre_ids``: diagnose only these (default: every complete
     manoeuvre).
     """
     from mfdi_core.fdi import in_process_local_stage, local_observation
@@ -171,10 +174,16 @@ def diagnose_bag(path: str | Path, *, method: str = "nm-mfei", budget: float | N
             progress(f"diagnosing manoeuvre(s) {ids} ({first.manoeuvre}, "
                      f"{first.n_samples} samples)")
         if diagnoser is None:
+            share = None
+            if calibration_uncertainty is not None and observation is not None:
+                from mfdi_core.fdi.calibration_uncertainty import in_process_share
+
+                share = in_process_share(calibration_uncertainty, params, observation)
             stage = None if observation is None else in_process_local_stage(
                 observation, params=params, sensor_sd=sensor_noise,
                 baseline_share=0.0 if baseline is None else baseline.share,
-                discrepancy=discrepancy, max_evals=int(local_budget), zero_point=zero_point)
+                discrepancy=discrepancy, max_evals=int(local_budget), zero_point=zero_point,
+                calibration=share)
             extra_kw = {} if params is None else {"params": params}
             diagnoser = factory(encoding_map, method=method, budget=budget, seed=seed,
                                 costs=costs, local_stage=stage, **extra_kw)
@@ -206,9 +215,12 @@ def print_diagnosis(diag: BagDiagnosis, out: TextIO | None = None) -> None:
             f"{n} {zero['zero'][n]:.4f} ± {zero['sd'][n]:.4f}"
             for n in ("friction", "backlash") if n in zero["zero"]) + ")" \
             if zero else ""
+        cal = diag.unit.get("calibration_uncertainty")
+        cal = f"; the calibration's uncertainty in the sd ({len(cal['calibrated'])} " \
+            f"calibrated, {len(cal['left_at_design'])} left at design)" if cal else ""
         w(f"unit {diag.unit['params']} (map {diag.unit['map']}, sensor noise "
           f"{float(diag.unit['sensor_noise']):.4f} A); healthy baseline {what}; model "
-          f"discrepancy {noise}{zero}\n")
+          f"discrepancy {noise}{zero}{cal}\n")
     for r in diag.results:
         k = r.get("k", [])
         names = r.get("names", [])

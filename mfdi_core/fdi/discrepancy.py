@@ -61,7 +61,8 @@ DISCREPANCY_CHANNELS = ("current", "phase_a", "phase_b", "phase_c")
 #: 87.5 %, the truth explained to χ²/n 1.45 / 0.28 / 0.30 (I / A / B); correlated, the short
 #: circuits 24 % (their B/C split hardly determined once I's low frequencies are discounted),
 #: coverage 93.8 %, truth 1.15 / 0.31 / 0.36. (The zero point itself is read with the
-#: correlated form: :func:`mfdi_core.bags.calibration.measure_zero_point`.)
+#: correlated form: :func:`mfdi_core.bags.calibration.measure_zero_point`.) White weights keep
+#: the measured correlation for the estimate's covariance (``measured_autocovariance``).
 UNIT_CORRELATED = False
 
 

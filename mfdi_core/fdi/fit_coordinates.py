@@ -17,6 +17,9 @@ keeping its box bounds; the inverse map clips the radius √(a² + b²) at 1 (th
 gives k7 = atan2(b, a)/2π mod 1 (0 at the origin). The covariance returns to fault coordinates
 by the delta method, Cov(k̂) = T Cov(û) Tᵀ with T = ∂k/∂u at û (Kay 1993, §3.8), so the phase's
 sd grows as 1/k6: an absent eccentricity has no phase. [A, this project]
+
+:func:`permuted_starts` gives the other orderings of a start's short-circuit triple, the
+local stage's candidate basins.
 """
 from __future__ import annotations
 
@@ -87,3 +90,21 @@ def circular_difference(k_est: np.ndarray, k_true: np.ndarray) -> np.ndarray:
     d = np.asarray(k_est, float) - np.asarray(k_true, float)
     d[..., PHASE] = np.mod(d[..., PHASE] + 0.5, 1.0) - 0.5
     return d
+
+
+def permuted_starts(k: np.ndarray) -> list[np.ndarray]:
+    """k and the other orderings of its short-circuit triple (k3, k4, k5): 6 starts.
+
+    I is nearly symmetric in the three phases, so the global stage often lands in the basin of
+    another phase's short circuit (``docs/identifiability.md`` §5, §7); the permutations are
+    the candidate basins. Duplicates (equal components) are dropped.
+    """
+    from itertools import permutations
+
+    out: list[np.ndarray] = []
+    for perm in permutations((2, 3, 4)):
+        p = np.array(k, float)
+        p[[2, 3, 4]] = np.asarray(k, float)[list(perm)]
+        if not any(np.allclose(p, q) for q in out):
+            out.append(p)
+    return out

@@ -26,6 +26,7 @@ from mfdi_core.fdi.fit_coordinates import (
     PHASE,
     covariance_to_fault,
     model_in_fit_coordinates,
+    permuted_starts,
     to_fault,
     to_fit,
 )
@@ -51,24 +52,6 @@ from mfdi_core.fdi.noise_profile import NoiseProfile
 from mfdi_core.fdi.run_budget import RunBudget
 
 __all__ = ["LocalFit", "LocalStage", "local_fit", "permuted_starts"]
-
-
-def permuted_starts(k: np.ndarray) -> list[np.ndarray]:
-    """k and the other orderings of its short-circuit triple (k3, k4, k5): 6 starts.
-
-    I is nearly symmetric in the three phases, so the global stage often lands in the basin of
-    another phase's short circuit (``docs/identifiability.md`` §5, §7); the permutations are
-    the candidate basins. Duplicates (equal components) are dropped.
-    """
-    from itertools import permutations
-
-    out: list[np.ndarray] = []
-    for perm in permutations((2, 3, 4)):
-        p = np.array(k, float)
-        p[[2, 3, 4]] = np.asarray(k, float)[list(perm)]
-        if not any(np.allclose(p, q) for q in out):
-            out.append(p)
-    return out
 
 
 @dataclass
@@ -141,6 +124,9 @@ class LocalStage:
     covariance_from_runs: bool = True
     final_runs: int = 24
     zero_point: object = None  #: :class:`~mfdi_core.fdi.zero_point.FaultZeroPoint` or None
+    #: :class:`~mfdi_core.fdi.calibration_uncertainty.CalibrationShare` or None: the unit
+    #: calibration's uncertainty in the answer's covariance (with ``covariance_from_runs``)
+    calibration: object = None
 
     def sd(self) -> np.ndarray:
         """Per-value noise sd of reference minus a ``model_runs`` mean."""
@@ -280,7 +266,7 @@ class LocalStage:
             # a 7 × 7 covariance from fewer than 2·7 replicates would be rank-poor: Laplace then
             if final is not None and len(final) > 2 * N_FAULTS and self.covariance_from_runs \
                     and best.jacobian is not None:
-                best.cov = self._covariance_from_runs(best, final, fine, inflation)
+                best.cov = self._covariance_from_runs(best, final, fine, inflation, reals)
             else:  # the Laplace covariance's inflation from the χ² measured at k̂
                 best.cov = best.cov * inflation / model_error_inflation(best.chi2, best.dof)
             best.k_std = np.sqrt(np.maximum(np.diag(best.cov), 0.0))
@@ -302,12 +288,12 @@ class LocalStage:
                                      reals.take(R)), float)
 
     def _covariance_from_runs(self, fit: LocalFit, runs: np.ndarray, fine: _Residual,
-                              inflation: float) -> np.ndarray:
+                              inflation: float, reals: Realisations) -> np.ndarray:
         """:func:`measured_covariance` of the answer from the replicate ``runs`` at it (in the
         fine residual's whitening and the fit's coordinates, then fault coordinates) plus what
         the unit's model discrepancy passes on (:func:`discrepancy_covariance`, zero without
         one), times the model-error ``inflation``, plus what the measured J passes on
-        (:func:`solver_covariance`)."""
+        (:func:`solver_covariance`) and the unit calibration's uncertainty (``calibration``)."""
         share, draws = reference_noise(self.noise, self.model_runs, runs.shape[1])
         dev = runs - runs.mean(axis=0)
         if fine.profile is not None and fine.whitener is not None:
@@ -320,6 +306,10 @@ class LocalStage:
                + disc) * inflation
         cov = cov + solver_covariance(laplace_covariance(J, fine.sd, 0.0, fit.dof, jv),
                                       fine.sd, jv)
+        if self.calibration is not None:
+            white = fine.whitener.apply if fine.whitener is not None else np.asarray
+            Jt = self.calibration.sensitivity(fit.k, reals.take(self.calibration.runs), white)
+            cov = cov + self.calibration.covariance(J, fine.sd, jv, Jt, fine.switching_var)
         return covariance_to_fault(self._to_fit(fit.k), cov) if self.cartesian_eccentricity \
             else cov
 

@@ -132,6 +132,9 @@ class Unit:
     #: the unit's zero of the fault laws (:class:`~mfdi_core.fdi.zero_point.FaultZeroPoint`,
     #: measured by the calibration on its healthy manoeuvres), what a diagnosis applies
     zero_point: Any = None
+    #: the calibration's own uncertainty (:class:`~mfdi_core.fdi.calibration_uncertainty.
+    #: CalibrationUncertainty`, from the side-car), what a diagnosis's covariance takes in
+    calibration_uncertainty: Any = None
 
     def discrepancy_summary(self, applied: bool = True) -> dict[str, Any]:
         """What the diagnosis did with the model discrepancy (for its JSON)."""
@@ -161,12 +164,14 @@ def load_unit(params_path: str | Path | None = None, map_path: str | Path | None
     noise is the side-car's (``<stem>.calibration.json``) when it describes this very
     parameter set, else None (the caller's default); so is its healthy baseline, when it was
     measured with this parameter set and is significant (:mod:`mfdi_core.fdi.baseline`), and
-    the model discrepancy it gives (:class:`~mfdi_core.fdi.discrepancy.ModelDiscrepancy`).
+    the model discrepancy it gives (:class:`~mfdi_core.fdi.discrepancy.ModelDiscrepancy`), its
+    zero of the fault laws and its calibration's uncertainty.
     """
     from mfdi_core.compression import default_map_path, load_map
 
     params = None if params_path is None else EMAParameters.from_yaml(params_path)
     sensor, baseline, zero, note = None, None, None, "no unit (nominal parameters)"
+    uncertainty = None
     if params_path is not None:
         files = unit_files(params_path)
         if map_path is None:
@@ -185,6 +190,7 @@ def load_unit(params_path: str | Path | None = None, map_path: str | Path | None
                 try:
                     zero = _side_car_zero_point(doc)
                     baseline, note = _side_car_baseline(doc, parameter_hash(params))
+                    uncertainty = _side_car_uncertainty(doc, params)
                 except ValueError as exc:
                     raise ValueError(f"{files['calibration']}: {exc}") from None
     path = str(default_map_path() if map_path is None else map_path)
@@ -197,7 +203,7 @@ def load_unit(params_path: str | Path | None = None, map_path: str | Path | None
     return Unit(params=params, encoding_map=emap, sensor_sd=sensor, map_path=path,
                 baseline=baseline, baseline_note=note,
                 discrepancy=None if baseline is None else ModelDiscrepancy.from_baseline(
-                    baseline), zero_point=zero)
+                    baseline), zero_point=zero, calibration_uncertainty=uncertainty)
 
 
 def _side_car_zero_point(doc: dict[str, Any]) -> Any:
@@ -211,6 +217,16 @@ def _side_car_zero_point(doc: dict[str, Any]) -> Any:
         return FaultZeroPoint.from_dict(entry)
     except (KeyError, TypeError, AttributeError) as exc:
         raise ValueError(f"zero_point: missing or malformed entry {exc}") from None
+
+
+def _side_car_uncertainty(doc: dict[str, Any], params: EMAParameters) -> Any:
+    """The calibration's uncertainty in the side-car (None when it calibrated nothing)."""
+    from mfdi_core.fdi.calibration_uncertainty import CalibrationUncertainty
+
+    try:
+        return CalibrationUncertainty.from_side_car(doc, params)
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise ValueError(f"calibrated: missing or malformed entry {exc}") from None
 
 
 def _side_car_baseline(doc: dict[str, Any], params_hash: str) -> tuple[Any, str]:

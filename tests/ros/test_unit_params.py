@@ -203,6 +203,13 @@ def test_diagnosis_node_takes_the_units_map_noise_and_baseline_policy(ros_contex
         + ([Parameter("subtract_baseline", value=True)] if subtract else [])))
     try:
         assert node.map.params_hash == parameter_hash(unit.params)
+        # the calibration's uncertainty in the covariance, as mfdi diagnose --params
+        for full in (True, False):
+            share = node.local_stage(full=full).calibration
+            assert share.uncertainty.names == unit.calibration_uncertainty.names
+            np.testing.assert_array_equal(share.uncertainty.covariance,
+                                          unit.calibration_uncertainty.covariance)
+            assert share.params == unit.params
         noise = node.local_stage(full=True).noise
         assert noise.sensor_sd == unit.sensor_sd
         obs = node.full_observation

@@ -1,0 +1,127 @@
+"""The unit calibration's uncertainty in a diagnosis's covariance (mfdi_core.fdi.
+calibration_uncertainty): the side-car's Cov_θ, the first-order propagation G Cov_θ Gᵀ checked
+against a refit over drawn parameters, the measured J_θ's noise taken out, and the diagnosis
+path that applies it."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mfdi_core.ema.params import default_parameters
+from mfdi_core.fdi.calibration_uncertainty import (
+    CalibrationShare,
+    CalibrationUncertainty,
+    propagated_covariance,
+)
+
+
+def _side_car() -> dict:
+    cal = {n: {"nominal": v, "relative_sd": sd, "value": v}
+           for n, v, sd in (("ke0", 0.2, 0.001), ("kt", 1.5e5, 0.02), ("cu", 10.0, 0.04))}
+    return {"calibrated": cal,
+            "correlation": [[1.0, 0.5, 0.0], [0.5, 1.0, -0.2], [0.0, -0.2, 1.0]],
+            "selection": {"kept": ["ke0", "kt"],
+                          "dropped": {"cu": "added back by the score test", "r0": "sd"},
+                          "rel_crlb_sd_all": {"r0": 0.01, "cm": 0.03, "ke0": 0.001}},
+            "left_nominal": {"r0": "relative Cramér–Rao sd 0.01", "cm": "..."}}
+
+
+def test_the_side_cars_covariance_calibrated_then_left_at_design():
+    params = default_parameters()
+    cu = CalibrationUncertainty.from_side_car(_side_car(), params)
+    assert cu.names == ("ke0", "kt", "cu", "r0", "cm") and cu.calibrated == 3
+    assert cu.nominal == (0.2, 1.5e5, 10.0, params.r0, params.cm)
+    sd = np.array([0.001, 0.02, 0.04])
+    np.testing.assert_allclose(cu.covariance[:3, :3], sd[:, None] * np.array(
+        _side_car()["correlation"]) * sd[None, :])
+    np.testing.assert_allclose(cu.covariance[3:, 3:], np.diag([0.01 ** 2, 0.03 ** 2]))
+    assert not np.any(cu.covariance[:3, 3:])
+    d = json.loads(json.dumps(cu.to_dict()))
+    assert d["calibrated"] == {"ke0": 0.001, "kt": 0.02, "cu": 0.04}
+    assert d["left_at_design"] == {"r0": 0.01, "cm": 0.03}
+    assert CalibrationUncertainty.from_side_car({"calibrated": {}}, params) is None
+    bad = _side_car() | {"correlation": [[1.0]]}
+    with pytest.raises(ValueError, match="correlation"):
+        CalibrationUncertainty.from_side_car(bad, params)
+
+
+def _linear(n: int = 300, m: int = 4, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, n)
+    A = np.array([np.sin((i + 1) * np.pi * t) for i in range(7)]).T     # J_k, n × 7
+    C = 0.5 * rng.normal(size=(n, m)) + np.array([np.cos((j + 2) * t) for j in range(m)]).T
+    L = rng.normal(size=(m, m)) * 0.02
+    return A, C, L @ L.T + np.diag(np.full(m, 0.01 ** 2))
+
+
+def test_the_propagation_is_the_refits_spread_over_drawn_parameters():
+    """μ(k, θ) = A k + C θ: a fit that takes θ = 0 for a unit at θ ~ N(0, Cov_θ) moves by
+    (AᵀA)⁻¹Aᵀ C θ; the spread of those refits over drawn θ is G Cov_θ Gᵀ."""
+    A, C, cov_t = _linear()
+    got = propagated_covariance(A, np.ones(len(A)), None, C, cov_t, None, 6, 0.03)
+    rng = np.random.default_rng(5)
+    theta = rng.multivariate_normal(np.zeros(len(cov_t)), cov_t, size=4000)
+    k_true = np.full(7, 0.3)
+    y = (A @ k_true)[None] + theta @ C.T                  # the unit at its own θ
+    k_hat = np.linalg.lstsq(A, y.T, rcond=None)[0].T      # the fit at θ̂ = 0
+    np.testing.assert_allclose(np.diag(got), np.diag(np.cov(k_hat.T)), rtol=0.08)
+    assert np.all(np.linalg.eigvalsh(got) >= -1e-15)
+
+
+def test_the_measured_j_thetas_noise_is_taken_out():
+    """J_θ measured as central differences of R-run means carries noise of variance
+    2 σ_sw²/(R (2h)²); uncorrected it inflates G Cov_θ Gᵀ, corrected its mean is the noise-free
+    value to within the draws' scatter and the floor at 0 of a variance."""
+    A, C, cov_t = _linear(seed=1)
+    R, h, sw = 6, 0.03, np.full(len(A), 0.15 ** 2)
+    clean = np.diag(propagated_covariance(A, np.ones(len(A)), None, C, cov_t, None, R, h))
+    rng = np.random.default_rng(2)
+    s = np.sqrt(2 * sw / (R * (2 * h) ** 2))
+    raw, fixed = [], []
+    for _ in range(300):
+        Jt = C + rng.normal(size=C.shape) * s[:, None]
+        raw.append(np.diag(propagated_covariance(A, np.ones(len(A)), None, Jt, cov_t, None,
+                                                 R, h)))
+        fixed.append(np.diag(propagated_covariance(A, np.ones(len(A)), None, Jt, cov_t, sw,
+                                                   R, h)))
+    assert np.max(np.mean(raw, axis=0) / clean) > 2.0          # the noise alone doubles some
+    np.testing.assert_allclose(np.mean(fixed, axis=0), clean, rtol=0.25)
+    assert np.all(np.mean(fixed, axis=0) < np.mean(raw, axis=0))
+
+
+def test_the_sensitivity_is_the_central_difference_at_the_units_parameters():
+    """J_θ column j = ∂μ/∂θ_j with p = p̂ + θ p⁰, each side at the same realisations."""
+    params = default_parameters()
+    cu = CalibrationUncertainty(names=("ke0", "cu"), nominal=(0.25, 8.0),
+                                covariance=np.eye(2) * 1e-4, calibrated=2)
+    seen = []
+
+    def model_at(p):
+        def model(K, reals):
+            seen.append(tuple(reals))
+            return np.outer(np.ones(len(K)), [p.ke0 ** 2, 3.0 * p.cu, 1.0]) + reals[:, None]
+        return model
+
+    share = CalibrationShare(cu, params, model_at, runs=4, step=0.01)
+    J = share.sensitivity(np.zeros(7), np.arange(10, 14), lambda v: 2.0 * v)
+    # d(2 ke0²)/dθ = 4 ke0 p⁰ (central difference: exact for a quadratic), d(6 cu)/dθ = 6 p⁰
+    np.testing.assert_allclose(J[:, 0], [4 * params.ke0 * 0.25, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(J[:, 1], [0.0, 6.0 * 8.0, 0.0], atol=1e-9)
+    assert set(seen) == {(10, 11, 12, 13)} and share.hf_runs == 2 * 2 * 4
+
+
+def test_a_bag_diagnosis_adds_the_calibrations_share_to_the_sd_only():
+    """The same fit with and without the calibration's uncertainty: the estimate is the same,
+    every sd at least as large, the short circuits' larger."""
+    from mfdi_core.bags.diagnosis import diagnose_bag
+
+    cu = CalibrationUncertainty(names=("r0", "ke0", "l0"), nominal=(1.2, 0.2, 2.5e-3),
+                                covariance=np.diag([0.2, 0.05, 0.2]) ** 2, calibrated=1)
+    kw = dict(costs=(0.07, 0.6), budget=6, local_budget=300)
+    plain = diagnose_bag("bags/short_circuit_b", **kw).results[0]
+    wide = diagnose_bag("bags/short_circuit_b", calibration_uncertainty=cu, **kw).results[0]
+    assert wide["k"] == plain["k"]
+    assert np.all(np.asarray(wide["k_std"]) >= np.asarray(plain["k_std"]) - 1e-12)
+    assert np.all(np.asarray(wide["k_std"])[2:5] > 1.05 * np.asarray(plain["k_std"])[2:5])
