@@ -125,3 +125,61 @@ def test_a_bag_diagnosis_adds_the_calibrations_share_to_the_sd_only():
     assert wide["k"] == plain["k"]
     assert np.all(np.asarray(wide["k_std"]) >= np.asarray(plain["k_std"]) - 1e-12)
     assert np.all(np.asarray(wide["k_std"])[2:5] > 1.05 * np.asarray(plain["k_std"])[2:5])
+
+
+def _unit_copy(tmp_path):
+    import shutil
+
+    from mfdi_core.fdi.unit import unit_files
+
+    src = unit_files("config/units/bench_unit.yaml")
+    dst = unit_files(tmp_path / "unit.yaml")
+    shutil.copy("config/units/bench_unit.yaml", tmp_path / "unit.yaml")
+    shutil.copy(src["map"], dst["map"])
+    return json.loads(src["calibration"].read_text(encoding="utf-8")), dst["calibration"]
+
+
+def test_a_malformed_calibration_entry_is_named_with_its_side_car(tmp_path, capsys):
+    """A side-car whose calibrated parameters lack their sd: the unit is refused with the
+    side-car's path (diagnose exits 2 with one line); the intact one loads its uncertainty."""
+    from mfdi_core.cli import main
+    from mfdi_core.fdi.unit import load_unit
+
+    side, path = _unit_copy(tmp_path)
+    good = json.loads(json.dumps(side))
+    del side["calibrated"]["ke0"]["relative_sd"]
+    path.write_text(json.dumps(side), encoding="utf-8")
+    with pytest.raises(ValueError, match="calibrated: missing or malformed entry") as exc:
+        load_unit(tmp_path / "unit.yaml")
+    assert str(path) in str(exc.value)
+    rc = main(["diagnose", "--bag", "bags/nominal", "--params", str(tmp_path / "unit.yaml"),
+               "--local", "none", "--budget", "3", "--costs", "0.01,0.1"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "relative_sd" in err and len(err.strip().splitlines()) == 1, err
+    path.write_text(json.dumps(good), encoding="utf-8")
+    cu = load_unit(tmp_path / "unit.yaml").calibration_uncertainty
+    assert cu.names[:cu.calibrated] == tuple(n for n in good["selection"]["kept"]) + tuple(
+        n for n, why in good["selection"]["dropped"].items() if "added back" in why)
+
+
+def test_the_cli_applies_the_calibrations_uncertainty_unless_told(tmp_path, capsys):
+    """mfdi diagnose --params: the same estimate with and without
+    --no-calibration-uncertainty, larger sd with it, and the JSON says which."""
+    from mfdi_core.cli import main
+
+    args = ["diagnose", "--bag", "bags/bench_unit", "--ids", "1", "--params",
+            "config/units/bench_unit.yaml", "--json", "--budget", "6", "--costs", "0.07,0.6",
+            "--local-budget", "400"]
+    out = {}
+    for flag in ((), ("--no-calibration-uncertainty",)):
+        assert main([*args, *flag]) == 0
+        out[flag] = json.loads(capsys.readouterr().out)
+    with_, without = out[()], out[("--no-calibration-uncertainty",)]
+    assert without["unit"]["calibration_uncertainty"] is None
+    listed = with_["unit"]["calibration_uncertainty"]
+    assert "ke0" in listed["calibrated"] and "r0" in listed["calibrated"] | listed[
+        "left_at_design"]
+    a, b = with_["results"][0], without["results"][0]
+    assert a["k"] == b["k"]
+    assert np.all(np.asarray(a["k_std"]) >= np.asarray(b["k_std"]) - 1e-12)
+    assert np.sum(a["k_std"]) > np.sum(b["k_std"])
