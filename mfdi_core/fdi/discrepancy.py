@@ -146,10 +146,9 @@ class ModelDiscrepancy:
         """``base`` (a :class:`~mfdi_core.ema.noise_model.NoiseModel`) with this discrepancy
         added, for an observation of ``channels`` (their order)."""
         fields_ = {f: getattr(base, f) for f in base.__dataclass_fields__}
-        fields_.pop("discrepancy_var", None)
-        fields_.pop("discrepancy_acov", None)
+        for f in ("discrepancy_var", "discrepancy_acov", "discrepancy_measured_acov"):
+            fields_.pop(f, None)
         var = tuple((c, float(self.variance.get(c, 0.0))) for c in channels)
-        fields_.pop("discrepancy_measured_acov", None)
         acov = self._per_channel(self.autocovariance, channels) if self.correlated else ()
         measured = () if self.correlated else self._per_channel(
             self.measured_autocovariance, channels)

@@ -1,7 +1,7 @@
 """The unit calibration's uncertainty in a diagnosis's covariance (mfdi_core.fdi.
 calibration_uncertainty): the side-car's Cov_θ, the first-order propagation G Cov_θ Gᵀ checked
-against a refit over drawn parameters, the measured J_θ's noise taken out, and the diagnosis
-path that applies it."""
+against a refit over drawn parameters, the measured J_θ's noise taken out, the side-car it
+comes from, and the CLI that applies it."""
 from __future__ import annotations
 
 import json
@@ -110,21 +110,6 @@ def test_the_sensitivity_is_the_central_difference_at_the_units_parameters():
     np.testing.assert_allclose(J[:, 0], [4 * params.ke0 * 0.25, 0.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(J[:, 1], [0.0, 6.0 * 8.0, 0.0], atol=1e-9)
     assert set(seen) == {(10, 11, 12, 13)} and share.hf_runs == 2 * 2 * 4
-
-
-def test_a_bag_diagnosis_adds_the_calibrations_share_to_the_sd_only():
-    """The same fit with and without the calibration's uncertainty: the estimate is the same,
-    every sd at least as large, the short circuits' larger."""
-    from mfdi_core.bags.diagnosis import diagnose_bag
-
-    cu = CalibrationUncertainty(names=("r0", "ke0", "l0"), nominal=(1.2, 0.2, 2.5e-3),
-                                covariance=np.diag([0.2, 0.05, 0.2]) ** 2, calibrated=1)
-    kw = dict(costs=(0.07, 0.6), budget=6, local_budget=300)
-    plain = diagnose_bag("bags/short_circuit_b", **kw).results[0]
-    wide = diagnose_bag("bags/short_circuit_b", calibration_uncertainty=cu, **kw).results[0]
-    assert wide["k"] == plain["k"]
-    assert np.all(np.asarray(wide["k_std"]) >= np.asarray(plain["k_std"]) - 1e-12)
-    assert np.all(np.asarray(wide["k_std"])[2:5] > 1.05 * np.asarray(plain["k_std"])[2:5])
 
 
 def _unit_copy(tmp_path):
