@@ -19,6 +19,10 @@ out (floored at 0). Two sets of θ: the calibrated parameters with their Cov_θ,
 (``--uncalibrated``) the candidates left at their design value, each with its relative
 Cramér–Rao sd from the calibration's selection (independent).
 
+The propagation is the diagnosis's own (``mfdi_core.fdi.calibration_uncertainty``, which ``mfdi
+diagnose --params`` applies since); this script applies it after the fact to a results file of
+diagnoses made without it, with the two sets apart.
+
 Per single-manoeuvre diagnosis of a ``bench_seeded.py`` results file: the sd added to k1–k6,
 and the coverage of the 95 % intervals k̂ ± 1.96 √(sd² + added) (a lower bound the diagnosis
 set to 0 stays 0). JSON beside the results (``<label>_propagation.json``).
@@ -32,11 +36,11 @@ baseline δ̂ (a fixed, not a random, discrepancy) moves k̂, against the diagno
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import re
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -45,40 +49,24 @@ PHASE = 6
 Z95 = 1.959963984540054
 
 
-def _theta_sets(side: dict, uncalibrated: bool) -> list[tuple[str, list[str], np.ndarray]]:
-    """(label, names, Cov_θ) of the calibrated parameters (the calibration's order: kept,
-    then added back) and, optionally, of the candidates left at the design value."""
-    sel = side["selection"]
-    added = [n for n, why in sel.get("dropped", {}).items() if "added back" in why]
-    names = [n for n in sel["kept"] if n in side["calibrated"]] + added
-    names = [n for n in names if n in side["calibrated"]]
-    sd = np.array([side["calibrated"][n]["relative_sd"] for n in names])
-    corr = np.asarray(side["correlation"], float)
-    out = [("calibrated", names, sd[:, None] * corr * sd[None, :])]
-    if uncalibrated:
-        crlb = sel.get("rel_crlb_sd_all", {})
-        left = [n for n in side.get("left_nominal", {}) if n in crlb]
-        out.append(("uncalibrated", left, np.diag([float(crlb[n]) ** 2 for n in left])))
-    return out
+def _theta_sets(side: dict, params, uncalibrated: bool) -> list[tuple[str, object]]:
+    """(label, CalibrationUncertainty) of the calibrated parameters and, optionally, of the
+    candidates left at the design value (``mfdi_core.fdi.calibration_uncertainty``, split)."""
+    from mfdi_core.fdi.calibration_uncertainty import CalibrationUncertainty
+
+    cu = CalibrationUncertainty.from_side_car(side, params)
+    n = cu.calibrated
+    parts = [("calibrated", slice(0, n))] + ([("uncalibrated", slice(n, None))]
+                                             if uncalibrated else [])
+    return [(label, CalibrationUncertainty(cu.names[sl], cu.nominal[sl],
+                                           cu.covariance[sl, sl], n if sl.start == 0 else 0))
+            for label, sl in parts]
 
 
-def _theta_jacobian(obs, params, names: list[str], nominal: dict, k: np.ndarray, h: float,
-                    R: int, first: int, workers: int) -> tuple[np.ndarray, int]:
-    """∂μ/∂θ at k: central differences of R-run means at p = p̂ ± h p⁰ (θ = p/p⁰ − 1)."""
+def _model_at(obs, workers: int, params):
     from mfdi_core.ema.observed import ObservedModel
 
-    cols = []
-    for i, n in enumerate(names):
-        sides = []
-        for s in (+1.0, -1.0):
-            p0 = float(nominal.get(n, getattr(params, n)))
-            p = dataclasses.replace(params, **{n: float(getattr(params, n)) + s * h * p0})
-            model = ObservedModel(obs, "hf", p, workers=workers)
-            reals = np.arange(first + 2 * i * R, first + 2 * i * R + R)  # both sides the same
-            sides.append(np.asarray(model(np.repeat(k[None], R, axis=0), reals), float)
-                         .mean(axis=0))
-        cols.append((sides[0] - sides[1]) / (2.0 * h))
-    return np.array(cols).T, 2 * len(names) * R
+    return ObservedModel(obs, "hf", params, workers=workers)
 
 
 def propagate_one(bag: Path, k: np.ndarray, params, noise, side: dict, args) -> dict:
@@ -86,6 +74,7 @@ def propagate_one(bag: Path, k: np.ndarray, params, noise, side: dict, args) -> 
     from mfdi_core.bags.commands import bag_manoeuvres
     from mfdi_core.compression.channels import FullSignal
     from mfdi_core.ema.observed import ObservedModel, Realisations, central_jacobian
+    from mfdi_core.fdi.calibration_uncertainty import CalibrationShare, propagated_covariance
     from mfdi_core.fdi.fit_covariance import residual_whitener
     from mfdi_core.fdi.noise_profile import NoiseProfile
 
@@ -111,21 +100,20 @@ def propagate_one(bag: Path, k: np.ndarray, params, noise, side: dict, args) -> 
         out["baseline_projection"] = shift.round(5).tolist()
         out["hf_runs"] = runs
         return out
-    for label, names, cov_t in _theta_sets(side, args.uncalibrated):
-        nominal = {n: v["nominal"] for n, v in side["calibrated"].items()}
-        Jt, used = _theta_jacobian(obs, params, names, nominal, k, args.theta_step, args.runs,
-                                   first + 100_000 + 10_000 * len(out), args.workers)
-        runs += used
-        Jtw = W.apply(Jt.T).T
-        G = -Fi @ Jkw.T @ Jtw
-        C = G @ cov_t @ G.T
-        # J_θ's own noise: each column's difference has whitened variance 2 sw/(R (2h)²)
-        s2 = 2.0 * sw / (args.runs * (2.0 * args.theta_step) ** 2)
-        bias = float(np.trace(cov_t)) * (B * s2[None, :]) @ B.T
-        add = np.maximum(np.diag(C) - np.diag(bias), 0.0)
-        out[label] = {"names": names, "added_sd": np.sqrt(add).round(5).tolist(),
-                      "added_sd_raw": np.sqrt(np.maximum(np.diag(C), 0)).round(5).tolist(),
-                      "noise_sd": np.sqrt(np.diag(bias)).round(5).tolist()}
+    for label, cu in _theta_sets(side, params, args.uncalibrated):
+        share = CalibrationShare(cu, params, partial(_model_at, obs, args.workers),
+                                 runs=args.runs, step=args.theta_step)
+        reals = np.arange(first + 100_000, first + 100_000 + args.runs)  # common to all sides
+        Jtw = share.sensitivity(k, reals, W.apply)
+        runs += share.hf_runs
+        ones = np.ones(Jkw.shape[0])
+        raw = propagated_covariance(Jkw, ones, None, Jtw, cu.covariance, None, args.runs,
+                                    args.theta_step)
+        added = propagated_covariance(Jkw, ones, None, Jtw, cu.covariance, sw, args.runs,
+                                      args.theta_step)
+        out[label] = {"names": list(cu.names),
+                      "added_sd": np.sqrt(np.diag(added)).round(5).tolist(),
+                      "added_sd_raw": np.sqrt(np.maximum(np.diag(raw), 0)).round(5).tolist()}
     out["hf_runs"] = runs
     return out
 
