@@ -20,9 +20,9 @@ of the variances (floored at 0), the correlations kept: C ← D C D, D = diag(�
 C_ii)), positive semi-definite as C is. [A: Cov_θ of the left-out candidates = their
 Cramér–Rao sd]
 
-Measured on the bench unit's seeded runs (docs/bench.md §4c): coverage of the 95 % intervals
-87.5 → 95.8 % with the same estimates, median sd of k1–k5 0.019 → 0.022, 2 × 17 × 6 = 204 HF runs
-a diagnosis.
+Measured on the bench unit's seeded runs with the same global stage (docs/bench.md §4c):
+coverage of the 95 % intervals 87.5 → 97.9 % with the same estimates, median sd of k1–k5
+0.019 → 0.023; 2 × 17 × 6 = 204 HF runs a diagnosis.
 """
 from __future__ import annotations
 
@@ -104,7 +104,7 @@ class CalibrationShare:
 
     @property
     def hf_runs(self) -> int:
-        """HF runs of one :meth:`covariance`."""
+        """HF runs of one :meth:`sensitivity`."""
         return 2 * len(self.uncertainty.names) * int(self.runs)
 
     def sensitivity(self, k: np.ndarray, realisations: np.ndarray,
