@@ -125,8 +125,6 @@ class DiagnosisNode(ManagedNode):
         self.jobs = DiagnosisJobs(int(p.value("queue_depth")), int(p.value("fuse_manoeuvres")),
                                   float(p.value("skip_log_period_s")), log=self.get_logger())
         self.map: Any = None
-        self.discrepancy: Any = None   # the unit's model discrepancy (configure)
-        self.zero_point: Any = None    # the unit's zero of the fault laws (configure)
         self.unit = NodeUnit(None)     # what the node took from its unit_path (configure)
         self.parameter_hash = ""
         self.local_fallbacks, self.last_local_observation = 0, ""
@@ -145,9 +143,7 @@ class DiagnosisNode(ManagedNode):
         self.unit = load_node_unit(p.value("map_path"), p.value("unit_path"),
                                    bool(p.value("subtract_baseline"))) \
             if self._given_map is None else NodeUnit(self._given_map)
-        self.map, self.baseline, self.unit_sensor_sd = \
-            self.unit.map, self.unit.baseline, self.unit.sensor_sd
-        self.discrepancy, self.zero_point = self.unit.discrepancy, self.unit.zero_point
+        self.map, self.baseline = self.unit.map, self.unit.baseline
         self._connect_models()
         self.raw = RawCurrents(self.full_observation, self.baseline, log=self.get_logger())
         self._pub = self.create_publisher(self._estimate_type, FAULT_ESTIMATE,
@@ -373,16 +369,16 @@ class DiagnosisNode(ManagedNode):
             return None
         model = self.full_model if full else self.local_model
         model.reset()
-        sensor = float(p.value("sensor_noise")) if self.unit_sensor_sd is None \
-            else self.unit_sensor_sd
+        unit = self.unit
+        sensor = float(p.value("sensor_noise")) if unit.sensor_sd is None else unit.sensor_sd
         share = 0.0 if self.baseline is None else self.baseline.share
         observation = self.full_observation if full else self.map
         noise = NoiseModel(sensor_sd=sensor, baseline_share=share)
-        if self.discrepancy is not None:   # as in_process_local_stage (mfdi diagnose)
-            noise = self.discrepancy.noise(noise, list(dict.fromkeys(
+        if unit.discrepancy is not None:   # as in_process_local_stage (mfdi diagnose)
+            noise = unit.discrepancy.noise(noise, list(dict.fromkeys(
                 value_channel_names(observation))))
         return LocalStage(model=model, observation=observation, noise=noise,
-                          max_evals=int(p.value("local_budget")), zero_point=self.zero_point,
+                          max_evals=int(p.value("local_budget")), zero_point=unit.zero_point,
                           calibration=self._calibration_share(observation))
 
     def _calibration_share(self, observation: Any) -> Any:
